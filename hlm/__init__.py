@@ -1,0 +1,23 @@
+"""hlm-toolkit's model layer: model files, the high-level model, errors.
+
+Importing this package needs only numpy and PyYAML.
+"""
+
+from hlm.build import HighLevelModel, HLMState, build_hlm
+from hlm.errors import HLMError, ModelFileError, ModelValidationError
+from hlm.io import load_model, parse_model
+from hlm.model import Condition, ModelSpec, RolloutCounts, State, Subsystem
+
+__version__ = "0.1.0"
+
+
+def load_hlm(path: str) -> HighLevelModel:
+    """Load a model file and build its HLM (see :func:`load_model`, :func:`build_hlm`)."""
+    return build_hlm(load_model(path))
+
+
+__all__ = [
+    "Condition", "HLMError", "HLMState", "HighLevelModel", "ModelFileError", "ModelSpec",
+    "ModelValidationError", "RolloutCounts", "State", "Subsystem", "__version__", "build_hlm",
+    "load_hlm", "load_model", "parse_model",
+]
