@@ -1,0 +1,230 @@
+"""Maximum probability of reaching the goal in the HLM, and an optimal meta-policy.
+
+Two independent methods (they must agree; the tests hold them to 1e-9):
+
+* :func:`max_reach_graph`, exact for the HLM's two-outcome structure. Every
+  subsystem c either moves to succ(c) (probability p_c) or fails for good, so
+  the probability that a deterministic meta-policy reaches the goal is the
+  product of p_c along the path it follows, and 0 if that path cycles. Some
+  optimal policy follows a simple path (a cycle only multiplies by factors
+  <= 1), so the maximum is a shortest-path problem with weights -log p_c >= 0
+  (p_c = 0: no edge; p_c = 1: weight 0). Dijkstra from the goal over reversed
+  edges: O((S + C) log S) for S states and C (state, subsystem) pairs. The
+  returned values are the exact floating-point products along the chosen
+  paths, the policy is the shortest-path tree (so it never cycles, even
+  through probability-1 subsystems).
+* :func:`max_reach_value_iteration`, sound value iteration on the
+  instantiated pMDP (:mod:`verification.mdp`), returning certified lower and
+  upper bounds and their gap.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, dijkstra
+
+from hlm.build import HighLevelModel, ParamValues
+from verification.mdp import SparseMDP, max_reach_interval_iteration
+
+Method = Literal["graph", "graph-python", "value-iteration"]
+
+
+@dataclass(frozen=True)
+class ReachabilityResult:
+    """Maximum reachability probabilities of the goal and an optimal meta-policy.
+
+    Attributes:
+        hlm: The model solved.
+        params: Success probabilities used, in subsystem order.
+        values: Maximum probability of reaching the goal, per HLM state.
+        policy: Per HLM state, the index of the subsystem to run, or None where
+            no choice matters (goal, failure, value 0).
+        method: Which algorithm produced it.
+        lower: Certified lower bounds (equal to ``values`` for graph methods).
+        upper: Certified upper bounds (equal to ``values`` for graph methods).
+        iterations: Value-iteration sweeps (0 for graph methods).
+    """
+
+    hlm: HighLevelModel = field(repr=False)
+    params: np.ndarray = field(repr=False)
+    values: np.ndarray = field(repr=False)
+    policy: tuple[int | None, ...] = field(repr=False)
+    method: str
+    lower: np.ndarray = field(repr=False)
+    upper: np.ndarray = field(repr=False)
+    iterations: int = 0
+
+    @property
+    def value(self) -> float:
+        """Maximum probability of reaching the goal from the initial state."""
+        return float(self.values[self.hlm.initial])
+
+    @property
+    def gap(self) -> float:
+        """max(upper - lower) over all states (0.0 for graph methods)."""
+        return float(np.max(self.upper - self.lower))
+
+    @property
+    def route(self) -> tuple[str, ...]:
+        """Subsystems the meta-policy runs from the initial state, in order."""
+        return tuple(self.hlm.subsystems[c] for c in self.hlm.route(self.policy))
+
+    @property
+    def policy_names(self) -> dict[str, str]:
+        """The meta-policy as {HLM state label: subsystem name} (states with a choice only)."""
+        return {self.hlm.states[s].label: self.hlm.subsystems[c]
+                for s, c in enumerate(self.policy) if c is not None}
+
+
+def _edges(hlm: HighLevelModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(state, successor, subsystem) of every choice with p_c > 0, best subsystem per pair."""
+    cs, cc = hlm.choice_state, hlm.choice_subsystem
+    succ = np.asarray(hlm.succ, dtype=np.int64)[cc]
+    keep = (p[cc] > 0) & (succ != hlm.fail)
+    cs, cc, succ = cs[keep], cc[keep], succ[keep]
+    # Per (state, successor) pair keep the largest p_c, the first in file order on ties.
+    order = np.lexsort((cc, -p[cc], succ, cs))
+    cs, cc, succ = cs[order], cc[order], succ[order]
+    first = np.ones(cs.size, dtype=bool)
+    first[1:] = (cs[1:] != cs[:-1]) | (succ[1:] != succ[:-1])
+    return cs[first], succ[first], cc[first]
+
+
+def _result(hlm: HighLevelModel, p: np.ndarray, values: np.ndarray, policy: list[int | None],
+            method: str) -> ReachabilityResult:
+    values.setflags(write=False)
+    return ReachabilityResult(hlm=hlm, params=p, values=values, policy=tuple(policy),
+                              method=method, lower=values, upper=values)
+
+
+def max_reach_graph(hlm: HighLevelModel, params: ParamValues) -> ReachabilityResult:
+    """Exact maximum reachability by Dijkstra on -log p_c (scipy's compiled Dijkstra).
+
+    Args:
+        hlm: The HLM.
+        params: Success probability of every subsystem.
+
+    Complexity: O((S + C) log S).
+    """
+    p = hlm.params(params)
+    n = hlm.n_states
+    src, dst, sub = _edges(hlm, p)
+    with np.errstate(divide="ignore"):
+        weight = -np.log(p[sub])
+    # Reversed graph: an edge dst -> src; explicit zeros (p = 1) are edges for csgraph.
+    rev = sp.csr_matrix((weight, (dst, src)), shape=(n, n))
+    _, pred = dijkstra(rev, directed=True, indices=hlm.goal, return_predecessors=True)
+    reached = np.flatnonzero(pred >= 0)
+    # The subsystem of each tree edge s -> pred[s]: edges are sorted by (src, dst).
+    edge = np.searchsorted(src * n + dst, reached * n + pred[reached])
+    tree_sub = np.full(n, -1, dtype=np.int64)
+    tree_sub[reached] = sub[edge]
+    # Exact products along the tree, parents before children.
+    tree = sp.csr_matrix((np.ones(reached.size), (pred[reached], reached)), shape=(n, n))
+    order = breadth_first_order(tree, hlm.goal, directed=True, return_predecessors=False)
+    values = np.zeros(n)
+    values[hlm.goal] = 1.0
+    policy: list[int | None] = [None] * n
+    pred_list, sub_list, p_list = pred.tolist(), tree_sub.tolist(), p.tolist()
+    for s in order[1:].tolist():
+        c = sub_list[s]
+        policy[s] = c
+        values[s] = p_list[c] * values[pred_list[s]]
+    return _result(hlm, p, values, policy, "graph")
+
+
+def max_reach_graph_python(hlm: HighLevelModel, params: ParamValues) -> ReachabilityResult:
+    """The same exact method in plain Python: max-product Dijkstra with a binary heap.
+
+    A reference implementation for the tests. Multiplying by p_c <= 1 never
+    increases a value, so the state with the largest tentative value is final
+    when it leaves the heap. Complexity: O((S + C) log S).
+    """
+    p = hlm.params(params)
+    n = hlm.n_states
+    src, dst, sub = _edges(hlm, p)
+    incoming: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+    for s, t, c in zip(src.tolist(), dst.tolist(), sub.tolist(), strict=True):
+        incoming[t].append((s, c))
+    values = np.zeros(n)
+    values[hlm.goal] = 1.0
+    policy: list[int | None] = [None] * n
+    done = np.zeros(n, dtype=bool)
+    heap = [(-1.0, hlm.goal)]
+    while heap:
+        neg, t = heapq.heappop(heap)
+        if done[t]:
+            continue
+        done[t] = True
+        for s, c in incoming[t]:
+            cand = p[c] * values[t]
+            if not done[s] and cand > values[s]:
+                values[s] = cand
+                policy[s] = c
+                heapq.heappush(heap, (-cand, s))
+    return _result(hlm, p, values, policy, "graph-python")
+
+
+def hlm_mdp(hlm: HighLevelModel, params: ParamValues) -> tuple[SparseMDP, np.ndarray]:
+    """The instantiated HLM as a sparse MDP; also returns the subsystem of every row.
+
+    Rows: one per (inner state, available subsystem), in state order. Goal and
+    failure have no rows (they are absorbing for reachability).
+    """
+    p = hlm.params(params)
+    n = hlm.n_states
+    cs, cc = hlm.choice_state, hlm.choice_subsystem
+    succ = np.asarray(hlm.succ, dtype=np.int64)[cc]
+    rows = np.arange(cs.size)
+    # Entries (row, succ, p) and (row, fail, 1 - p); csr sums them when succ is the failure.
+    r = np.concatenate([rows, rows])
+    c = np.concatenate([succ, np.full(cs.size, hlm.fail)])
+    v = np.concatenate([p[cc], 1.0 - p[cc]])
+    nz = v > 0
+    matrix = sp.csr_matrix((v[nz], (r[nz], c[nz])), shape=(cs.size, n))
+    row_group = np.searchsorted(cs, np.arange(n + 1)).astype(np.int64)
+    return SparseMDP(matrix=matrix, row_group=row_group), cc
+
+
+def max_reach_value_iteration(hlm: HighLevelModel, params: ParamValues, *, tol: float = 1e-12,
+                              max_iter: int = 1_000_000) -> ReachabilityResult:
+    """Sound value iteration (interval + optimistic) on the instantiated HLM.
+
+    ``values`` are the midpoints of the certified bounds; ``gap`` is their
+    largest distance. Raises ConvergenceError after ``max_iter`` sweeps.
+    """
+    p = hlm.params(params)
+    mdp, row_sub = hlm_mdp(hlm, p)
+    target = np.zeros(hlm.n_states, dtype=bool)
+    target[hlm.goal] = True
+    res = max_reach_interval_iteration(mdp, target, tol=tol, max_iter=max_iter)
+    policy: list[int | None] = [int(row_sub[r]) if r >= 0 else None for r in res.choice]
+    values = (res.lower + res.upper) / 2
+    for a in (values, res.lower, res.upper):
+        a.setflags(write=False)
+    return ReachabilityResult(hlm=hlm, params=p, values=values, policy=tuple(policy),
+                              method="value-iteration", lower=res.lower, upper=res.upper,
+                              iterations=res.iterations)
+
+
+def max_reach_probability(hlm: HighLevelModel, params: ParamValues | None = None,
+                          method: Method = "graph") -> ReachabilityResult:
+    """Maximum probability of reaching the goal from every HLM state, and a meta-policy.
+
+    Args:
+        hlm: The HLM.
+        params: Success probabilities; default: the model file's estimates.
+        method: ``graph`` (exact, default), ``graph-python`` (reference) or
+            ``value-iteration`` (sound bounds).
+    """
+    values = hlm.estimates() if params is None else params
+    if method == "graph":
+        return max_reach_graph(hlm, values)
+    if method == "graph-python":
+        return max_reach_graph_python(hlm, values)
+    return max_reach_value_iteration(hlm, values)
