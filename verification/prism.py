@@ -1,0 +1,195 @@
+"""Export of the HLM as a PRISM MDP (parametric or instantiated) plus its properties.
+
+The exported file has one module whose variable ``hlm_s`` numbers the HLM
+states (the numbering of :attr:`hlm.build.HighLevelModel.states`, listed in
+the header), one labelled command ``[<subsystem>]`` per (state, available
+subsystem), a constant ``p_<subsystem>`` per subsystem (left undefined, so
+the model is a pMDP, or given a value), explicit self-loops on the absorbing
+goal and failure states, and the labels ``"goal"`` and ``"fail"``. PRISM and
+Storm read it; the properties file beside it asks ``Pmax=? [ F "goal" ]``
+and, given a threshold, ``Pmax>=T [ F "goal" ]``.
+
+Subsystem names that are not PRISM identifiers (or are keywords) get an
+identifier; every such renaming is written as a comment
+(``// subsystem "c-1" = c_1``) and returned, and :func:`read_identifiers`
+reads it back, so the mapping is reversible.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hlm.build import HighLevelModel, ParamValues
+from hlm.io import format_state
+
+STATE_VARIABLE = "hlm_s"
+MODULE_NAME = "hlm"
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+# PRISM's and Storm's reserved words (PRISM manual, "Reserved words"; Storm adds a few).
+PRISM_KEYWORDS = frozenset("""
+A bool clock const ctmc C double dtmc E endinit endinvariant endmodule endobservables
+endplayer endrewards endsystem false formula filter func F global G init invariant I int
+label ma max mdp min module nondeterministic observable observables of Pmax Pmin P player
+pomdp popt probabilistic prob pta rate rewards Rmax Rmin R S smg stochastic system true
+U W X
+""".split())
+_MAPPING_LINE = re.compile(r'^// subsystem (".*") = ([A-Za-z_][A-Za-z0-9_]*)\s*$')
+
+
+@dataclass(frozen=True)
+class PrismExport:
+    """A PRISM model of an HLM and its properties.
+
+    Attributes:
+        model: The PRISM model text.
+        properties: The properties text.
+        identifiers: Subsystem name -> PRISM identifier (action label; the
+            parameter constant is ``p_`` + identifier).
+        parametric: Whether some constant is left undefined.
+    """
+
+    model: str
+    properties: str
+    identifiers: Mapping[str, str]
+    parametric: bool
+
+    def constant(self, subsystem: str) -> str:
+        """The PRISM constant holding the subsystem's success probability."""
+        return "p_" + self.identifiers[subsystem]
+
+    def write(self, path: str | os.PathLike[str]) -> tuple[Path, Path]:
+        """Write the model to ``path`` and the properties beside it (suffix ``.props``)."""
+        model_path = Path(path)
+        props_path = properties_path(model_path)
+        model_path.write_text(self.model, encoding="utf-8")
+        props_path.write_text(self.properties, encoding="utf-8")
+        return model_path, props_path
+
+
+def properties_path(model_path: str | os.PathLike[str]) -> Path:
+    """Where the properties of an exported model live: the same name with ``.props``."""
+    return Path(model_path).with_suffix(".props")
+
+
+def prism_identifiers(names: tuple[str, ...]) -> dict[str, str]:
+    """An injective map from subsystem names to PRISM identifiers.
+
+    Legal identifiers that are not reserved map to themselves; any other name
+    gets its illegal characters replaced by ``_`` (and a leading ``_`` where
+    it would start with a digit or be reserved), plus a numeric suffix where
+    that collides. An action ``a`` also takes the constant ``p_a``, so no
+    identifier may equal another's constant.
+    """
+    reserved = set(PRISM_KEYWORDS) | {STATE_VARIABLE, MODULE_NAME}
+    used: set[str] = set(reserved)
+    out: dict[str, str] = {}
+
+    def free(ident: str) -> bool:
+        return ident not in used and "p_" + ident not in used
+
+    legal = [n for n in names if _IDENT.match(n) and n not in reserved]
+    for n in legal:
+        if free(n):
+            out[n] = n
+            used.update((n, "p_" + n))
+    for n in names:
+        if n in out:
+            continue
+        base = re.sub(r"[^A-Za-z0-9_]", "_", n) or "_"
+        if not re.match(r"[A-Za-z_]", base) or base in reserved:
+            base = "_" + base
+        ident, k = base, 0
+        while not free(ident):
+            k += 1
+            ident = f"{base}_{k}"
+        out[n] = ident
+        used.update((ident, "p_" + ident))
+    return out
+
+
+def read_identifiers(model_text: str) -> dict[str, str]:
+    """PRISM identifier -> subsystem name, from an exported model's comments.
+
+    Identifiers without a mapping comment are subsystem names themselves.
+    """
+    out: dict[str, str] = {}
+    for line in model_text.splitlines():
+        m = _MAPPING_LINE.match(line)
+        if m:
+            out[m.group(2)] = json.loads(m.group(1))
+    return out
+
+
+def _fmt_prob(x: float) -> str:
+    return repr(float(x))
+
+
+def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
+             threshold: float | None = None, max_listed_states: int = 4) -> PrismExport:
+    """Export the HLM as a PRISM MDP.
+
+    Args:
+        hlm: The HLM.
+        params: Values for the constants ``p_<subsystem>``; None leaves every
+            constant undefined (a parametric model).
+        threshold: If given, the properties file also holds
+            ``Pmax>=threshold [ F "goal" ]``.
+        max_listed_states: Environment states listed per HLM state in the header.
+    """
+    ids = prism_identifiers(hlm.subsystems)
+    p = None if params is None else hlm.params(params)
+    v = STATE_VARIABLE
+    spec = hlm.spec
+    lines = [
+        f"// hlm-toolkit: high-level model of '{spec.name}' ({spec.source})",
+        f"// {hlm.n_states} HLM states, {len(hlm.subsystems)} subsystems; "
+        f"{v} numbers the HLM states:",
+    ]
+    for st in hlm.states:
+        shown = ", ".join(format_state(x) for x in st.env_states[:max_listed_states])
+        more = len(st.env_states) - max_listed_states
+        if more > 0:
+            shown += f", ... ({more} more)"
+        line = f"//   {v}={st.index}: {st.label}" + (f"  {shown}" if shown else "")
+        lines.append(line.replace("\r", "\\r").replace("\n", "\\n"))
+    renamed = [(n, i) for n, i in ids.items() if n != i]
+    if renamed:
+        lines.append("// subsystem names mapped to PRISM identifiers:")
+        lines.extend(f"// subsystem {json.dumps(n)} = {i}" for n, i in renamed)
+    lines += ["", "mdp", ""]
+    for c, name in enumerate(hlm.subsystems):
+        const = "p_" + ids[name]
+        lines.append(f"const double {const};" if p is None
+                     else f"const double {const} = {_fmt_prob(p[c])};")
+    lines += ["", f"module {MODULE_NAME}", f"  {v} : [0..{hlm.n_states - 1}] init {hlm.initial};", ""]
+    fail = hlm.fail
+    for st in hlm.states:
+        for c in st.available:
+            const = "p_" + ids[hlm.subsystems[c]]
+            t = hlm.succ[c]
+            lines.append(f"  [{ids[hlm.subsystems[c]]}] {v}={st.index} -> {const} : ({v}'={t}) + "
+                         f"(1 - {const}) : ({v}'={fail});")
+    lines += [f"  [] {v}={hlm.goal} -> 1 : ({v}'={hlm.goal});",
+              f"  [] {v}={fail} -> 1 : ({v}'={fail});",
+              "endmodule", "",
+              f'label "goal" = {v}={hlm.goal};',
+              f'label "fail" = {v}={fail};', ""]
+    props = [f"// properties of the HLM of '{spec.name}'", 'Pmax=? [ F "goal" ];']
+    if threshold is not None:
+        props.append(f'Pmax>={_fmt_prob(threshold)} [ F "goal" ];')
+    return PrismExport(model="\n".join(lines), properties="\n".join(props) + "\n",
+                       identifiers=ids, parametric=p is None)
+
+
+def instantiation(export: PrismExport, hlm: HighLevelModel,
+                  params: ParamValues) -> dict[str, float]:
+    """Constant name -> value for instantiating a parametric export."""
+    p: np.ndarray = hlm.params(params)
+    return {export.constant(n): float(p[c]) for c, n in enumerate(hlm.subsystems)}

@@ -1,0 +1,205 @@
+"""Cross-checking with Storm (stormpy 2.0).
+
+:func:`check_prism` parses an exported PRISM model, instantiates its
+parameters, builds it (exact rational arithmetic, or floating point with
+Storm's sound environment), checks ``Pmax=? [ F "goal" ]`` with scheduler
+extraction, and maps the result back to the HLM: states through the
+valuation of ``hlm_s`` and choices through their PRISM action labels, never
+through Storm's internal state or choice indices. :func:`check_sparse_mdp`
+checks an explicitly built sparse model (no PRISM text), which is how the
+benchmarks time Storm's solver alone.
+
+stormpy is imported lazily; without it these functions raise
+:class:`~hlm.errors.MissingDependencyError` naming ``hlm-toolkit[storm]``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from hlm.build import HighLevelModel, ParamValues
+from hlm.errors import BackendError, MissingDependencyError
+from verification.mdp import SparseMDP
+from verification.prism import STATE_VARIABLE, properties_path, read_identifiers, to_prism
+
+DEFAULT_PROPERTY = 'Pmax=? [ F "goal" ]'
+
+
+def import_stormpy() -> ModuleType:
+    """Import stormpy, or raise MissingDependencyError naming the extra to install."""
+    try:
+        import stormpy
+    except ImportError:
+        raise MissingDependencyError("stormpy", "storm") from None
+    return stormpy
+
+
+@dataclass(frozen=True)
+class StormResult:
+    """Storm's answer for an exported HLM.
+
+    Attributes:
+        value: Pmax of reaching "goal" from the initial state.
+        values: Pmax per HLM state (keyed by the value of ``hlm_s``) that
+            Storm built, i.e. every state reachable from the initial one.
+        policy: Per built HLM state, the subsystem Storm's optimal scheduler
+            runs (None for the unlabelled self-loops of goal and failure).
+        holds: Storm's verdict on ``Pmax>=T [ F "goal" ]`` if the
+            properties hold such a bound, else None.
+        exact: Whether exact rational arithmetic was used.
+        n_states: States of the built model.
+        n_choices: Choices of the built model.
+        build_seconds: Time to parse and build.
+        check_seconds: Time to model-check.
+    """
+
+    value: float
+    values: Mapping[int, float] = field(repr=False)
+    policy: Mapping[int, str | None] = field(repr=False)
+    holds: bool | None
+    exact: bool
+    n_states: int
+    n_choices: int
+    build_seconds: float
+    check_seconds: float
+
+
+def _environment(stormpy: ModuleType, exact: bool) -> Any:
+    return stormpy.environments.exact() if exact else stormpy.environments.sound()
+
+
+def check_prism(model_path: str | os.PathLike[str], constants: Mapping[str, float] | None = None,
+                *, exact: bool = False) -> StormResult:
+    """Model-check an exported HLM with Storm.
+
+    Args:
+        model_path: A PRISM file written by :func:`verification.prism.to_prism`;
+            the properties file beside it is used when present.
+        constants: Values of undefined constants (``{"p_c0": 0.95}``).
+        exact: Exact rational arithmetic instead of Storm's sound floating point.
+
+    Raises:
+        BackendError: Storm fails, or constants remain undefined.
+    """
+    stormpy = import_stormpy()
+    path = Path(model_path)
+    text = path.read_text(encoding="utf-8")
+    names = read_identifiers(text)
+    props_file = properties_path(path)
+    props_text = (props_file.read_text(encoding="utf-8") if props_file.exists()
+                  else DEFAULT_PROPERTY)
+    t0 = time.perf_counter()
+    try:
+        program = stormpy.parse_prism_program(str(path))
+        properties = stormpy.parse_properties(props_text, program)
+        undefined = sorted(c.name for c in program.constants if not c.defined)
+        given = dict(constants or {})
+        missing = [c for c in undefined if c not in given]
+        if missing:
+            raise BackendError(f"{path}: no values for the parameters {', '.join(missing)}")
+        if undefined:
+            program, properties = stormpy.instantiate_constants(
+                program, {c: given[c] for c in undefined}, properties)
+        options = stormpy.BuilderOptions(properties)
+        options.set_build_choice_labels(True)
+        options.set_build_state_valuations(True)
+        model = stormpy.build_model[stormpy.Rational if exact else float](program, options=options)
+    except BackendError:
+        raise
+    except Exception as exc:  # stormpy raises its own C++-derived exceptions
+        raise BackendError(f"{path}: Storm could not parse or build the model: {exc}") from None
+    t1 = time.perf_counter()
+    env = _environment(stormpy, exact)
+    quantitative = [p for p in properties if "=?" in str(p.get_raw_formula())]
+    bounded = [p for p in properties if "=?" not in str(p.get_raw_formula())]
+    if not quantitative:
+        raise BackendError(f"{props_file}: no Pmax=? property to check")
+    result = stormpy.model_checking(model, quantitative[0], extract_scheduler=True, environment=env)
+    holds = None
+    if bounded:
+        verdict = stormpy.model_checking(model, bounded[0], only_initial_states=True, environment=env)
+        holds = bool(verdict[model.initial_states[0]])
+    t2 = time.perf_counter()
+
+    var = next(v for v in model.state_valuations.get_all_variables() if v.name == STATE_VARIABLE)
+    scheduler = result.get_scheduler()
+    labeling = model.choice_labeling
+    starts = model.nondeterministic_choice_indices
+    n = model.nr_states
+    values: dict[int, float] = {}
+    policy: dict[int, str | None] = {}
+    for s in range(n):
+        h = int(model.state_valuations.get_value(s, var))
+        values[h] = float(result.get_value(s))
+        local = scheduler.get_choice(s).get_deterministic_choice()
+        labels = labeling.get_labels_of_choice(starts[s] + local)
+        ident = next(iter(labels)) if labels else None
+        policy[h] = None if ident is None else names.get(ident, ident)
+    initial = int(model.state_valuations.get_value(model.initial_states[0], var))
+    return StormResult(value=values[initial], values=values, policy=policy,
+                       holds=holds, exact=exact, n_states=n, n_choices=model.nr_choices,
+                       build_seconds=t1 - t0, check_seconds=t2 - t1)
+
+
+def check_hlm(hlm: HighLevelModel, params: ParamValues, *, exact: bool = False,
+              threshold: float | None = None) -> StormResult:
+    """Export the HLM (parametric), instantiate it with ``params`` and check it with Storm."""
+    export = to_prism(hlm, None, threshold=threshold)
+    p = hlm.params(params)
+    constants = {export.constant(n): float(p[c]) for c, n in enumerate(hlm.subsystems)}
+    with tempfile.TemporaryDirectory(prefix="hlm-storm-") as tmp:
+        model_path, _ = export.write(Path(tmp) / "hlm.prism")
+        return check_prism(model_path, constants, exact=exact)
+
+
+def check_sparse_mdp(mdp: SparseMDP, target: np.ndarray, initial: int, *,
+                     exact: bool = False) -> tuple[np.ndarray, float, float]:
+    """Pmax(F target) of every state of an explicit MDP, computed by Storm.
+
+    States without rows get a self-loop (Storm needs a choice in every state).
+
+    Returns:
+        (values, build_seconds, check_seconds).
+    """
+    stormpy = import_stormpy()
+    t0 = time.perf_counter()
+    n = mdp.n_states
+    indptr, indices, data = mdp.matrix.indptr, mdp.matrix.indices, mdp.matrix.data
+    builder = stormpy.datastructures.SparseMatrixBuilder[float](
+        0, 0, 0, False, True, n)
+    row = 0
+    for s in range(n):
+        builder.new_row_group(row)
+        lo, hi = int(mdp.row_group[s]), int(mdp.row_group[s + 1])
+        if lo == hi:
+            builder.add_next_value(row, s, 1.0)
+            row += 1
+            continue
+        for r in range(lo, hi):
+            for k in range(indptr[r], indptr[r + 1]):
+                builder.add_next_value(row, int(indices[k]), float(data[k]))
+            row += 1
+    matrix = builder.build(row, n, n)
+    labeling = stormpy.models.StateLabeling(n)
+    labeling.add_label("goal")
+    labeling.add_label("init")
+    labeling.set_states("goal", stormpy.datastructures.BitVector(n, np.flatnonzero(target).tolist()))
+    labeling.set_states("init", stormpy.datastructures.BitVector(n, [initial]))
+    components = stormpy.models.SparseModelComponents[float](
+        transition_matrix=matrix, state_labeling=labeling)
+    model = stormpy.models.SparseMdp[float](components)
+    prop = stormpy.parse_properties(DEFAULT_PROPERTY)[0]
+    t1 = time.perf_counter()
+    result = stormpy.model_checking(model, prop, environment=_environment(stormpy, exact))
+    values = np.array(result.get_value_vector(), dtype=np.float64)
+    t2 = time.perf_counter()
+    return values, t1 - t0, t2 - t1
