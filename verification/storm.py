@@ -19,6 +19,7 @@ import os
 import tempfile
 import time
 from collections.abc import Mapping
+from fractions import Fraction
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -73,8 +74,22 @@ class StormResult:
     check_seconds: float
 
 
+SOUND_PRECISION = Fraction(1, 10**12)
+
+
 def _environment(stormpy: ModuleType, exact: bool) -> Any:
-    return stormpy.environments.exact() if exact else stormpy.environments.sound()
+    """Storm's exact environment, or its sound one with an absolute precision of 1e-12.
+
+    Storm's sound default stops at a *relative* precision of 1e-6, too loose
+    to compare with our results at 1e-9.
+    """
+    if exact:
+        return stormpy.environments.exact()
+    env = stormpy.environments.sound()
+    minmax = env.solver().min_max()
+    minmax.precision = stormpy.Rational(SOUND_PRECISION)
+    minmax.relative_termination_criterion = False
+    return env
 
 
 def check_prism(model_path: str | os.PathLike[str], constants: Mapping[str, float] | None = None,
