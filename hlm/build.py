@@ -194,15 +194,15 @@ def build_hlm(spec: ModelSpec) -> HighLevelModel:
         return tuple(members.get(x, ()))
 
     # Composability: all exit states of c share M(x) and target membership.
-    for c, sub in enumerate(spec.subsystems):
+    for sub in spec.subsystems:
         exit_states = spec.conditions[sub.exit].states
         first = exit_states[0]
         k0 = set(key_of(first))
         for x in exit_states[1:]:
-            k = set(key_of(x))
-            if k != k0:
-                d = min(k ^ k0)
-                inside, outside = (x, first) if d in k else (first, x)
+            kx = set(key_of(x))
+            if kx != k0:
+                d = min(kx ^ k0)
+                inside, outside = (x, first) if d in kx else (first, x)
                 problem(NotComposableError,
                         f"'{sub.name}' and '{spec.subsystems[d].name}' are not composable: the exit "
                         f"set of '{sub.name}' ('{sub.exit}') partly overlaps the entry set of "

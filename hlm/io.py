@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import yaml
 
@@ -27,7 +27,7 @@ from hlm.errors import (
     UnknownNameError,
     did_you_mean,
 )
-from hlm.model import Condition, ModelSpec, RolloutCounts, State, Subsystem
+from hlm.model import Condition, ModelSpec, RolloutCounts, Scalar, State, Subsystem
 
 FORMAT_VERSION = 1
 
@@ -60,7 +60,7 @@ class _Doc:
         if isinstance(node, yaml.MappingNode):
             out: dict[Any, Any] = {}
             for key_node, value_node in node.value:
-                key = loader.construct_object(key_node)  # type: ignore[no-untyped-call]
+                key = loader.construct_object(key_node)
                 if not isinstance(key, str):
                     raise ModelSchemaError(
                         f"expected a text key, found {_describe(key)}", file=self.file,
@@ -75,7 +75,7 @@ class _Doc:
             return out
         if isinstance(node, yaml.SequenceNode):
             return [self.convert(item, f"{path}[{i}]", loader) for i, item in enumerate(node.value)]
-        return loader.construct_object(node)  # type: ignore[no-untyped-call]
+        return loader.construct_object(node)
 
 
 def _describe(value: Any) -> str:
@@ -129,12 +129,12 @@ def _prob(doc: _Doc, value: Any, path: str) -> float:
 
 
 def _state(doc: _Doc, value: Any, path: str) -> State:
-    def scalar(v: Any, p: str) -> Any:
+    def scalar(v: Any, p: str) -> Scalar:
         if v is None or isinstance(v, dict | list):
             raise doc.error(
                 "expected a state (a scalar or a list of scalars such as [1, 1, 0]), "
                 f"found {_describe(v) if not isinstance(v, list) else 'a nested list'}", p)
-        return v
+        return cast(Scalar, v)
 
     if isinstance(value, list):
         if not value:
@@ -254,7 +254,7 @@ def parse_model(text: str, file: str = "<string>") -> ModelSpec:
     doc = _Doc(file)
     loader = yaml.SafeLoader(text)
     try:
-        node = loader.get_single_node()  # type: ignore[no-untyped-call]
+        node = loader.get_single_node()
         if node is None:
             raise ModelSchemaError("the file is empty; expected a model (version: 1, ...)", file=file)
         raw = doc.convert(node, "", loader)
@@ -266,7 +266,7 @@ def parse_model(text: str, file: str = "<string>") -> ModelSpec:
     except yaml.YAMLError as exc:
         raise ModelSyntaxError(f"YAML error: {exc}", file=file) from None
     finally:
-        loader.dispose()  # type: ignore[no-untyped-call]
+        loader.dispose()
 
     if not isinstance(raw, dict):
         raise doc.error(f"expected a model (a mapping with version: 1, ...), found {_describe(raw)}", "")

@@ -131,7 +131,6 @@ def max_reach_interval_iteration(mdp: SparseMDP, target: np.ndarray, *, tol: flo
         ConvergenceError: The bounds are still more than ``tol`` apart after
             ``max_iter`` sweeps.
     """
-    n = mdp.n_states
     target = np.asarray(target, dtype=bool)
     reach = can_reach(mdp, target)
     maybe = reach & ~target
@@ -174,7 +173,8 @@ def _rows_of(mdp: SparseMDP, states: np.ndarray) -> np.ndarray:
     counts = np.diff(mdp.row_group)[states]
     offsets = np.repeat(mdp.row_group[states] - np.concatenate([[0], np.cumsum(counts)[:-1]]),
                         counts)
-    return (np.arange(int(counts.sum())) + offsets).astype(np.int64)
+    rows: np.ndarray = (np.arange(int(counts.sum())) + offsets).astype(np.int64)
+    return rows
 
 
 def _attractor_choice(mdp: SparseMDP, values: np.ndarray, target: np.ndarray, maybe: np.ndarray,

@@ -33,13 +33,14 @@ STATE_VARIABLE = "hlm_s"
 MODULE_NAME = "hlm"
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 # PRISM's and Storm's reserved words (PRISM manual, "Reserved words"; Storm adds a few).
-PRISM_KEYWORDS = frozenset("""
-A bool clock const ctmc C double dtmc E endinit endinvariant endmodule endobservables
-endplayer endrewards endsystem false formula filter func F global G init invariant I int
-label ma max mdp min module nondeterministic observable observables of Pmax Pmin P player
-pomdp popt probabilistic prob pta rate rewards Rmax Rmin R S smg stochastic system true
-U W X
-""".split())
+PRISM_KEYWORDS = frozenset({
+    "A", "bool", "clock", "const", "ctmc", "C", "double", "dtmc", "E", "endinit", "endinvariant",
+    "endmodule", "endobservables", "endplayer", "endrewards", "endsystem", "false", "formula",
+    "filter", "func", "F", "global", "G", "init", "invariant", "I", "int", "label", "ma", "max",
+    "mdp", "min", "module", "nondeterministic", "observable", "observables", "of", "Pmax", "Pmin",
+    "P", "player", "pomdp", "popt", "probabilistic", "prob", "pta", "rate", "rewards", "Rmax",
+    "Rmin", "R", "S", "smg", "stochastic", "system", "true", "U", "W", "X",
+})
 _MAPPING_LINE = re.compile(r'^// subsystem (".*") = ([A-Za-z_][A-Za-z0-9_]*)\s*$')
 
 

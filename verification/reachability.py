@@ -157,7 +157,7 @@ def max_reach_graph_python(hlm: HighLevelModel, params: ParamValues) -> Reachabi
     done = np.zeros(n, dtype=bool)
     heap = [(-1.0, hlm.goal)]
     while heap:
-        neg, t = heapq.heappop(heap)
+        _, t = heapq.heappop(heap)
         if done[t]:
             continue
         done[t] = True

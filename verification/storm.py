@@ -15,12 +15,13 @@ stormpy is imported lazily; without it these functions raise
 
 from __future__ import annotations
 
+import importlib
 import os
 import tempfile
 import time
 from collections.abc import Mapping
-from fractions import Fraction
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -38,10 +39,9 @@ DEFAULT_PROPERTY = 'Pmax=? [ F "goal" ]'
 def import_stormpy() -> ModuleType:
     """Import stormpy, or raise MissingDependencyError naming the extra to install."""
     try:
-        import stormpy
+        return importlib.import_module("stormpy")
     except ImportError:
         raise MissingDependencyError("stormpy", "storm") from None
-    return stormpy
 
 
 @dataclass(frozen=True)
