@@ -40,6 +40,7 @@ Each shortest path is one call of scipy's Dijkstra: O((S + C) log S).
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 import time
 from collections.abc import Iterator
@@ -76,7 +77,7 @@ def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
     # upper_i (become fixed); between breakpoints sum log clip = fixed + n_free * log lam.
     points = np.unique(np.concatenate([lower, upper]))
     lam = float(points[-1])
-    for lo, hi in zip(points[:-1], points[1:], strict=True):
+    for lo, hi in itertools.pairwise(points.tolist()):
         if hi <= 0.0:
             continue
         p_hi = np.clip(hi, lower, upper)

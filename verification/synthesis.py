@@ -100,7 +100,7 @@ class SynthesisProblem:
         capped = np.zeros(n, dtype=bool)
         for name, value in cap_values.items():
             c = hlm.index[name]
-            upper[c], capped[c] = float(value), True  # type: ignore[arg-type]
+            upper[c], capped[c] = float(value), True
         return cls(hlm=hlm, threshold=float(threshold), lower=lower, upper=upper, capped=capped,
                    estimated=estimated)
 
