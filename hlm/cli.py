@@ -1,10 +1,11 @@
 """``hlm-check``: does a composition of the subsystems meet the task specification?
 
 Usage: ``hlm-check MODEL.yaml [--threshold P] [--json] [--export-prism FILE]
-[--instantiate [NAME=P,...]] [--storm]``
+[--instantiate [NAME=P,...]] [--synthesize [--solver exact|minlp]] [--storm]``
 
-Exit status: 0 the specification holds (or no threshold was asked for),
-1 it does not hold, 2 bad input, usage, or Storm disagreeing with us.
+Exit status: 0 the specification holds (or no threshold was asked for; with
+--synthesize: a decomposition exists), 1 it does not, 2 bad input, usage, or
+Storm disagreeing with us.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn, TextIO
 
 from hlm.build import HighLevelModel, build_hlm
-from hlm.errors import HLMError, ModelValidationError, ParameterError
+from hlm.errors import HLMError, ModelValidationError, ParameterError, did_you_mean
 from hlm.io import load_model
 
 AGREEMENT_TOL = 1e-9
@@ -72,17 +73,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give the exported parameters values: the file's estimates, with these "
                         "overrides (which also apply to the check); without it, the export is "
                         "parametric")
+    p.add_argument("--synthesize", action="store_true",
+                   help="decompose the task: the smallest subtask specifications p_c (at least each "
+                        "estimate, at most each cap) that admit a meta-policy meeting the threshold; "
+                        "exit 1 if none exists")
+    p.add_argument("--solver", choices=("exact", "minlp"), default="exact",
+                   help="--synthesize's solver: exact (structural, default) or minlp (McCormick "
+                        "branch-and-bound with HiGHS)")
     p.add_argument("--storm", action="store_true",
                    help="recompute the result with Storm and fail (exit 2) if it differs by more "
                         f"than {AGREEMENT_TOL:g}")
     return p
 
 
-def _params(hlm: HighLevelModel, overrides: dict[str, float] | None) -> dict[str, float]:
-    """The file's estimates with overrides; ParameterError names what is missing."""
-    known = {s.name: s.estimate for s in hlm.spec.subsystems}
-    values = {**known, **(overrides or {})}
-    hlm.params({k: (0.0 if v is None else v) for k, v in values.items()})  # validates names
+def _values(hlm: HighLevelModel, overrides: dict[str, float] | None) -> dict[str, float | None]:
+    """The file's estimates (None where it has none) with the command line's overrides."""
+    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.spec.subsystems}
+    for name in overrides or {}:
+        if name not in hlm.index:
+            raise UsageError(f"--instantiate: unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
+    values.update(overrides or {})
+    return values
+
+
+def _complete(hlm: HighLevelModel, values: dict[str, float | None]) -> dict[str, float]:
+    """All success probabilities, or ParameterError naming the missing ones."""
     missing = [k for k, v in values.items() if v is None]
     if missing:
         raise ParameterError(
@@ -91,57 +106,98 @@ def _params(hlm: HighLevelModel, overrides: dict[str, float] | None) -> dict[str
     return {k: float(v) for k, v in values.items() if v is not None}
 
 
-def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
+def _check(args: argparse.Namespace, hlm: HighLevelModel, values: dict[str, float],
+           threshold: float | None) -> dict[str, Any]:
+    """The default job: maximum reachability, meta-policy, verdict (and Storm's opinion)."""
     from verification.reachability import max_reach_graph
 
-    spec = hlm.spec
-    threshold = args.threshold if args.threshold is not None else spec.threshold
-    export_paths = None
-    if args.export_prism:
-        from verification.prism import to_prism
-
-        params = None if args.instantiate is None else _params(hlm, args.instantiate)
-        try:
-            export_paths = to_prism(hlm, params, threshold=threshold).write(args.export_prism)
-        except OSError as exc:
-            raise UsageError(f"cannot write {args.export_prism}: {exc.strerror or exc}") from None
-    values = _params(hlm, args.instantiate)
     result = max_reach_graph(hlm, values)
-    route_idx = hlm.route(result.policy)
-    position = {c: i + 1 for i, c in enumerate(route_idx)}
-    holds = None if threshold is None else result.value >= threshold
-
-    storm: dict[str, Any] | None = None
+    position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))}
+    p = hlm.params(values)
+    rows = [{"name": sub.name, "entry": list(sub.entry), "exit": sub.exit, "horizon": sub.horizon,
+             "p": float(p[c]), "used": c in position, "route_step": position.get(c)}
+            for c, sub in enumerate(hlm.spec.subsystems)]
+    check: dict[str, Any] = {
+        "subsystems": rows,
+        "max_probability": result.value,
+        "method": "exact graph method",
+        "route": list(result.route),
+        "policy": result.policy_names,
+        "holds": None if threshold is None else result.value >= threshold,
+        "storm": None,
+    }
     if args.storm:
         from verification.storm import check_hlm
 
         s = check_hlm(hlm, values, threshold=threshold)
         diff = max(abs(v - float(result.values[k])) for k, v in s.values.items())
-        storm = {"max_probability": s.value, "max_difference": diff, "agrees": diff <= AGREEMENT_TOL,
-                 "arithmetic": "exact" if s.exact else "sound floating point",
-                 "policy": {hlm.states[k].label: c for k, c in s.policy.items() if c is not None},
-                 "holds": s.holds, "states_built": s.n_states}
+        check["storm"] = {
+            "max_probability": s.value, "max_difference": diff, "agrees": diff <= AGREEMENT_TOL,
+            "arithmetic": "exact" if s.exact else "sound floating point",
+            "policy": {hlm.states[k].label: c for k, c in s.policy.items() if c is not None},
+            "holds": s.holds, "states_built": s.n_states}
+    return check
 
-    p = hlm.params(values)
+
+def _synthesis(args: argparse.Namespace, hlm: HighLevelModel, overrides: dict[str, float] | None,
+               threshold: float) -> dict[str, Any]:
+    """--synthesize: the smallest subtask specifications (refined by estimates and caps)."""
+    from verification.synthesis import SynthesisProblem, synthesize
+
+    problem = SynthesisProblem.from_model(hlm, threshold, estimates=overrides)
+    result = synthesize(hlm, threshold, solver=args.solver, problem=problem)
+    position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))} if result.feasible else {}
     rows = []
-    for c, sub in enumerate(spec.subsystems):
-        rows.append({"name": sub.name, "entry": list(sub.entry), "exit": sub.exit,
-                     "horizon": sub.horizon, "p": float(p[c]), "used": c in position,
-                     "route_step": position.get(c)})
+    for c, name in enumerate(hlm.subsystems):
+        rows.append({
+            "name": name,
+            "estimate": float(problem.lower[c]) if problem.estimated[c] else None,
+            "cap": float(problem.upper[c]) if problem.capped[c] else None,
+            "required": None if result.spec is None else float(result.spec[c]),
+            "used": c in position, "route_step": position.get(c)})
+    return {
+        "status": result.status, "solver": result.solver, "message": result.describe(),
+        "objective": result.objective if result.feasible else None,
+        "bound": result.bound if result.feasible else None,
+        "gap": result.gap if result.feasible else None,
+        "route": list(result.route) if result.feasible else [],
+        "predicted_probability": result.predicted if result.feasible else None,
+        "best_achievable": None if result.feasible else result.predicted,
+        "binding_caps": list(result.binding_caps),
+        "seconds": result.seconds,
+        "subsystems": rows,
+    }
+
+
+def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
+    spec = hlm.spec
+    threshold = args.threshold if args.threshold is not None else spec.threshold
+    if args.synthesize and threshold is None:
+        raise UsageError("--synthesize needs a threshold: give --threshold P or threshold: in the file")
+    values = _values(hlm, args.instantiate)
+    export_paths = None
+    if args.export_prism:
+        from verification.prism import to_prism
+
+        params = None if args.instantiate is None else _complete(hlm, values)
+        try:
+            export_paths = to_prism(hlm, params, threshold=threshold).write(args.export_prism)
+        except OSError as exc:
+            raise UsageError(f"cannot write {args.export_prism}: {exc.strerror or exc}") from None
+    missing = [k for k, v in values.items() if v is None]
+    if missing and not args.synthesize:
+        _complete(hlm, values)  # raises, naming them
     inner = sum(1 for s in hlm.states if s.kind == "inner")
     doc: dict[str, Any] = {
         "model": spec.name, "file": spec.source,
         "hlm": {"states": hlm.n_states, "inner_states": inner, "subsystems": len(hlm.subsystems),
                 "initial": hlm.states[hlm.initial].label},
-        "subsystems": rows,
         "target": spec.target,
-        "max_probability": result.value,
-        "method": "exact graph method",
-        "route": list(result.route),
-        "policy": result.policy_names,
         "threshold": threshold,
-        "holds": holds,
-        "storm": storm,
+        "check": None if missing else _check(args, hlm, _complete(hlm, values), threshold),
+        "not_checked": missing,
+        "synthesis": (_synthesis(args, hlm, args.instantiate, threshold)
+                      if args.synthesize and threshold is not None else None),
         "export": None if export_paths is None else {"model": str(export_paths[0]),
                                                     "properties": str(export_paths[1])},
     }
@@ -149,12 +205,20 @@ def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
         out.write(json.dumps(doc, indent=2) + "\n")
     else:
         _print_text(doc, out)
+    check, synthesis = doc["check"], doc["synthesis"]
+    storm = None if check is None else check["storm"]
     if storm is not None and not storm["agrees"]:
-        print(f"hlm-check: error: Storm disagrees: ours {result.value!r}, Storm {storm['max_probability']!r} "
-              f"(largest difference over all states {storm['max_difference']:.3g} > {AGREEMENT_TOL:g})",
-              file=sys.stderr)
+        print(f"hlm-check: error: Storm disagrees: ours {check['max_probability']!r}, "
+              f"Storm {storm['max_probability']!r} (largest difference over all states "
+              f"{storm['max_difference']:.3g} > {AGREEMENT_TOL:g})", file=sys.stderr)
         return EXIT_ERROR
-    return EXIT_FAILS if holds is False else EXIT_HOLDS
+    if synthesis is not None:
+        return EXIT_HOLDS if synthesis["status"] != "infeasible" else EXIT_FAILS
+    return EXIT_FAILS if check is not None and check["holds"] is False else EXIT_HOLDS
+
+
+def _fmt(x: float | None, width: int = 8) -> str:
+    return f"{'-':>{width}}" if x is None else f"{x:>{width}.4f}"
 
 
 def _print_text(doc: dict[str, Any], out: TextIO) -> None:
@@ -162,30 +226,57 @@ def _print_text(doc: dict[str, Any], out: TextIO) -> None:
     w = out.write
     w(f"model {doc['model']} ({doc['file']}): {h['subsystems']} subsystems, HLM of {h['states']} states "
       f"({h['inner_states']} inner, goal, fail)\n\n")
-    cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in doc["subsystems"]]
-    nw = max(9, *(len(r["name"]) for r in doc["subsystems"]))
-    cw = max(12, *(len(c) for c in cond))
-    w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
-    for r, c in zip(doc["subsystems"], cond, strict=True):
-        used = f"used (step {r['route_step']})" if r["used"] else ""
-        w(f"{r['name']:<{nw}}  {c:<{cw}}  {r['p']:>8.4f}  {used}\n".rstrip() + "\n")
-    w(f"\nmaximum probability of reaching '{doc['target']}': {doc['max_probability']:.10g} "
-      f"({doc['method']})\n")
-    route = " -> ".join(doc["route"]) if doc["max_probability"] > 0 else \
-        "none (no composition reaches the target)"
-    w(f"route: {route}\n")
-    s = doc["storm"]
-    if s is not None:
-        verdict = "agrees" if s["agrees"] else "DISAGREES"
-        w(f"storm ({s['arithmetic']}): {s['max_probability']:.10g}, largest difference over "
-          f"{s['states_built']} states {s['max_difference']:.2g}: {verdict}\n")
+    check, synthesis, target = doc["check"], doc["synthesis"], doc["target"]
+    if check is not None:
+        rows = check["subsystems"]
+        cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
+        nw = max(9, *(len(r["name"]) for r in rows))
+        cw = max(12, *(len(c) for c in cond))
+        w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
+        for r, c in zip(rows, cond, strict=True):
+            used = f"used (step {r['route_step']})" if r["used"] else ""
+            w(f"{r['name']:<{nw}}  {c:<{cw}}  {r['p']:>8.4f}  {used}".rstrip() + "\n")
+        w(f"\nmaximum probability of reaching '{target}': {check['max_probability']:.10g} "
+          f"({check['method']})\n")
+        route = " -> ".join(check["route"]) if check["max_probability"] > 0 else \
+            "none (no composition reaches the target)"
+        w(f"route: {route}\n")
+        s = check["storm"]
+        if s is not None:
+            verdict = "agrees" if s["agrees"] else "DISAGREES"
+            w(f"storm ({s['arithmetic']}): {s['max_probability']:.10g}, largest difference over "
+              f"{s['states_built']} states {s['max_difference']:.2g}: {verdict}\n")
+    else:
+        w(f"not checked: no success estimate for {', '.join(doc['not_checked'])}\n")
     if doc["export"] is not None:
         w(f"wrote {doc['export']['model']} and {doc['export']['properties']}\n")
     if doc["threshold"] is None:
         w("no threshold given (use --threshold P): nothing to decide\n")
+    elif check is not None:
+        verdict = "holds" if check["holds"] else "does not hold"
+        w(f"specification P(reach {target}) >= {doc['threshold']:g} with these estimates: {verdict}\n")
+    if synthesis is not None:
+        _print_synthesis(doc, synthesis, w)
+
+
+def _print_synthesis(doc: dict[str, Any], syn: dict[str, Any], w: Any) -> None:
+    rows = syn["subsystems"]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    w(f"\nsubtask specifications for P(reach {doc['target']}) >= {doc['threshold']:g} "
+      f"({syn['solver']} solver, {syn['seconds'] * 1000:.1f} ms): {syn['message']}\n\n")
+    w(f"{'subsystem':<{nw}}  {'estimate':>8}  {'cap':>8}  {'required':>8}  meta-policy\n")
+    for r in rows:
+        used = f"used (step {r['route_step']})" if r["used"] else ""
+        w(f"{r['name']:<{nw}}  {_fmt(r['estimate'])}  {_fmt(r['cap'])}  {_fmt(r['required'])}  "
+          f"{used}".rstrip() + "\n")
+    if syn["status"] == "infeasible":
+        caps = ", ".join(syn["binding_caps"]) or "none"
+        w(f"\nno specification meets {doc['threshold']:g}: the best achievable probability under the "
+          f"caps is {syn['best_achievable']:.10g} (binding caps: {caps})\n")
     else:
-        verdict = "holds" if doc["holds"] else "does not hold"
-        w(f"specification P(reach {doc['target']}) >= {doc['threshold']:g}: {verdict}\n")
+        w(f"\nroute: {' -> '.join(syn['route'])}\n")
+        w(f"predicted probability of reaching '{doc['target']}' with the specifications met: "
+          f"{syn['predicted_probability']:.10g}\n")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,7 +22,7 @@ def test_labyrinth_holds(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "route: c1 -> c3 -> c8 -> c10 -> c11" in out
     assert f"{0.99**5:.10g}" in out
-    assert "specification P(reach goal) >= 0.95: holds" in out
+    assert "specification P(reach goal) >= 0.95 with these estimates: holds" in out
     assert "c4         start_south_door -> lava_lower_door    0.8800\n" in out
     assert "c8         right_door -> right_exit_door          0.9900  used (step 3)" in out
 
@@ -37,13 +37,15 @@ def test_labyrinth_lava_fails(capsys: pytest.CaptureFixture[str]) -> None:
 def test_json_output(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([LAB, "--threshold", "0.95", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["max_probability"] == pytest.approx(0.99**5, abs=1e-15)
-    assert doc["route"] == ["c1", "c3", "c8", "c10", "c11"]
-    assert doc["holds"] is True and doc["threshold"] == 0.95
-    rows = {r["name"]: r for r in doc["subsystems"]}
+    check = doc["check"]
+    assert check["max_probability"] == pytest.approx(0.99**5, abs=1e-15)
+    assert check["route"] == ["c1", "c3", "c8", "c10", "c11"]
+    assert check["holds"] is True and doc["threshold"] == 0.95
+    rows = {r["name"]: r for r in check["subsystems"]}
     assert rows["c3"]["used"] and rows["c3"]["route_step"] == 2 and rows["c3"]["p"] == 0.99
     assert not rows["c0"]["used"] and rows["c0"]["route_step"] is None
-    assert doc["policy"]["{c0,c1}"] == "c1"
+    assert check["policy"]["{c0,c1}"] == "c1"
+    assert doc["synthesis"] is None
     assert doc["hlm"] == {"states": 12, "inner_states": 10, "subsystems": 12, "initial": "{c0,c1}"}
 
 
@@ -57,9 +59,9 @@ def test_threshold_from_file_and_override(capsys: pytest.CaptureFixture[str]) ->
 def test_instantiate_overrides_apply_to_the_check(capsys: pytest.CaptureFixture[str]) -> None:
     # If c0 reached 0.99 and c4 0.97, the lava route would give 0.99 * 0.97 > 0.99**5.
     assert main([LAB, "--threshold", "0.95", "--instantiate", "c0=0.99,c4=0.97", "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    assert doc["route"] == ["c0", "c4", "c5", "c9"]
-    assert doc["max_probability"] == pytest.approx(0.99 * 0.97, abs=1e-15)
+    check = json.loads(capsys.readouterr().out)["check"]
+    assert check["route"] == ["c0", "c4", "c5", "c9"]
+    assert check["max_probability"] == pytest.approx(0.99 * 0.97, abs=1e-15)
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -107,10 +109,10 @@ def test_export_prism_read_by_stormpy(tmp_path: Path, capsys: pytest.CaptureFixt
 @requires_storm
 def test_storm_flag_agrees(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([LAB, "--threshold", "0.95", "--storm", "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    assert doc["storm"]["agrees"] and doc["storm"]["max_difference"] <= 1e-9
-    assert doc["storm"]["policy"]["{c0,c1}"] == "c1"
-    assert doc["storm"]["holds"] is True
+    storm = json.loads(capsys.readouterr().out)["check"]["storm"]
+    assert storm["agrees"] and storm["max_difference"] <= 1e-9
+    assert storm["policy"]["{c0,c1}"] == "c1"
+    assert storm["holds"] is True
 
 
 @requires_storm

@@ -49,7 +49,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from verification.synthesis import SynthesisProblem, SynthesisResult, infeasible_result, verify_spec
+from verification.synthesis import (
+    SynthesisProblem,
+    SynthesisResult,
+    infeasible_result,
+    trivial_result,
+    verify_spec,
+)
 
 
 def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
@@ -213,11 +219,14 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int 
     infeasible = infeasible_result(problem, "exact", 0.0, 1)
     if infeasible is not None:
         return _timed(infeasible, t0)
+    trivial = trivial_result(problem, "exact", 0.0)
+    if trivial is not None:
+        return _timed(trivial, t0)
     graph = _Graph(problem)
     lower = problem.lower[graph.sub]
     upper = problem.upper[graph.sub]
     threshold = problem.threshold
-    budget = -math.log(threshold) if threshold > 0 else math.inf
+    budget = -math.log(threshold)
     calls = 0
     best: tuple[float, list[int], np.ndarray] | None = None
 
@@ -247,7 +256,7 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int 
     lo = hi = None  # (mu, g, slope) with slope > 0 at lo and slope <= 0 at hi
     tried: set[float] = set()
     mu = 1.0
-    for _ in range(max_dual_steps if threshold > 0.0 else 0):
+    for _ in range(max_dual_steps):
         tried.add(mu)
         g, slope, path = evaluate(mu)
         lam = consider(path)

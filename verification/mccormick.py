@@ -42,6 +42,7 @@ from verification.synthesis import (
     SynthesisResult,
     infeasible_result,
     synthesis_model,
+    trivial_result,
     verify_spec,
 )
 
@@ -306,6 +307,9 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
     infeasible = infeasible_result(problem, "minlp", 0.0, 0)
     if infeasible is not None:
         return infeasible
+    trivial = trivial_result(problem, "minlp", time.perf_counter() - t0)
+    if trivial is not None:
+        return trivial
     hlm = problem.hlm
     model = synthesis_model(problem)
     form = read_bilinear(model)

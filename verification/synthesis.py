@@ -26,13 +26,14 @@ program itself as a Pyomo model.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from hlm.build import HighLevelModel, ParamValues
-from hlm.errors import MissingDependencyError, ParameterError
+from hlm.build import HighLevelModel
+from hlm.errors import MissingDependencyError, ParameterError, did_you_mean
 
 if TYPE_CHECKING:
     from verification.reachability import ReachabilityResult
@@ -75,32 +76,34 @@ class SynthesisProblem:
 
     @classmethod
     def from_model(cls, hlm: HighLevelModel, threshold: float, *,
-                   estimates: ParamValues | None = None, caps: dict[str, float] | None = None
-                   ) -> SynthesisProblem:
+                   estimates: Mapping[str, float] | None = None,
+                   caps: Mapping[str, float] | None = None) -> SynthesisProblem:
         """The refinement problem of a model file: its estimates as lower bounds, its caps as upper.
 
         Args:
             hlm: The HLM (its spec supplies success_prob / rollouts and max_success_prob).
             threshold: The task's required probability.
-            estimates: Overrides the file's estimates (a full mapping or vector).
-            caps: Extra or overriding caps by subsystem name.
+            estimates: Estimates by subsystem name that replace or add to the file's.
+            caps: Caps by subsystem name that replace or add to the file's.
+
+        Raises:
+            ParameterError: An unknown subsystem name or a value outside [0, 1].
         """
-        n = len(hlm.subsystems)
-        if estimates is None:
-            est = [s.estimate for s in hlm.spec.subsystems]
-            estimated = np.array([e is not None for e in est])
-            lower = np.array([0.0 if e is None else e for e in est], dtype=np.float64)
-        else:
-            lower = np.array(hlm.params(estimates), dtype=np.float64)
-            estimated = np.ones(n, dtype=bool)
-        cap_values = {s.name: s.max_success_prob for s in hlm.spec.subsystems
-                      if s.max_success_prob is not None}
-        cap_values.update(caps or {})
-        upper = np.ones(n)
-        capped = np.zeros(n, dtype=bool)
-        for name, value in cap_values.items():
-            c = hlm.index[name]
-            upper[c], capped[c] = float(value), True
+        values: dict[str, float | None] = {s.name: s.estimate for s in hlm.spec.subsystems}
+        cap_values: dict[str, float | None] = {s.name: s.max_success_prob for s in hlm.spec.subsystems}
+        for given, into in ((estimates, values), (caps, cap_values)):
+            for name, v in (given or {}).items():
+                if name not in hlm.index:
+                    raise ParameterError(f"unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
+                if not 0.0 <= float(v) <= 1.0:
+                    raise ParameterError(f"'{name}': expected a probability in [0, 1], found {v}")
+                into[name] = float(v)
+        order = hlm.subsystems
+        estimated = np.array([values[n] is not None for n in order])
+        lower = np.array([values[n] or 0.0 for n in order], dtype=np.float64)
+        capped = np.array([cap_values[n] is not None for n in order])
+        upper = np.array([1.0 if cap_values[n] is None else cap_values[n] for n in order],
+                         dtype=np.float64)
         return cls(hlm=hlm, threshold=float(threshold), lower=lower, upper=upper, capped=capped,
                    estimated=estimated)
 
@@ -229,6 +232,18 @@ def infeasible_result(problem: SynthesisProblem, solver: str, seconds: float, it
                            bound=float("inf"), policy=best.policy, predicted=best.value,
                            binding_caps=binding, solver=solver, seconds=seconds,
                            iterations=iterations)
+
+
+def trivial_result(problem: SynthesisProblem, solver: str, seconds: float) -> SynthesisResult | None:
+    """spec = lower, optimal with objective 0, when the estimates already meet the threshold."""
+    from verification.reachability import max_reach_graph
+
+    at_lower = max_reach_graph(problem.hlm, problem.lower)
+    if at_lower.value < problem.threshold:
+        return None
+    return SynthesisResult(problem=problem, status="optimal", spec=problem.lower, objective=0.0,
+                           bound=0.0, policy=at_lower.policy, predicted=at_lower.value, solver=solver,
+                           seconds=seconds, iterations=0)
 
 
 def synthesis_model(problem: SynthesisProblem) -> Any:
