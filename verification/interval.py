@@ -62,6 +62,8 @@ class IntervalMDP:
     upper: sp.csr_matrix
     row_group: np.ndarray
     row_state: np.ndarray = field(init=False, repr=False, compare=False)
+    entry_row: np.ndarray = field(init=False, repr=False, compare=False)
+    slack: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         lo, up = self.lower, self.upper
@@ -85,6 +87,8 @@ class IntervalMDP:
             raise ParameterError("invalid interval MDP: " + "; ".join(problems))
         counts = np.diff(self.row_group)
         object.__setattr__(self, "row_state", np.repeat(np.arange(self.n_states), counts))
+        object.__setattr__(self, "entry_row", np.repeat(rows, np.diff(lo.indptr)))
+        object.__setattr__(self, "slack", 1.0 - lsum)
 
     @property
     def n_states(self) -> int:
@@ -126,13 +130,12 @@ def _nature_values(imdp: IntervalMDP, x: np.ndarray, resolution: Resolution) -> 
     n_rows = lo.shape[0]
     if lo.nnz == 0:
         return np.zeros(n_rows)
-    entry_row = np.repeat(np.arange(n_rows), np.diff(lo.indptr))
     v = x[lo.indices]
     key = v if resolution == "robust" else -v
-    order = np.lexsort((key, entry_row))
-    r, vs = entry_row[order], v[order]
+    order = np.lexsort((key, imdp.entry_row))
+    r, vs = imdp.entry_row[order], v[order]
     extra = (up.data - lo.data)[order]
-    slack = 1.0 - np.asarray(lo.sum(axis=1)).ravel()
+    slack = imdp.slack
     cum = np.cumsum(extra)
     start = lo.indptr[:-1]
     before = cum - extra - np.concatenate([[0.0], cum])[start][r]
@@ -304,9 +307,13 @@ def interval_hlm_reach(hlm: HighLevelModel, lower: ParamValues, upper: ParamValu
 
 
 def _storm_environment(stormpy: Any, precision: Fraction) -> Any:
-    env = stormpy.environments.sound()
+    """Storm's robust value iteration at an absolute precision.
+
+    Interval models support only value iteration, which is not sound (it stops
+    on small changes); a "sound" environment would only add a warning saying so.
+    """
+    env = stormpy.environments.Environment()
     minmax = env.solver().min_max()
-    # Interval models support only (robust) value iteration; ask for it to avoid Storm's warning.
     minmax.method = stormpy.environments.MinMaxMethod.VALUE_ITERATION
     minmax.precision = stormpy.Rational(precision)
     minmax.relative_termination_criterion = False
