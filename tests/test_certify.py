@@ -159,6 +159,15 @@ def test_consecutive_successes_is_minimal(kn: tuple[int, int], spec: float, conf
         assert lower_bound(k + m - 1, n + m - 1, conf, bound) < spec  # type: ignore[arg-type]
 
 
+def test_anytime_consecutive_successes_reach_the_mixture_threshold() -> None:
+    m = consecutive_successes_needed(291, 300, 0.95, 0.99, anytime=True)
+    assert m is not None and m > consecutive_successes_needed(291, 300, 0.95, 0.99)  # type: ignore[operator]
+    test = SequentialTest(0.95, 0.01, max_rollouts=10**6)
+    assert test.decide(291 + m, 300 + m) == "certified"
+    assert test.decide(291 + m - 1, 300 + m - 1) == "continue"
+    assert consecutive_successes_needed(291, 300, 0.95, 0.99, anytime=True, max_rollouts=m - 1) is None
+
+
 def test_consecutive_successes_impossible() -> None:
     assert consecutive_successes_needed(10, 10, 1.0, 0.99) is None
     assert consecutive_successes_needed(10, 10, 0.9, 0.99, "hoeffding", cap=0.88) is None

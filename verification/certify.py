@@ -224,7 +224,7 @@ def rollouts_needed(margin: float, confidence: float, bound: Bound = "clopper-pe
 
 def consecutive_successes_needed(successes: int, trials: int, spec: float, confidence_share: float,
                                  bound: Bound = "clopper-pearson", *, cap: float | None = None,
-                                 max_rollouts: int | None = None) -> int | None:
+                                 max_rollouts: int | None = None, anytime: bool = False) -> int | None:
     """How many more consecutive successful rollouts lift the lower bound to ``spec``.
 
     The smallest m >= 0 with L(successes + m, trials + m) >= spec at level
@@ -237,9 +237,12 @@ def consecutive_successes_needed(successes: int, trials: int, spec: float, confi
     the first ones fell short and then evaluating the fixed-n bound on all of
     them is a data-dependent sample size; for Clopper-Pearson at delta = 0.01
     after 30 or 300 rollouts at p = spec in {0.8, 0.9, 0.95, 0.99}, that
-    two-stage procedure errs with probability 1.0% to 1.6%, not <= 1%. For a strict guarantee evaluate the new
-    rollouts alone, or use :class:`SequentialTest`, which is valid under
-    any stopping rule.
+    two-stage procedure errs with probability 1.0% to 1.6%, not <= 1%. With
+    ``anytime=True`` the count is instead the one after which the mixture
+    e-value of :class:`SequentialTest` (on all rollouts, old and new)
+    reaches 1 / delta; that certificate is valid whatever made you continue
+    (Ville's inequality), at the price of more rollouts (for 291 of 300 at
+    spec 0.95, delta 0.01: 159 instead of 71).
 
     Args:
         successes: Successes so far.
@@ -251,6 +254,8 @@ def consecutive_successes_needed(successes: int, trials: int, spec: float, confi
         cap: An upper cap on the success probability (training budget spent);
             a cap below ``spec`` makes certification impossible.
         max_rollouts: Give up (None) if more rollouts than this are needed.
+        anytime: Count for the anytime-valid mixture test instead of the
+            fixed-n ``bound`` (which is then ignored).
 
     Returns:
         m, or None if no number of successes (within ``max_rollouts``) suffices:
@@ -264,6 +269,11 @@ def consecutive_successes_needed(successes: int, trials: int, spec: float, confi
     if spec >= 1.0 or (cap is not None and cap < spec):
         return None
     f = trials - successes
+    if anytime:
+        budget = trials + (max_rollouts if max_rollouts is not None else 10**12)
+        test = SequentialTest(spec, delta, max_rollouts=budget)
+        n_cert = int(test.certify_trials(np.array([f]))[0])
+        return None if n_cert > budget else max(0, n_cert - trials)
 
     def clears(m: int) -> bool:
         return lower_bound(successes + m, trials + m, confidence_share, bound) >= spec
