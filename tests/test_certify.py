@@ -27,6 +27,7 @@ from verification.certify import (
     relevant_subsystems,
     rollouts_needed,
     subsystem_bound,
+    successes_needed,
     upper_bound,
 )
 from verification.whitebox import exact_subsystem_value, explicit_mdp, simulate_rollouts
@@ -300,6 +301,22 @@ def test_fixed_policy_splits_alpha_over_its_route() -> None:
     assert fixed.fixed_policy and fixed.covered == ("c1", "c3", "c8", "c10", "c11")
     assert fixed.value == pytest.approx(stats.beta.ppf(0.002, 990, 11) ** 5, rel=1e-12)
     assert fixed.value > free.value
+
+
+def test_successes_needed_per_entry_state() -> None:
+    east, west, _ = _two_state_subsystem(np.random.default_rng(7))
+    per_state = (f"[{{state: east, successes: {east.successes}, trials: 1000}}, "
+                 f"{{state: west, successes: {west.successes}, trials: 1000}}]")
+    cert = certify_hlm(build_hlm(parse_model(TWO_ENTRY.format(rollouts=per_state))), 0.99)
+    need = dict(successes_needed(cert, "cross", 0.9))
+    assert need["east"] == 0  # 0.999 of 1,000 already clears 0.9
+    m = need["west"]
+    assert m == consecutive_successes_needed(west.successes, 1000, 0.9, 0.995) and m is not None and m > 0
+    # Without rollouts: from scratch, at the share of all nine relevant subsystems (alpha / 9).
+    bare = certify_hlm(build_hlm(load_model(MODELS / "labyrinth.yaml")), 0.99)
+    assert len(bare.candidates) == 9 and bare.covered == ()
+    from_scratch = math.ceil(math.log(0.01 / 9) / math.log(0.99))
+    assert successes_needed(bare, "c1", 0.99) == (((1, 1, 0), from_scratch),)
 
 
 def test_subsystems_without_rollouts_have_lower_bound_zero() -> None:

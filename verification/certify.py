@@ -493,6 +493,9 @@ class Certificate:
             under any dependence) or ``sidak`` (1 - (1 - alpha)^(1/m), valid
             when the subsystems' rollouts are independent).
         covered: Subsystems alpha was split over (each got ``alpha_share``).
+        candidates: Subsystems the split would cover if all had rollouts (the
+            relevant ones, the fixed policy's route, or all); ``covered`` is
+            those among them with rollouts and without an exact value.
         alpha_share: The error probability of each covered subsystem's bound.
         subsystems: Every subsystem's bounds, in HLM order.
         policy: Meta-policy (subsystem index per HLM state, or None): optimal
@@ -501,6 +504,7 @@ class Certificate:
         fixed_policy: Whether the policy was fixed before the data.
         notes: What the certificate assumes, in plain words.
         reachability: The HLM solved at the lower bounds (None for a fixed policy).
+        hlm: The HLM certified.
     """
 
     value: float
@@ -510,12 +514,14 @@ class Certificate:
     split: Split
     covered: tuple[str, ...]
     alpha_share: float
+    candidates: tuple[str, ...]
     subsystems: tuple[SubsystemBound, ...]
     policy: tuple[int | None, ...]
     route: tuple[str, ...]
     fixed_policy: bool = False
     notes: tuple[str, ...] = ()
     reachability: ReachabilityResult | None = field(default=None, repr=False, compare=False)
+    hlm: HighLevelModel | None = field(default=None, repr=False, compare=False)
 
     @property
     def lower(self) -> np.ndarray:
@@ -691,9 +697,12 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
     if split == "sidak" and covered:
         notes.append("Sidak split: assumes the subsystems' rollouts are independent")
     return Certificate(value=value, confidence=confidence, alpha=alpha, bound=bound, split=split,
-                       covered=covered, alpha_share=share, subsystems=tuple(bounds),
+                       covered=covered, alpha_share=share,
+                       candidates=tuple(hlm.subsystems[c] for c in candidates
+                                        if hlm.subsystems[c] not in exact),
+                       subsystems=tuple(bounds),
                        policy=tuple(pol), route=route, fixed_policy=policy is not None,
-                       notes=tuple(notes), reachability=result)
+                       notes=tuple(notes), reachability=result, hlm=hlm)
 
 
 def certify_hlm(hlm: HighLevelModel, confidence: float, bound: Bound = "clopper-pearson", *,
@@ -706,6 +715,49 @@ def certify_hlm(hlm: HighLevelModel, confidence: float, bound: Bound = "clopper-
     """
     counts = {s.name: s.rollouts for s in hlm.spec.subsystems}
     return certify(hlm, counts, confidence, bound, split=split, cover=cover, policy=policy)
+
+
+def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | None = None,
+                     max_rollouts: int | None = None, anytime: bool = False
+                     ) -> tuple[tuple[State | None, int | None], ...]:
+    """Consecutive successes each entry state of ``name`` needs for its lower bound to reach ``spec``.
+
+    Per-state bounds need every start state to clear the spec, so the answer
+    is per state (the worst one decides); a state without counts starts from
+    0 of 0. Pooled counts give one figure (state None). The confidence is
+    the share every subsystem gets once all of ``cert.candidates`` have
+    rollouts (alpha / len(candidates) for Bonferroni), so that the figures
+    for different subsystems hold together. See
+    :func:`consecutive_successes_needed` for the caveat on data-dependent
+    continuation and the ``anytime`` option.
+
+    Returns:
+        (state, m or None) pairs; for an exact (white-box) value, (None, 0)
+        if it meets the spec and (None, None) otherwise.
+
+    Raises:
+        KeyError: No subsystem is called ``name``.
+    """
+    b = cert.bound_of(name)
+    if b.scope == "exact":
+        return ((None, 0 if b.lower >= spec else None),)
+    level = 1.0 - _share(cert.alpha, max(1, len(cert.candidates)), cert.split)
+
+    def need(k: int, n: int) -> int | None:
+        return consecutive_successes_needed(k, n, spec, level, cert.bound, cap=cap,
+                                            max_rollouts=max_rollouts, anytime=anytime)
+
+    if b.scope == "pooled":
+        return ((None, need(b.successes, b.trials)),)
+    counted = [(r.state, need(r.successes, r.trials)) for r in b.states if r.counted]
+    missing: list[State | None] = list(b.missing)
+    if b.scope == "none" and cert.hlm is not None:
+        spec_ = cert.hlm.spec
+        sub = spec_.subsystem(name)
+        starts = start_states(spec_)
+        entry = [x for c in sub.entry for x in spec_.conditions[c].states]
+        missing = list(dict.fromkeys(x for x in entry if x in starts)) or [None]
+    return tuple(counted) + tuple((x, need(0, 0)) for x in missing)
 
 
 # ---------------------------------------------------------------------------
