@@ -283,7 +283,9 @@ def test_labyrinth_certificate_by_hand() -> None:
     assert cert.statement == f"P(task) >= {lo99**5:.6g} with confidence >= 0.99"
     assert cert.bound_of("c5").lower == pytest.approx(share ** (1 / 1000), rel=1e-12)
     for name in ("c2", "c6", "c7"):
-        assert cert.bound_of(name).lower == 0.0 and "not covered" in cert.bound_of(name).note
+        assert cert.bound_of(name).lower == 0.0
+        assert cert.bound_of(name).note == ("cannot lie on a route to the goal, so not in the union bound: "
+                                            "lower bound 0")
     # The point estimates give 0.99^5 = 0.951; the certificate is lower.
     assert cert.value < 0.95 < 0.99**5
     # Hoeffding is looser; Sidak gives a (slightly) larger share.
@@ -301,6 +303,8 @@ def test_fixed_policy_splits_alpha_over_its_route() -> None:
     assert fixed.fixed_policy and fixed.covered == ("c1", "c3", "c8", "c10", "c11")
     assert fixed.value == pytest.approx(stats.beta.ppf(0.002, 990, 11) ** 5, rel=1e-12)
     assert fixed.value > free.value
+    assert fixed.bound_of("c0").note == ("not on the fixed policy's route, so not in the union bound: "
+                                         "lower bound 0")
 
 
 def test_successes_needed_per_entry_state() -> None:

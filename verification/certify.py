@@ -481,7 +481,7 @@ def start_states(spec: ModelSpec) -> frozenset[State]:
 
 @dataclass(frozen=True)
 class Certificate:
-    """"P(task) >= value with confidence >= confidence", by Theorem 1 at the lower bounds.
+    """The statement "P(task) >= value with confidence >= confidence" (Theorem 1 at the lower bounds).
 
     Attributes:
         value: Certified lower bound on the probability that ``policy``
@@ -668,19 +668,19 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
             bounds.append(SubsystemBound(sub.name, i, v, v, 0, 0, "exact", 0.0, bound,
                                          note="exact white-box value"))
             continue
-        entry = spec.entry_set(sub)
         rs = tuple(rollouts.get(sub.name, ()))
         if sub.name not in covered:
             n = sum(r.trials for r in rs)
-            why = ("no rollouts: lower bound 0" if n == 0 else
-                   "not covered by the union bound (it cannot lie on a route to the goal"
-                   + (" of the fixed policy" if policy is not None else "") + "): lower bound 0")
+            if n == 0:
+                why = "no rollouts: lower bound 0"
+            elif policy is not None:
+                why = "not on the fixed policy's route, so not in the union bound: lower bound 0"
+            else:
+                why = "cannot lie on a route to the goal, so not in the union bound: lower bound 0"
             bounds.append(SubsystemBound(sub.name, i, 0.0, 1.0, sum(r.successes for r in rs), n,
                                          "none", 0.0, bound, note=why))
             continue
-        ordered = [x for x in spec.conditions[sub.entry[0]].states if x in entry]
-        for name in sub.entry[1:]:
-            ordered.extend(x for x in spec.conditions[name].states if x not in ordered)
+        ordered = list(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
         bounds.append(subsystem_bound(sub.name, rs, share, bound, entry_states=ordered,
                                       start_states=[x for x in ordered if x in starts], index=i))
     lower = np.array([b.lower for b in bounds])
