@@ -191,7 +191,9 @@ def rollouts_needed(margin: float, confidence: float, bound: Bound = "clopper-pe
         bound: ``clopper-pearson`` or ``hoeffding``.
         success_rate: Planning value of the rate (Clopper-Pearson only).
 
-    Complexity: O(log^2 n) Beta quantiles for Clopper-Pearson.
+    Complexity: O(log^2 n) Beta quantiles for Clopper-Pearson (bisection on
+    n; the worst-case width decreases in n, which we checked for n < 3,000,
+    and the tests check that n - 1 does not suffice).
     """
     delta = _delta(confidence)
     _check_bound(bound)
