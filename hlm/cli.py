@@ -1,11 +1,13 @@
 """``hlm-check``: does a composition of the subsystems meet the task specification?
 
 Usage: ``hlm-check MODEL.yaml [--threshold P] [--json] [--export-prism FILE]
-[--instantiate [NAME=P,...]] [--synthesize [--solver exact|minlp]] [--storm]``
+[--instantiate [NAME=P,...]] [--synthesize [--solver exact|minlp]]
+[--confidence C [--bound clopper-pearson|hoeffding]] [--storm]``
 
 Exit status: 0 the specification holds (or no threshold was asked for; with
---synthesize: a decomposition exists), 1 it does not, 2 bad input, usage, or
-Storm disagreeing with us.
+--synthesize: a decomposition exists; with --confidence: the certified bound
+meets the threshold), 1 it does not, 2 bad input, usage, or Storm
+disagreeing with us.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any, NoReturn, TextIO
 
 from hlm.build import HighLevelModel, build_hlm
 from hlm.errors import HLMError, ModelValidationError, ParameterError, did_you_mean
-from hlm.io import load_model
+from hlm.io import format_state, load_model
 
 AGREEMENT_TOL = 1e-9
 EXIT_HOLDS, EXIT_FAILS, EXIT_ERROR = 0, 1, 2
@@ -40,6 +42,13 @@ def _probability(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found '{text}'") from None
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found {text}")
+    return value
+
+
+def _confidence(text: str) -> float:
+    value = _probability(text)
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a confidence level in (0, 1), found {text}")
     return value
 
 
@@ -80,6 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("exact", "minlp"), default="exact",
                    help="--synthesize's solver: exact (structural, default) or minlp (McCormick "
                         "branch-and-bound with HiGHS)")
+    p.add_argument("--confidence", type=_confidence, metavar="C",
+                   help="certify the task from the file's rollout counts: per-subsystem lower "
+                        "confidence bounds (union bound over the subsystems a route could use) and "
+                        "the HLM evaluated at them; exit 0 only if the certified bound meets the "
+                        "threshold")
+    p.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default="clopper-pearson",
+                   help="--confidence's one-sided bound (default clopper-pearson)")
     p.add_argument("--storm", action="store_true",
                    help="recompute the result with Storm and fail (exit 2) if it differs by more "
                         f"than {AGREEMENT_TOL:g}")
@@ -169,6 +185,37 @@ def _synthesis(args: argparse.Namespace, hlm: HighLevelModel, overrides: dict[st
     }
 
 
+def _certificate(args: argparse.Namespace, hlm: HighLevelModel, threshold: float | None,
+                 synthesis: dict[str, Any] | None) -> dict[str, Any]:
+    """--confidence: per-subsystem confidence bounds and the certified task bound (Theorem 1)."""
+    from verification.certify import certify_hlm, successes_needed
+
+    cert = certify_hlm(hlm, args.confidence, args.bound)
+    rows = [{"name": b.name, "scope": b.scope, "successes": b.successes, "trials": b.trials,
+             "alpha": b.alpha, "lower": b.lower, "upper": b.upper,
+             "worst_state": None if b.worst_state is None else format_state(b.worst_state),
+             "used": b.name in cert.route, "note": b.note} for b in cert.subsystems]
+    doc: dict[str, Any] = {
+        "value": cert.value, "confidence": cert.confidence, "bound": cert.bound, "split": cert.split,
+        "alpha_share": cert.alpha_share, "covered": list(cert.covered), "route": list(cert.route),
+        "statement": cert.statement, "notes": list(cert.notes), "subsystems": rows,
+        "certified": None if threshold is None else cert.holds(threshold),
+        "successes_needed": None,
+    }
+    if synthesis is not None and synthesis["status"] != "infeasible":
+        needed: dict[str, Any] = {}
+        for r in synthesis["subsystems"]:
+            if not r["used"]:
+                continue
+            per_state = successes_needed(cert, r["name"], r["required"], cap=r["cap"], anytime=True)
+            needed[r["name"]] = {
+                "spec": r["required"],
+                "states": [{"state": None if x is None else format_state(x), "more": m}
+                           for x, m in per_state]}
+        doc["successes_needed"] = needed
+    return doc
+
+
 def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
     spec = hlm.spec
     threshold = args.threshold if args.threshold is not None else spec.threshold
@@ -200,7 +247,10 @@ def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
                       if args.synthesize and threshold is not None else None),
         "export": None if export_paths is None else {"model": str(export_paths[0]),
                                                     "properties": str(export_paths[1])},
+        "certificate": None,
     }
+    if args.confidence is not None:
+        doc["certificate"] = _certificate(args, hlm, threshold, doc["synthesis"])
     if args.json:
         out.write(json.dumps(doc, indent=2) + "\n")
     else:
@@ -212,8 +262,13 @@ def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
               f"Storm {storm['max_probability']!r} (largest difference over all states "
               f"{storm['max_difference']:.3g} > {AGREEMENT_TOL:g})", file=sys.stderr)
         return EXIT_ERROR
+    certificate = doc["certificate"]
+    if certificate is not None and certificate["certified"] is False:
+        return EXIT_FAILS
     if synthesis is not None:
         return EXIT_HOLDS if synthesis["status"] != "infeasible" else EXIT_FAILS
+    if certificate is not None:
+        return EXIT_HOLDS
     return EXIT_FAILS if check is not None and check["holds"] is False else EXIT_HOLDS
 
 
@@ -257,6 +312,38 @@ def _print_text(doc: dict[str, Any], out: TextIO) -> None:
         w(f"specification P(reach {target}) >= {doc['threshold']:g} with these estimates: {verdict}\n")
     if synthesis is not None:
         _print_synthesis(doc, synthesis, w)
+    if doc["certificate"] is not None:
+        _print_certificate(doc, doc["certificate"], w)
+
+
+def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> None:
+    rows = cert["subsystems"]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    w(f"\ncertificate from rollout counts ({cert['bound']} bounds, confidence {cert['confidence']:g}; "
+      f"alpha split ({cert['split']}) over {len(cert['covered'])} subsystems with counts that a route "
+      f"could use, {cert['alpha_share']:.3g} each):\n\n")
+    w(f"{'subsystem':<{nw}}  {'scope':<9}  {'counts':>11}  {'lower':>8}  {'upper':>8}  meta-policy\n")
+    for r in rows:
+        counts = f"{r['successes']}/{r['trials']}" if r["trials"] else "-"
+        used = "used" if r["used"] else ""
+        w(f"{r['name']:<{nw}}  {r['scope']:<9}  {counts:>11}  {r['lower']:>8.4f}  {r['upper']:>8.4f}  "
+          f"{used}".rstrip() + "\n")
+    notes = [f"{r['name']}: {r['note']}" for r in rows if r["note"]] + cert["notes"]
+    for note in notes:
+        w(f"  note: {note}\n")
+    route = " -> ".join(cert["route"]) if cert["value"] > 0 else "none"
+    w(f"\ncertified: {cert['statement'].replace('P(task)', 'P(reach ' + doc['target'] + ')')} "
+      f"(meta-policy optimal for the lower bounds, route: {route})\n")
+    if cert["certified"] is not None:
+        verdict = "certified" if cert["certified"] else "not certified"
+        w(f"specification P(reach {doc['target']}) >= {doc['threshold']:g}: {verdict}\n")
+    if cert["successes_needed"]:
+        w("\nmore consecutive successful rollouts to certify each used subsystem's specification "
+          "(anytime-valid):\n")
+        for name, need in cert["successes_needed"].items():
+            parts = [("" if st["state"] is None else f"from {st['state']}: ")
+                     + ("impossible" if st["more"] is None else str(st["more"])) for st in need["states"]]
+            w(f"  {name} (p >= {need['spec']:.4f}): {'; '.join(parts)}\n")
 
 
 def _print_synthesis(doc: dict[str, Any], syn: dict[str, Any], w: Any) -> None:
