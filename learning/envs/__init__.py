@@ -1,0 +1,31 @@
+"""Gymnasium environments of the benchmarks, registered on import.
+
+``import learning.envs`` registers ``hlm/Labyrinth-v0`` (MiniGrid-backed)
+and ``hlm/LabyrinthFast-v0`` (table-backed); ``gymnasium.make`` also finds
+them as ``"learning.envs:hlm/LabyrinthFast-v0"`` without a prior import.
+Keyword arguments of ``gymnasium.make`` go to the environment's constructor
+(see :mod:`learning.envs.labyrinth`).
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+LABYRINTH_ID = "hlm/Labyrinth-v0"
+LABYRINTH_FAST_ID = "hlm/LabyrinthFast-v0"
+
+
+def register_envs() -> None:
+    """Register the environments with Gymnasium (idempotent)."""
+    entry_points = {
+        LABYRINTH_ID: "learning.envs.labyrinth:LabyrinthEnv",
+        LABYRINTH_FAST_ID: "learning.envs.labyrinth:FastLabyrinthEnv",
+    }
+    for env_id, entry_point in entry_points.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry_point)
+
+
+register_envs()
+
+__all__ = ["LABYRINTH_FAST_ID", "LABYRINTH_ID", "register_envs"]

@@ -1,0 +1,511 @@
+"""The discrete cross-labyrinth of Neary et al. (ICAPS 2022) as Gymnasium environments.
+
+One MDP, two implementations with the same Gymnasium API:
+
+- :class:`LabyrinthEnv` (``hlm/Labyrinth-v0``) subclasses MiniGrid's
+  ``MiniGridEnv``: MiniGrid lays out the walls, lava and goal, moves the
+  agent with its own ``step`` and renders RGB frames;
+- :class:`FastLabyrinthEnv` (``hlm/LabyrinthFast-v0``) looks the successor up
+  in a :class:`TransitionTable` precomputed with numpy over the 1,600 states
+  and 3 executed actions.
+
+The facts (``shared/labyrinth.md``): 20 x 20 cells, state (x, y, dir) with
+dir 0 = east, 1 = south, 2 = west, 3 = north; actions 0 turn left, 1 turn
+right, 2 forward (into the cell in front unless it is a wall). With
+probability ``slip_prob`` (0.1) the chosen action is replaced by one drawn
+uniformly from the three, so the executed action is the chosen one with
+probability 1 - slip_prob + slip_prob / 3. Moving into lava ends the episode
+as a failure; the goal is the cell (1, 18) in any direction.
+
+Both environments draw the executed action with :func:`slip_action` from one
+uniform number of their ``np_random`` per step, so with the same seed and the
+same chosen actions they produce the same trajectories. Both start an episode
+at any state through ``reset(options={"state": (x, y, dir)})`` or
+:meth:`set_state`, and export the MDP for the certification module's exact
+values (:func:`labyrinth_mdp`, usable with
+:func:`verification.whitebox.exact_subsystem_value`).
+
+States are indexed ``(y * WIDTH + x) * N_DIRECTIONS + dir``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from types import MappingProxyType
+from typing import Any, Literal, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from minigrid.core.constants import TILE_PIXELS
+from minigrid.core.grid import Grid
+from minigrid.core.mission import MissionSpace
+from minigrid.core.world_object import Goal, Lava
+from minigrid.minigrid_env import MiniGridEnv
+
+from hlm.errors import ParameterError
+from verification.whitebox import ExplicitMDP, explicit_mdp
+
+WIDTH = 20
+HEIGHT = 20
+N_DIRECTIONS = 4
+N_ACTIONS = 3
+N_STATES = WIDTH * HEIGHT * N_DIRECTIONS
+TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
+DIR_TO_VEC: tuple[tuple[int, int], ...] = ((1, 0), (0, 1), (-1, 0), (0, -1))
+
+WALL_RECTS: tuple[tuple[int, int, int, int], ...] = (
+    (0, 0, 20, 20), (0, 0, 6, 6), (5, 0, 15, 6), (8, 5, 6, 11), (13, 5, 7, 11),
+    (0, 5, 9, 6), (0, 10, 9, 6),
+)
+"""Wall rectangles (x0, y0, w, h): walls on their border cells."""
+DOORS: tuple[tuple[int, int], ...] = ((3, 5), (5, 2), (10, 5), (14, 5), (5, 10), (3, 15), (16, 15))
+"""Walkable gaps in the walls."""
+LAVA_CELLS: tuple[tuple[int, int], ...] = (
+    (2, 7), (3, 7), (4, 7), (6, 8), (7, 8), (3, 12), (4, 12), (6, 14), (7, 14),
+)
+GOAL_CELL = (1, 18)
+INITIAL_STATE = (1, 1, 0)
+SLIP_PROB = 0.1
+DEFAULT_MAX_STEPS = 200
+"""Episode limit of the whole task (the paper's composite rollouts)."""
+SUBSYSTEM_HORIZON = 100
+
+LabyrinthState = tuple[int, int, int]
+Observation = Literal["raw", "onehot", "multidiscrete"]
+OBSERVATIONS: tuple[str, ...] = ("raw", "onehot", "multidiscrete")
+GOAL_STATES: tuple[LabyrinthState, ...] = tuple((*GOAL_CELL, d) for d in range(N_DIRECTIONS))
+
+
+def state_index(state: LabyrinthState) -> int:
+    """The index of ``(x, y, dir)`` (no validation)."""
+    x, y, d = state
+    return (y * WIDTH + x) * N_DIRECTIONS + d
+
+
+def index_state(index: int) -> LabyrinthState:
+    """The state ``(x, y, dir)`` of an index (no validation)."""
+    cell, d = divmod(int(index), N_DIRECTIONS)
+    y, x = divmod(cell, WIDTH)
+    return (x, y, d)
+
+
+def slip_action(action: int, u: float, slip_prob: float) -> int:
+    """The executed action for the chosen ``action`` and one uniform draw ``u`` in [0, 1).
+
+    With ``u < slip_prob`` (probability slip_prob) the action is replaced by
+    ``floor(3 u / slip_prob)``, uniform over the three actions; otherwise the
+    chosen action runs. Hence P(executed = a) = 1 - slip_prob + slip_prob / 3
+    and P(executed = b) = slip_prob / 3 for each other b.
+    """
+    if u < slip_prob:
+        return min(int(u * N_ACTIONS / slip_prob), N_ACTIONS - 1)
+    return action
+
+
+def executed_action_probs(slip_prob: float = SLIP_PROB) -> np.ndarray:
+    """The 3 x 3 matrix P(executed = column | chosen = row) of :func:`slip_action`."""
+    _check_slip(slip_prob)
+    return (1.0 - slip_prob) * np.eye(N_ACTIONS) + slip_prob / N_ACTIONS
+
+
+def _check_slip(slip_prob: float) -> None:
+    if not (np.isfinite(slip_prob) and 0.0 <= slip_prob <= 1.0):
+        raise ParameterError(f"slip_prob must be in [0, 1], found {slip_prob}")
+
+
+def _cell_masks() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boolean (WIDTH, HEIGHT) masks, indexed [x, y], of walls, lava and the goal."""
+    walls = np.zeros((WIDTH, HEIGHT), dtype=bool)
+    for x0, y0, w, h in WALL_RECTS:
+        walls[x0:x0 + w, [y0, y0 + h - 1]] = True
+        walls[[x0, x0 + w - 1], y0:y0 + h] = True
+    for x, y in DOORS:
+        walls[x, y] = False
+    lava = np.zeros_like(walls)
+    lava[tuple(np.array(LAVA_CELLS).T)] = True
+    goal = np.zeros_like(walls)
+    goal[GOAL_CELL] = True
+    return walls, lava, goal
+
+
+@dataclass(frozen=True)
+class TransitionTable:
+    """The labyrinth's deterministic dynamics given the executed action.
+
+    Attributes:
+        next_state: (N_STATES, N_ACTIONS) successor index of each state under
+            each executed action. From a wall state every action stays.
+        walkable: (N_STATES,) True where the state's cell is not a wall.
+        failure: (N_STATES,) True where the state's cell is lava.
+        goal: (N_STATES,) True where the state's cell is the goal.
+    """
+
+    next_state: np.ndarray
+    walkable: np.ndarray
+    failure: np.ndarray
+    goal: np.ndarray
+    next_list: tuple[tuple[int, ...], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for array in (self.next_state, self.walkable, self.failure, self.goal):
+            array.setflags(write=False)
+        object.__setattr__(self, "next_list", tuple(map(tuple, self.next_state.tolist())))
+
+    def step(self, states: np.ndarray, executed: np.ndarray) -> np.ndarray:
+        """Successor indices of a batch of state indices under executed actions."""
+        out: np.ndarray = self.next_state[states, executed]
+        return out
+
+
+@lru_cache(maxsize=1)
+def transition_table() -> TransitionTable:
+    """The labyrinth's :class:`TransitionTable` (computed once, read-only).
+
+    Complexity: O(N_STATES) vectorised numpy.
+    """
+    walls, lava, goal = _cell_masks()
+    idx = np.arange(N_STATES)
+    d = idx % N_DIRECTIONS
+    cell = idx // N_DIRECTIONS
+    x, y = cell % WIDTH, cell // WIDTH
+    base = idx - d
+    vec = np.array(DIR_TO_VEC)
+    fx = np.clip(x + vec[d, 0], 0, WIDTH - 1)
+    fy = np.clip(y + vec[d, 1], 0, HEIGHT - 1)
+    forward = np.where(walls[fx, fy], idx, (fy * WIDTH + fx) * N_DIRECTIONS + d)
+    next_state = np.stack([base + (d - 1) % N_DIRECTIONS, base + (d + 1) % N_DIRECTIONS, forward], axis=1)
+    walkable = ~walls[x, y]
+    next_state[~walkable] = idx[~walkable, None]
+    return TransitionTable(next_state=next_state.astype(np.int64), walkable=walkable,
+                           failure=lava[x, y], goal=goal[x, y])
+
+
+def labyrinth_grid() -> Grid:
+    """A MiniGrid ``Grid`` with the labyrinth's walls, doors, lava and goal."""
+    grid = Grid(WIDTH, HEIGHT)
+    for rect in WALL_RECTS:
+        grid.wall_rect(*rect)
+    for x, y in DOORS:
+        grid.set(x, y, None)
+    for x, y in LAVA_CELLS:
+        grid.set(x, y, Lava())
+    grid.set(*GOAL_CELL, Goal())
+    return grid
+
+
+def labyrinth_mdp(slip_prob: float = SLIP_PROB) -> ExplicitMDP:
+    """The labyrinth as an :class:`~verification.whitebox.ExplicitMDP`.
+
+    States are the 1,600 minus the wall states, as ``(x, y, dir)`` tuples in
+    index order; actions are 0, 1, 2; P(s' | s, a) is the slip mixture of
+    :func:`executed_action_probs` over the table's successors. Lava states
+    are the absorbing failure states. The goal states keep their actions
+    (the dynamics go on; make them exit states to stop there).
+
+    Complexity: O(N_STATES x N_ACTIONS^2).
+    """
+    probs = executed_action_probs(slip_prob)
+    table = transition_table()
+    transitions: dict[LabyrinthState, dict[int, dict[LabyrinthState, float]]] = {}
+    for s in np.flatnonzero(table.walkable).tolist():
+        acts: dict[int, dict[LabyrinthState, float]] = {}
+        if not table.failure[s]:
+            for a in range(N_ACTIONS):
+                dist: dict[LabyrinthState, float] = {}
+                for e in range(N_ACTIONS):
+                    t = index_state(table.next_list[s][e])
+                    dist[t] = dist.get(t, 0.0) + float(probs[a, e])
+                acts[a] = dist
+        transitions[index_state(s)] = acts
+    failure = [index_state(s) for s in np.flatnonzero(table.failure).tolist()]
+    return explicit_mdp(transitions, failure=failure)  # type: ignore[arg-type]
+
+
+def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
+    """The observation space of an encoding and the observation of every state index.
+
+    Encodings:
+        ``raw``: float32 ``[x, y, dir]`` (the paper's observation);
+        ``onehot``: float32 one-hot x (20) + one-hot y (20) + one-hot dir (4);
+        ``multidiscrete``: int64 ``[x, y, dir]`` in ``MultiDiscrete([20, 20, 4])``
+        (Stable-Baselines3 one-hot encodes each component itself).
+
+    Raises:
+        ParameterError: Unknown encoding.
+    """
+    xyd = np.array([index_state(s) for s in range(N_STATES)], dtype=np.int64)
+    space: spaces.Space[Any]
+    if observation == "raw":
+        space = spaces.Box(low=0.0, high=np.array([WIDTH - 1, HEIGHT - 1, N_DIRECTIONS - 1], np.float32),
+                           shape=(3,), dtype=np.float32)
+        table = xyd.astype(np.float32)
+    elif observation == "onehot":
+        size = WIDTH + HEIGHT + N_DIRECTIONS
+        space = spaces.Box(low=0.0, high=1.0, shape=(size,), dtype=np.float32)
+        table = np.zeros((N_STATES, size), dtype=np.float32)
+        rows = np.arange(N_STATES)
+        table[rows, xyd[:, 0]] = 1.0
+        table[rows, WIDTH + xyd[:, 1]] = 1.0
+        table[rows, WIDTH + HEIGHT + xyd[:, 2]] = 1.0
+    elif observation == "multidiscrete":
+        space = spaces.MultiDiscrete([WIDTH, HEIGHT, N_DIRECTIONS], dtype=np.int64)
+        table = xyd
+    else:
+        raise ParameterError(f"observation must be one of {', '.join(OBSERVATIONS)}, found {observation!r}")
+    table.setflags(write=False)
+    return space, table
+
+
+@dataclass(frozen=True)
+class SubsystemStates:
+    """A labyrinth subsystem's entry and exit states (the exact states of models/labyrinth.yaml).
+
+    Attributes:
+        name: The subsystem's name (c0 ... c11).
+        entry_states: Where it starts.
+        exit_states: Where it should end.
+        horizon: Steps it may take.
+    """
+
+    name: str
+    entry_states: tuple[LabyrinthState, ...]
+    exit_states: tuple[LabyrinthState, ...]
+    horizon: int = SUBSYSTEM_HORIZON
+
+
+def _subsystems() -> Mapping[str, SubsystemStates]:
+    rows: tuple[tuple[str, LabyrinthState, tuple[LabyrinthState, ...]], ...] = (
+        ("c0", (1, 1, 0), ((3, 5, 0),)),
+        ("c1", (1, 1, 0), ((5, 2, 1),)),
+        ("c2", (5, 2, 1), ((10, 5, 1),)),
+        ("c3", (5, 2, 1), ((14, 5, 1),)),
+        ("c4", (3, 5, 0), ((5, 10, 1),)),
+        ("c5", (5, 10, 1), ((3, 15, 1),)),
+        ("c6", (10, 5, 1), ((10, 13, 1),)),
+        ("c7", (10, 13, 1), ((10, 5, 3),)),
+        ("c8", (14, 5, 1), ((16, 15, 1),)),
+        ("c9", (3, 15, 1), GOAL_STATES),
+        ("c10", (16, 15, 1), ((10, 17, 2),)),
+        ("c11", (10, 17, 2), GOAL_STATES),
+    )
+    return MappingProxyType({name: SubsystemStates(name, (entry,), exits) for name, entry, exits in rows})
+
+
+SUBSYSTEMS: Mapping[str, SubsystemStates] = _subsystems()
+"""The twelve subsystems of the labyrinth task, by name."""
+
+
+def _mission() -> str:
+    return "reach the goal without touching lava"
+
+
+class _LabyrinthMixin:
+    """What both implementations share: configuration, states, rewards, the MDP."""
+
+    slip_prob: float
+    initial_state: LabyrinthState
+    terminate_at_goal: bool
+    observation: str
+    _obs_table: np.ndarray
+    _table: TransitionTable
+
+    def _configure(self, observation: str, slip_prob: float, initial_state: LabyrinthState,
+                   terminate_at_goal: bool) -> spaces.Space[Any]:
+        _check_slip(slip_prob)
+        space, self._obs_table = observation_table(observation)
+        self._table = transition_table()
+        self.observation = observation
+        self.slip_prob = float(slip_prob)
+        self.terminate_at_goal = bool(terminate_at_goal)
+        self.initial_state = self.check_state(initial_state, "initial_state")
+        return space
+
+    def is_valid_state(self, state: object) -> bool:
+        """Whether ``state`` is an (x, y, dir) tuple of ints in the grid, off the walls."""
+        if not (isinstance(state, tuple) and len(state) == 3
+                and all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in state)):
+            return False
+        x, y, d = (int(v) for v in state)
+        return (0 <= x < WIDTH and 0 <= y < HEIGHT and 0 <= d < N_DIRECTIONS
+                and bool(self._table.walkable[state_index((x, y, d))]))
+
+    def is_failure(self, state: LabyrinthState) -> bool:
+        """Whether ``state`` is in lava."""
+        return bool(self._table.failure[state_index(state)])
+
+    def check_state(self, state: object, what: str = "state") -> LabyrinthState:
+        """``state`` as a tuple of ints, if it can start an episode (walkable, not lava).
+
+        Raises:
+            ParameterError: A malformed state, a wall or a lava state.
+        """
+        if isinstance(state, list | np.ndarray):
+            state = tuple(np.asarray(state).tolist())
+        if not self.is_valid_state(state):
+            raise ParameterError(f"{what}: expected (x, y, dir) with 0 <= x < {WIDTH}, 0 <= y < {HEIGHT}, "
+                                 f"0 <= dir < {N_DIRECTIONS}, off the walls; found {state!r}")
+        out = tuple(int(v) for v in state)  # type: ignore[union-attr]
+        if self.is_failure(out):  # type: ignore[arg-type]
+            raise ParameterError(f"{what}: {out!r} is in lava (a failure state)")
+        return out  # type: ignore[return-value]
+
+    def explicit_mdp(self) -> ExplicitMDP:
+        """The environment's MDP (:func:`labyrinth_mdp` with its slip probability)."""
+        return labyrinth_mdp(self.slip_prob)
+
+    def _start_state(self, options: dict[str, Any] | None) -> LabyrinthState:
+        if options and options.get("state") is not None:
+            return self.check_state(options["state"], "options['state']")
+        return self.initial_state
+
+    @staticmethod
+    def _check_action(action: Any) -> int:
+        a = int(action)
+        if a != action or not 0 <= a < N_ACTIONS:
+            raise ParameterError(f"action must be 0, 1 or 2, found {action!r}")
+        return a
+
+    def _outcome(self, s: int, executed: int) -> tuple[float, bool, dict[str, Any]]:
+        """Reward, termination and info after arriving at state index ``s``."""
+        failure = bool(self._table.failure[s])
+        goal = bool(self._table.goal[s])
+        info = {"executed_action": executed, "failure": failure, "is_success": goal}
+        return (1.0 if goal else 0.0), failure or (goal and self.terminate_at_goal), info
+
+
+class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, int]):
+    """The labyrinth by table lookup (``hlm/LabyrinthFast-v0``).
+
+    Reward 1.0 on entering the goal cell, else 0. An episode terminates in
+    lava (``info["failure"]``) or at the goal (unless ``terminate_at_goal``
+    is False) and is truncated after ``max_steps`` steps.
+
+    Args:
+        observation: ``raw``, ``onehot`` or ``multidiscrete`` (:func:`observation_table`).
+        slip_prob: Probability that the chosen action is replaced by a uniform one.
+        initial_state: Where episodes start unless reset's options name a state.
+        max_steps: Steps before truncation.
+        terminate_at_goal: Whether reaching the goal ends the episode.
+        render_mode: None or ``rgb_array`` (MiniGrid's tiles).
+        tile_size: Pixels per cell when rendering.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
+
+    def __init__(self, observation: Observation = "raw", slip_prob: float = SLIP_PROB,
+                 initial_state: LabyrinthState = INITIAL_STATE, max_steps: int = DEFAULT_MAX_STEPS,
+                 terminate_at_goal: bool = True, render_mode: str | None = None,
+                 tile_size: int = TILE_PIXELS) -> None:
+        self.observation_space = self._configure(observation, slip_prob, initial_state, terminate_at_goal)
+        self.action_space = spaces.Discrete(N_ACTIONS)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ParameterError(f"render_mode must be None or 'rgb_array', found {render_mode!r}")
+        if int(max_steps) != max_steps or max_steps < 1:
+            raise ParameterError(f"max_steps must be a positive integer, found {max_steps!r}")
+        self.render_mode = render_mode
+        self.max_steps = int(max_steps)
+        self.tile_size = tile_size
+        self._grid: Grid | None = None
+        self._s = state_index(self.initial_state)
+        self.step_count = 0
+
+    def get_state(self) -> LabyrinthState:
+        """The current (x, y, dir)."""
+        return index_state(self._s)
+
+    def set_state(self, state: LabyrinthState) -> np.ndarray:
+        """Move the agent to ``state`` (walkable, not lava) and return its observation."""
+        self._s = state_index(self.check_state(state))
+        return self._obs_table[self._s].copy()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at ``options["state"]`` or the initial state; ``seed`` seeds the slips."""
+        super().reset(seed=seed)
+        self._s = state_index(self._start_state(options))
+        self.step_count = 0
+        return self._obs_table[self._s].copy(), {}
+
+    def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Execute ``action`` (after a possible slip) and report the outcome."""
+        executed = slip_action(self._check_action(action), float(self.np_random.random()), self.slip_prob)
+        self._s = s = self._table.next_list[self._s][executed]
+        self.step_count += 1
+        reward, terminated, info = self._outcome(s, executed)
+        return self._obs_table[s].copy(), reward, terminated, self.step_count >= self.max_steps, info
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """An RGB frame (H, W, 3) of the whole labyrinth, as MiniGrid draws it."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._grid is None:
+            self._grid = labyrinth_grid()
+        x, y, d = self.get_state()
+        frame: np.ndarray = self._grid.render(self.tile_size, (x, y), d)
+        return frame
+
+
+class LabyrinthEnv(_LabyrinthMixin, MiniGridEnv):
+    """The labyrinth on MiniGrid (``hlm/Labyrinth-v0``): MiniGrid's layout, movement and rendering.
+
+    Same arguments, observations, rewards and episode ends as
+    :class:`FastLabyrinthEnv`; ``render_mode`` may also be ``human`` and
+    ``highlight`` shades the agent's (unused) partial view as MiniGrid does.
+    """
+
+    def __init__(self, observation: Observation = "raw", slip_prob: float = SLIP_PROB,
+                 initial_state: LabyrinthState = INITIAL_STATE, max_steps: int = DEFAULT_MAX_STEPS,
+                 terminate_at_goal: bool = True, render_mode: str | None = None,
+                 tile_size: int = TILE_PIXELS, highlight: bool = False) -> None:
+        space = self._configure(observation, slip_prob, initial_state, terminate_at_goal)
+        if int(max_steps) != max_steps or max_steps < 1:
+            raise ParameterError(f"max_steps must be a positive integer, found {max_steps!r}")
+        super().__init__(mission_space=MissionSpace(mission_func=_mission), width=WIDTH, height=HEIGHT,
+                         max_steps=int(max_steps), see_through_walls=True, render_mode=render_mode,
+                         tile_size=tile_size, highlight=highlight)
+        self.observation_space = space
+        self.action_space = spaces.Discrete(N_ACTIONS)
+        self._layout = labyrinth_grid()
+        self._start = self.initial_state
+
+    def _gen_grid(self, width: int, height: int) -> None:
+        self.grid = self._layout
+        self.agent_pos = self._start[:2]
+        self.agent_dir = self._start[2]
+
+    def gen_obs(self) -> np.ndarray:  # type: ignore[override]
+        """The observation of the agent's state (replaces MiniGrid's partial view)."""
+        return self._obs_table[self._index()].copy()
+
+    def _index(self) -> int:
+        x, y = self.agent_pos
+        return (int(y) * WIDTH + int(x)) * N_DIRECTIONS + int(self.agent_dir)
+
+    def get_state(self) -> LabyrinthState:
+        """The current (x, y, dir)."""
+        x, y = self.agent_pos
+        return (int(x), int(y), int(self.agent_dir))
+
+    def set_state(self, state: LabyrinthState) -> np.ndarray:
+        """Move the agent to ``state`` (walkable, not lava) and return its observation."""
+        x, y, d = self.check_state(state)
+        self.agent_pos = (x, y)
+        self.agent_dir = d
+        return self.gen_obs()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at ``options["state"]`` or the initial state; ``seed`` seeds the slips."""
+        self._start = self._start_state(options)
+        obs, info = super().reset(seed=seed)
+        return obs, info
+
+    def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Execute ``action`` (after a possible slip) with MiniGrid's movement and report the outcome."""
+        executed = slip_action(self._check_action(action), float(self.np_random.random()), self.slip_prob)
+        obs, _, _, truncated, _ = super().step(executed)
+        reward, terminated, info = self._outcome(self._index(), executed)
+        return obs, reward, terminated, truncated, info
