@@ -30,7 +30,8 @@ States are indexed ``(y * WIDTH + x) * N_DIRECTIONS + dir``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import MappingProxyType
@@ -90,6 +91,40 @@ def index_state(index: int) -> LabyrinthState:
     cell, d = divmod(int(index), N_DIRECTIONS)
     y, x = divmod(cell, WIDTH)
     return (x, y, d)
+
+
+def _as_xyd(state: object) -> LabyrinthState | None:
+    """``state`` as an (x, y, dir) tuple of ints inside the grid, or None if it is not one."""
+    if isinstance(state, list | np.ndarray):
+        state = tuple(np.asarray(state).tolist())
+    if not (isinstance(state, tuple) and len(state) == 3
+            and all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in state)):
+        return None
+    x, y, d = (int(v) for v in state)
+    if 0 <= x < WIDTH and 0 <= y < HEIGHT and 0 <= d < N_DIRECTIONS:
+        return (x, y, d)
+    return None
+
+
+def check_state(state: object, what: str = "state") -> LabyrinthState:
+    """``state`` as a tuple of ints, if an episode can be in it (walkable, not lava).
+
+    Lists and arrays are accepted (model files give lists).
+
+    Raises:
+        ParameterError: A malformed state, a wall or a lava state.
+    """
+    xyd = _as_xyd(state)
+    if xyd is None:
+        raise ParameterError(f"{what}: expected (x, y, dir) with 0 <= x < {WIDTH}, 0 <= y < {HEIGHT}, "
+                             f"0 <= dir < {N_DIRECTIONS}; found {state!r}")
+    table = transition_table()
+    s = state_index(xyd)
+    if not table.walkable[s]:
+        raise ParameterError(f"{what}: {xyd!r} is in a wall")
+    if table.failure[s]:
+        raise ParameterError(f"{what}: {xyd!r} is in lava (a failure state)")
+    return xyd
 
 
 def slip_action(action: int, u: float, slip_prob: float) -> int:
@@ -224,6 +259,54 @@ def labyrinth_mdp(slip_prob: float = SLIP_PROB) -> ExplicitMDP:
     return explicit_mdp(transitions, failure=failure)  # type: ignore[arg-type]
 
 
+def shortest_path_lengths(exit_states: Iterable[LabyrinthState]) -> np.ndarray:
+    """Fewest steps from every state index to ``exit_states`` without slips, avoiding lava.
+
+    Entries are -1 where the exit set is unreachable (walls, lava, other
+    components). Backward breadth-first search over the table: O(N_STATES).
+
+    Raises:
+        ParameterError: An exit state that is a wall, lava or malformed.
+    """
+    table = transition_table()
+    exits = [state_index(check_state(s, "exit state")) for s in exit_states]
+    predecessors: list[list[int]] = [[] for _ in range(N_STATES)]
+    for s in np.flatnonzero(table.walkable & ~table.failure).tolist():
+        for t in set(table.next_list[s]):
+            if t != s:
+                predecessors[t].append(s)
+    dist = np.full(N_STATES, -1, dtype=np.int64)
+    dist[exits] = 0
+    queue = deque(exits)
+    while queue:
+        t = queue.popleft()
+        for s in predecessors[t]:
+            if dist[s] < 0:
+                dist[s] = dist[t] + 1
+                queue.append(s)
+    return dist
+
+
+def shortest_path_policy(exit_states: Iterable[LabyrinthState]) -> dict[LabyrinthState, int]:
+    """A deterministic reference policy: follow a shortest lava-free path to ``exit_states``.
+
+    The policy is optimal without slips (each step chooses an action whose
+    successor is one step closer; ties go to the lowest action) and defined on
+    every walkable state outside lava (action 0 where the exit set is
+    unreachable), so :func:`verification.whitebox.exact_subsystem_value`
+    accepts it on :func:`labyrinth_mdp`.
+    """
+    table = transition_table()
+    dist = shortest_path_lengths(exit_states)
+    policy: dict[LabyrinthState, int] = {}
+    for s in np.flatnonzero(table.walkable & ~table.failure).tolist():
+        action = TURN_LEFT
+        if dist[s] > 0:
+            action = next(a for a in range(N_ACTIONS) if dist[table.next_list[s][a]] == dist[s] - 1)
+        policy[index_state(s)] = action
+    return policy
+
+
 def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
     """The observation space of an encoding and the observation of every state index.
 
@@ -324,33 +407,17 @@ class _LabyrinthMixin:
         return space
 
     def is_valid_state(self, state: object) -> bool:
-        """Whether ``state`` is an (x, y, dir) tuple of ints in the grid, off the walls."""
-        if not (isinstance(state, tuple) and len(state) == 3
-                and all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in state)):
-            return False
-        x, y, d = (int(v) for v in state)
-        return (0 <= x < WIDTH and 0 <= y < HEIGHT and 0 <= d < N_DIRECTIONS
-                and bool(self._table.walkable[state_index((x, y, d))]))
+        """Whether ``state`` is an (x, y, dir) tuple of ints in the grid, off the walls (lava included)."""
+        xyd = _as_xyd(state) if isinstance(state, tuple) else None
+        return xyd is not None and bool(self._table.walkable[state_index(xyd)])
 
     def is_failure(self, state: LabyrinthState) -> bool:
         """Whether ``state`` is in lava."""
         return bool(self._table.failure[state_index(state)])
 
     def check_state(self, state: object, what: str = "state") -> LabyrinthState:
-        """``state`` as a tuple of ints, if it can start an episode (walkable, not lava).
-
-        Raises:
-            ParameterError: A malformed state, a wall or a lava state.
-        """
-        if isinstance(state, list | np.ndarray):
-            state = tuple(np.asarray(state).tolist())
-        if not self.is_valid_state(state):
-            raise ParameterError(f"{what}: expected (x, y, dir) with 0 <= x < {WIDTH}, 0 <= y < {HEIGHT}, "
-                                 f"0 <= dir < {N_DIRECTIONS}, off the walls; found {state!r}")
-        out = tuple(int(v) for v in state)  # type: ignore[union-attr]
-        if self.is_failure(out):  # type: ignore[arg-type]
-            raise ParameterError(f"{what}: {out!r} is in lava (a failure state)")
-        return out  # type: ignore[return-value]
+        """See the module function :func:`check_state`."""
+        return check_state(state, what)
 
     def explicit_mdp(self) -> ExplicitMDP:
         """The environment's MDP (:func:`labyrinth_mdp` with its slip probability)."""
@@ -368,20 +435,22 @@ class _LabyrinthMixin:
             raise ParameterError(f"action must be 0, 1 or 2, found {action!r}")
         return a
 
-    def _outcome(self, s: int, executed: int) -> tuple[float, bool, dict[str, Any]]:
-        """Reward, termination and info after arriving at state index ``s``."""
+    def _outcome(self, before: int, s: int, executed: int) -> tuple[float, bool, dict[str, Any]]:
+        """Reward, termination and info of a step from state index ``before`` to ``s``."""
         failure = bool(self._table.failure[s])
         goal = bool(self._table.goal[s])
+        entered = goal and not self._table.goal[before]
         info = {"executed_action": executed, "failure": failure, "is_success": goal}
-        return (1.0 if goal else 0.0), failure or (goal and self.terminate_at_goal), info
+        return (1.0 if entered else 0.0), failure or (goal and self.terminate_at_goal), info
 
 
 class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, int]):
     """The labyrinth by table lookup (``hlm/LabyrinthFast-v0``).
 
-    Reward 1.0 on entering the goal cell, else 0. An episode terminates in
-    lava (``info["failure"]``) or at the goal (unless ``terminate_at_goal``
-    is False) and is truncated after ``max_steps`` steps.
+    Reward 1.0 on a step into the goal cell, else 0 (also when turning on
+    it). An episode terminates in lava (``info["failure"]``) or at the goal
+    (``info["is_success"]``; unless ``terminate_at_goal`` is False) and is
+    truncated after ``max_steps`` steps.
 
     Args:
         observation: ``raw``, ``onehot`` or ``multidiscrete`` (:func:`observation_table`).
@@ -432,9 +501,10 @@ class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, int]):
     def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Execute ``action`` (after a possible slip) and report the outcome."""
         executed = slip_action(self._check_action(action), float(self.np_random.random()), self.slip_prob)
-        self._s = s = self._table.next_list[self._s][executed]
+        before = self._s
+        self._s = s = self._table.next_list[before][executed]
         self.step_count += 1
-        reward, terminated, info = self._outcome(s, executed)
+        reward, terminated, info = self._outcome(before, s, executed)
         return self._obs_table[s].copy(), reward, terminated, self.step_count >= self.max_steps, info
 
     def render(self) -> np.ndarray | None:  # type: ignore[override]
@@ -506,6 +576,7 @@ class LabyrinthEnv(_LabyrinthMixin, MiniGridEnv):
     def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Execute ``action`` (after a possible slip) with MiniGrid's movement and report the outcome."""
         executed = slip_action(self._check_action(action), float(self.np_random.random()), self.slip_prob)
+        before = self._index()
         obs, _, _, truncated, _ = super().step(executed)
-        reward, terminated, info = self._outcome(self._index(), executed)
+        reward, terminated, info = self._outcome(before, self._index(), executed)
         return obs, reward, terminated, truncated, info
