@@ -251,7 +251,10 @@ def synthesis_model(problem: SynthesisProblem) -> Any:
 
     Components: ``P[c]`` (success probabilities, bounded by the problem),
     ``X[k]`` for every (state, subsystem) choice k of a non-terminal state
-    (bounded by 1: some optimum follows a simple path, run at most once),
+    (bounded by 1: for T > 0 some optimum follows a simple path, each choice
+    run at most once; for T = 0 the bound can cut off every flow, for example
+    when the initial state's only subsystem loops back with p >= 1/2, but
+    then p = lower is optimal and the solvers return it without the program),
     ``flow[s]``, ``task`` and the objective ``spec_size`` = sum (P - lower).
     Choice k is ``(problem.hlm.choice_state[k], problem.hlm.choice_subsystem[k])``.
     """
