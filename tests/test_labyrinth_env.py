@@ -110,6 +110,10 @@ def test_minigrid_movement_is_the_table_over_every_state_and_action() -> None:
             assert terminated == (moved_in and bool(table.failure[nxt] or table.goal[nxt])), (state, executed)
             checked += 1
     assert checked == 1064 * 3
+    states = np.arange(N_STATES)
+    for executed in range(N_ACTIONS):  # the batch path is the same table
+        np.testing.assert_array_equal(table.step(states, np.full(N_STATES, executed)),
+                                      table.next_state[:, executed])
 
 
 @pytest.mark.parametrize("observation", OBSERVATIONS)

@@ -226,7 +226,7 @@ def labyrinth_grid() -> Grid:
     for x, y in DOORS:
         grid.set(x, y, None)
     for x, y in LAVA_CELLS:
-        grid.set(x, y, Lava())
+        grid.set(x, y, Lava())  # type: ignore[no-untyped-call]
     grid.set(*GOAL_CELL, Goal())
     return grid
 
@@ -321,6 +321,7 @@ def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
     """
     xyd = np.array([index_state(s) for s in range(N_STATES)], dtype=np.int64)
     space: spaces.Space[Any]
+    table: np.ndarray
     if observation == "raw":
         space = spaces.Box(low=0.0, high=np.array([WIDTH - 1, HEIGHT - 1, N_DIRECTIONS - 1], np.float32),
                            shape=(3,), dtype=np.float32)
@@ -444,7 +445,7 @@ class _LabyrinthMixin:
         return (1.0 if entered else 0.0), failure or (goal and self.terminate_at_goal), info
 
 
-class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, int]):
+class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, np.int64]):
     """The labyrinth by table lookup (``hlm/LabyrinthFast-v0``).
 
     Reward 1.0 on a step into the goal cell, else 0 (also when turning on
@@ -488,7 +489,11 @@ class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, int]):
     def set_state(self, state: LabyrinthState) -> np.ndarray:
         """Move the agent to ``state`` (walkable, not lava) and return its observation."""
         self._s = state_index(self.check_state(state))
-        return self._obs_table[self._s].copy()
+        return self._obs(self._s)
+
+    def _obs(self, s: int) -> np.ndarray:
+        out: np.ndarray = self._obs_table[s].copy()
+        return out
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -496,18 +501,18 @@ class FastLabyrinthEnv(_LabyrinthMixin, gym.Env[np.ndarray, int]):
         super().reset(seed=seed)
         self._s = state_index(self._start_state(options))
         self.step_count = 0
-        return self._obs_table[self._s].copy(), {}
+        return self._obs(self._s), {}
 
-    def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(self, action: np.int64 | int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Execute ``action`` (after a possible slip) and report the outcome."""
         executed = slip_action(self._check_action(action), float(self.np_random.random()), self.slip_prob)
         before = self._s
         self._s = s = self._table.next_list[before][executed]
         self.step_count += 1
         reward, terminated, info = self._outcome(before, s, executed)
-        return self._obs_table[s].copy(), reward, terminated, self.step_count >= self.max_steps, info
+        return self._obs(s), reward, terminated, self.step_count >= self.max_steps, info
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """An RGB frame (H, W, 3) of the whole labyrinth, as MiniGrid draws it."""
         if self.render_mode != "rgb_array":
             return None
@@ -546,9 +551,10 @@ class LabyrinthEnv(_LabyrinthMixin, MiniGridEnv):
         self.agent_pos = self._start[:2]
         self.agent_dir = self._start[2]
 
-    def gen_obs(self) -> np.ndarray:  # type: ignore[override]
+    def gen_obs(self) -> np.ndarray:
         """The observation of the agent's state (replaces MiniGrid's partial view)."""
-        return self._obs_table[self._index()].copy()
+        out: np.ndarray = self._obs_table[self._index()].copy()
+        return out
 
     def _index(self) -> int:
         x, y = self.agent_pos
@@ -566,14 +572,14 @@ class LabyrinthEnv(_LabyrinthMixin, MiniGridEnv):
         self.agent_dir = d
         return self.gen_obs()
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None  # type: ignore[override]
               ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at ``options["state"]`` or the initial state; ``seed`` seeds the slips."""
         self._start = self._start_state(options)
         obs, info = super().reset(seed=seed)
         return obs, info
 
-    def step(self, action: int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:  # type: ignore[override]
         """Execute ``action`` (after a possible slip) with MiniGrid's movement and report the outcome."""
         executed = slip_action(self._check_action(action), float(self.np_random.random()), self.slip_prob)
         before = self._index()
