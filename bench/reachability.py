@@ -27,10 +27,9 @@ Timing: ``time.perf_counter``; a method is run up to ``--repeat`` times, but
 only as long as its runs so far took less than ``--repeat-budget`` seconds
 in all, and the fastest run is reported (slow methods run once).
 
-Storm's floating-point environment (``stormpy.environments.sound()``) stops
-at a relative precision of 1e-6, so on models with cycles its values differ
-from the exact ones by up to about 1e-6. ``--storm-precision 1e-12``
-tightens it (by wrapping ``verification.storm``'s environment factory).
+Storm's floating-point solver runs at an absolute precision of 1e-12
+(``verification.storm.SOUND_PRECISION``), so its values should agree with
+ours to about that.
 
 Usage::
 
@@ -48,7 +47,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import numpy as np
 
@@ -98,7 +97,7 @@ class Row:
 
 
 def timed(fn: Callable[[], T], repeat: int, budget: float) -> tuple[float, T]:
-    """(fastest time, result of the first run); reruns while the total stays under ``budget``."""
+    """(fastest time, result of the fastest run); reruns while the total stays under ``budget``."""
     t0 = time.perf_counter()
     result = fn()
     best = spent = time.perf_counter() - t0
@@ -106,10 +105,11 @@ def timed(fn: Callable[[], T], repeat: int, budget: float) -> tuple[float, T]:
         if spent >= budget:
             break
         t0 = time.perf_counter()
-        fn()
+        again = fn()
         dt = time.perf_counter() - t0
         spent += dt
-        best = min(best, dt)
+        if dt < best:
+            best, result = dt, again
     return best, result
 
 
@@ -118,20 +118,6 @@ def loud(msg: str) -> None:
     line = f"!!! {msg}"
     print(line, flush=True)
     print(line, file=sys.stderr, flush=True)
-
-
-def set_storm_precision(precision: float) -> None:
-    """Make verification.storm's float environment stop at ``precision`` (relative)."""
-    stormpy = storm.import_stormpy()
-    original = storm._environment
-
-    def environment(sp: Any, exact: bool) -> Any:
-        env = original(sp, exact)
-        if not exact:
-            env.solver().min_max().precision = stormpy.Rational(precision)
-        return env
-
-    storm._environment = environment
 
 
 def storm_prism(hlm: HighLevelModel, p: np.ndarray, tmp: Path
@@ -237,6 +223,10 @@ def fmt_t(x: float | str) -> str:
     return f"{x:.3g}" if x < 100 else f"{x:.0f}"
 
 
+def fmt_s(x: float | str) -> str:
+    return fmt_t(x) + ("" if isinstance(x, str) else " s")
+
+
 def fmt_ratio(ours: float, theirs: float | str) -> str:
     if isinstance(theirs, str) or theirs != theirs or theirs <= 0:
         return theirs if isinstance(theirs, str) else "-"
@@ -286,8 +276,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--python-max", type=int, default=100_000,
                     help="skip the pure-Python reference above this many subsystems (default 100000)")
     ap.add_argument("--no-explicit", action="store_true", help="skip Storm's explicit route")
-    ap.add_argument("--storm-precision", type=float, default=None,
-                    help="relative precision of Storm's solver (default: Storm's sound default, 1e-6)")
     ap.add_argument("--vi-max-iter", type=int, default=1_000_000,
                     help="value-iteration sweeps before ConvergenceError (default 1000000)")
     ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -308,12 +296,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    if args.storm_precision is not None:
-        set_storm_precision(args.storm_precision)
     print(f"# bench/reachability.py  sizes={args.size_list} families={args.family_list} "
           f"seed={args.seed} repeat={args.repeat} storm-prism-max={args.storm_prism_max} "
-          f"python-max={args.python_max} storm-precision={args.storm_precision or 'default (1e-6)'}",
+          f"python-max={args.python_max}",
           flush=True)
+    storm.import_stormpy()  # not part of any timing
     rows: list[Row] = []
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="hlm-bench-") as tmp:
@@ -323,8 +310,8 @@ def main(argv: list[str] | None = None) -> int:
                 row = run_one(family, size, args, Path(tmp))
                 rows.append(row)
                 print(f"{family:7s} {size:>8d}: {row.n_subsystems} subsystems, {row.n_states} states, "
-                      f"value {row.value:.6f}, graph {fmt_t(row.graph)} s, VI {fmt_t(row.vi)} s "
-                      f"({row.vi_sweeps} sweeps, gap {row.vi_gap:.1g}), PRISM {fmt_t(row.prism)} s, "
+                      f"value {row.value:.6f}, graph {fmt_t(row.graph)} s, VI {fmt_s(row.vi)} "
+                      f"({row.vi_sweeps} sweeps, gap {row.vi_gap:.1g}), PRISM {fmt_s(row.prism)}, "
                       f"explicit check {fmt_t(row.explicit_check)} s, max diff {row.max_diff:.2g}; "
                       f"row took {time.perf_counter() - t0:.1f} s", flush=True)
                 gc.collect()
