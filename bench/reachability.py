@@ -231,7 +231,7 @@ def fmt_ratio(ours: float, theirs: float | str) -> str:
     if isinstance(theirs, str) or theirs != theirs or theirs <= 0:
         return theirs if isinstance(theirs, str) else "-"
     r = ours / theirs
-    return f"{r:.2g} ({1 / r:.0f}x)" if r < 1 else f"{r:.2g}"
+    return f"{r:.2g} ({1 / r:.2g}x faster)" if r < 1 else f"{r:.2g}"
 
 
 HEADER = ["family", "size", "subsystems", "HLM states", "gen [s]", "build [s]", "graph [s]",
