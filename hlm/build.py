@@ -84,6 +84,7 @@ class HighLevelModel:
     succ: tuple[int, ...]
     choice_state: np.ndarray = field(init=False, repr=False, compare=False)
     choice_subsystem: np.ndarray = field(init=False, repr=False, compare=False)
+    succ_array: np.ndarray = field(init=False, repr=False, compare=False)
     index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -92,6 +93,9 @@ class HighLevelModel:
         cc = np.array([p[1] for p in pairs], dtype=np.int64)
         cs.setflags(write=False)
         cc.setflags(write=False)
+        succ = np.array(self.succ, dtype=np.int64)
+        succ.setflags(write=False)
+        object.__setattr__(self, "succ_array", succ)
         object.__setattr__(self, "choice_state", cs)
         object.__setattr__(self, "choice_subsystem", cc)
         object.__setattr__(self, "index", {n: i for i, n in enumerate(self.subsystems)})

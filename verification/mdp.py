@@ -105,10 +105,12 @@ def can_reach(mdp: SparseMDP, target: np.ndarray) -> np.ndarray:
     return out
 
 
-def _bellman(mdp: SparseMDP, x: np.ndarray, rows_of: np.ndarray, starts: np.ndarray,
-             maybe: np.ndarray) -> np.ndarray:
-    """One Jacobi sweep of max-reachability on the ``maybe`` states (others fixed)."""
-    q = mdp.matrix[rows_of] @ x
+def _bellman(rows: sp.csr_matrix, x: np.ndarray, starts: np.ndarray, maybe: np.ndarray) -> np.ndarray:
+    """One Jacobi sweep of max-reachability on the ``maybe`` states (others fixed).
+
+    ``rows`` holds the maybe states' rows, grouped by state from ``starts``.
+    """
+    q = rows @ x
     out = x.copy()
     out[maybe] = np.maximum.reduceat(q, starts)
     return out
@@ -138,6 +140,7 @@ def max_reach_interval_iteration(mdp: SparseMDP, target: np.ndarray, *, tol: flo
     maybe_idx = np.flatnonzero(maybe)
     # Every maybe state reaches the target, so it has at least one row.
     rows_of = _rows_of(mdp, maybe_idx)
+    rows = mdp.matrix[rows_of]  # sliced once: slicing per sweep dominated large models
     starts = np.concatenate([[0], np.cumsum(counts[maybe_idx])[:-1]]).astype(np.int64)
 
     lower = np.where(target, 1.0, 0.0)
@@ -151,8 +154,8 @@ def max_reach_interval_iteration(mdp: SparseMDP, target: np.ndarray, *, tol: flo
                 f"interval iteration did not reach tol={tol:g} in {max_iter} sweeps "
                 f"(gap {float(np.max(upper - lower)):.3g})")
         it += 1
-        new_lower = _bellman(mdp, lower, rows_of, starts, maybe)
-        upper = np.minimum(upper, _bellman(mdp, upper, rows_of, starts, maybe))
+        new_lower = _bellman(rows, lower, starts, maybe)
+        upper = np.minimum(upper, _bellman(rows, upper, starts, maybe))
         change = float(np.max(new_lower - lower))
         lower = new_lower
         if change <= tol / 4:
@@ -160,7 +163,7 @@ def max_reach_interval_iteration(mdp: SparseMDP, target: np.ndarray, *, tol: flo
             for eps in (tol / 4, tol / 2):
                 guess = np.where(maybe, np.minimum(1.0, lower + eps), lower)
                 guess = np.minimum(guess, upper)
-                if np.all(_bellman(mdp, guess, rows_of, starts, maybe) <= guess):
+                if np.all(_bellman(rows, guess, starts, maybe) <= guess):
                     upper = guess
                     break
     upper = np.maximum(upper, lower)

@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, dijkstra
+from scipy.sparse.csgraph import dijkstra
 
 from hlm.build import HighLevelModel, ParamValues
 from verification.mdp import SparseMDP, max_reach_interval_iteration
@@ -82,17 +82,20 @@ class ReachabilityResult:
 
 
 def _edges(hlm: HighLevelModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(state, successor, subsystem) of every choice with p_c > 0, best subsystem per pair."""
+    """(state, successor, subsystem) of every choice with p_c > 0, best subsystem per pair.
+
+    Sorted by (state, successor); per pair the largest p_c, the first in file order on ties.
+    """
     cs, cc = hlm.choice_state, hlm.choice_subsystem
-    succ = np.asarray(hlm.succ, dtype=np.int64)[cc]
+    succ = hlm.succ_array[cc]
     keep = (p[cc] > 0) & (succ != hlm.fail)
     cs, cc, succ = cs[keep], cc[keep], succ[keep]
-    # Per (state, successor) pair keep the largest p_c, the first in file order on ties.
-    order = np.lexsort((cc, -p[cc], succ, cs))
-    cs, cc, succ = cs[order], cc[order], succ[order]
-    first = np.ones(cs.size, dtype=bool)
-    first[1:] = (cs[1:] != cs[:-1]) | (succ[1:] != succ[:-1])
-    return cs[first], succ[first], cc[first]
+    # Choices are in state order with subsystems in file order: a stable sort on -p keeps
+    # file order among ties, and np.unique keeps the first occurrence of each pair.
+    order = np.argsort(-p[cc], kind="stable")
+    _, first = np.unique(cs[order] * hlm.n_states + succ[order], return_index=True)
+    pick = order[first]
+    return cs[pick], succ[pick], cc[pick]
 
 
 def _result(hlm: HighLevelModel, p: np.ndarray, values: np.ndarray, policy: list[int | None],
@@ -124,17 +127,19 @@ def max_reach_graph(hlm: HighLevelModel, params: ParamValues) -> ReachabilityRes
     edge = np.searchsorted(src * n + dst, reached * n + pred[reached])
     tree_sub = np.full(n, -1, dtype=np.int64)
     tree_sub[reached] = sub[edge]
-    # Exact products along the tree, parents before children.
+    # Exact products along the tree, parents before children, one tree level at a time:
+    # values[s] = p[c] * values[pred[s]], the same multiplications value iteration does.
     tree = sp.csr_matrix((np.ones(reached.size), (pred[reached], reached)), shape=(n, n))
-    order = breadth_first_order(tree, hlm.goal, directed=True, return_predecessors=False)
     values = np.zeros(n)
     values[hlm.goal] = 1.0
+    frontier = np.array([hlm.goal])
+    while frontier.size:
+        children = tree[frontier].indices
+        values[children] = p[tree_sub[children]] * values[pred[children]]
+        frontier = children
     policy: list[int | None] = [None] * n
-    pred_list, sub_list, p_list = pred.tolist(), tree_sub.tolist(), p.tolist()
-    for s in order[1:].tolist():
-        c = sub_list[s]
-        policy[s] = c
-        values[s] = p_list[c] * values[pred_list[s]]
+    for s_, c_ in zip(reached.tolist(), tree_sub[reached].tolist(), strict=True):
+        policy[s_] = c_
     return _result(hlm, p, values, policy, "graph")
 
 
@@ -179,7 +184,7 @@ def hlm_mdp(hlm: HighLevelModel, params: ParamValues) -> tuple[SparseMDP, np.nda
     p = hlm.params(params)
     n = hlm.n_states
     cs, cc = hlm.choice_state, hlm.choice_subsystem
-    succ = np.asarray(hlm.succ, dtype=np.int64)[cc]
+    succ = hlm.succ_array[cc]
     rows = np.arange(cs.size)
     # Entries (row, succ, p) and (row, fail, 1 - p); csr sums them when succ is the failure.
     r = np.concatenate([rows, rows])

@@ -147,7 +147,12 @@ def check_prism(model_path: str | os.PathLike[str], constants: Mapping[str, floa
 
     var = next(v for v in model.state_valuations.get_all_variables() if v.name == STATE_VARIABLE)
     scheduler = result.get_scheduler()
+    # Choice -> action label, one pass per label (asking per choice costs O(labels) each time).
+    label_of: dict[int, str] = {}
     labeling = model.choice_labeling
+    for label in labeling.get_labels():
+        for choice in labeling.get_choices(label):
+            label_of[int(choice)] = label
     starts = model.nondeterministic_choice_indices
     n = model.nr_states
     values: dict[int, float] = {}
@@ -156,8 +161,7 @@ def check_prism(model_path: str | os.PathLike[str], constants: Mapping[str, floa
         h = int(model.state_valuations.get_value(s, var))
         values[h] = float(result.get_value(s))
         local = scheduler.get_choice(s).get_deterministic_choice()
-        labels = labeling.get_labels_of_choice(starts[s] + local)
-        ident = next(iter(labels)) if labels else None
+        ident = label_of.get(int(starts[s]) + int(local))
         policy[h] = None if ident is None else names.get(ident, ident)
     initial = int(model.state_valuations.get_value(model.initial_states[0], var))
     return StormResult(value=values[initial], values=values, policy=policy,
