@@ -244,7 +244,8 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemLike, n_rollouts: in
         deterministic: Run :meth:`StatePolicy.actions` (True) or sample
             actions from :meth:`StatePolicy.action_probs` (False).
         horizon: Steps per episode; default the subsystem's horizon.
-        env_factory: None: the labyrinth, on its transition table. Otherwise
+        env_factory: None: the labyrinth, on its transition table (the policy
+            is then evaluated at every walkable state outside lava). Otherwise
             a function returning a new environment whose unwrapped
             environment is a :class:`learning.subtask.StatefulEnv`.
         slip_prob: The labyrinth's slip probability (default

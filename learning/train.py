@@ -257,8 +257,20 @@ class SB3PPOTrainer:
     """
 
     def __init__(self, subsystem: SubsystemLike, config: PPOConfig | None = None, *,
-                 env_factory: EnvFactory | None = None, observe: Observer | None = None,
-                 _model: PPO | None = None) -> None:
+                 env_factory: EnvFactory | None = None, observe: Observer | None = None) -> None:
+        self._setup(subsystem, config, env_factory, observe)
+        config = self.config
+        self._attach(PPO(
+            "MlpPolicy", self.vec_env, learning_rate=config.learning_rate,
+            n_steps=config.steps_per_update // config.n_envs, batch_size=config.batch_size,
+            n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda,
+            clip_range=config.clip_range, ent_coef=config.ent_coef, vf_coef=config.vf_coef,
+            max_grad_norm=config.max_grad_norm, policy_kwargs={"net_arch": list(config.net_arch)},
+            device=config.device, seed=config.seed, verbose=0))
+
+    def _setup(self, subsystem: SubsystemLike, config: PPOConfig | None, env_factory: EnvFactory | None,
+               observe: Observer | None) -> None:
+        """Validate the subsystem and the observer; build the vectorised training environment."""
         torch.set_num_threads(1)
         self.config = config = PPOConfig() if config is None else config
         self.subsystem = SubsystemSpec(
@@ -286,18 +298,11 @@ class SB3PPOTrainer:
             return lambda: SubtaskEnv(self.env_factory(), entry, exits, horizon, seed=config.seed + i)
 
         self.vec_env = VecMonitor(DummyVecEnv([make(i) for i in range(config.n_envs)]))
-        if _model is None:
-            self.model = PPO(
-                "MlpPolicy", self.vec_env, learning_rate=config.learning_rate,
-                n_steps=config.steps_per_update // config.n_envs, batch_size=config.batch_size,
-                n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda,
-                clip_range=config.clip_range, ent_coef=config.ent_coef, vf_coef=config.vf_coef,
-                max_grad_norm=config.max_grad_norm, policy_kwargs={"net_arch": list(config.net_arch)},
-                device=config.device, seed=config.seed, verbose=0)
-        else:
-            self.model = _model
-        setattr(self.model, _META_KEY, {"config": asdict(config), "subsystem": asdict(self.subsystem)})
-        self._policy = SB3Policy(self.model.policy, self.observe)
+
+    def _attach(self, model: PPO) -> None:
+        self.model = model
+        setattr(model, _META_KEY, {"config": asdict(self.config), "subsystem": asdict(self.subsystem)})
+        self._policy = SB3Policy(model.policy, self.observe)
 
     @property
     def steps_done(self) -> int:
@@ -330,8 +335,8 @@ class SB3PPOTrainer:
 
     def snapshot(self) -> PolicySnapshot:
         """A deep copy of the current policy network (and its optimizer state)."""
-        return PolicySnapshot(steps=self.steps_done,
-                              policy=SB3Policy(copy.deepcopy(self.model.policy), self.observe))
+        net = _copy_net(self.model.policy)
+        return PolicySnapshot(steps=self.steps_done, policy=SB3Policy(net, self.observe))
 
     def restore(self, snapshot: PolicySnapshot) -> None:
         """Load a snapshot's network and optimizer state; ``steps_done`` keeps counting.
@@ -389,9 +394,20 @@ class SB3PPOTrainer:
                                   entry_states=tuple(_tupled(x) for x in sub["entry_states"]),
                                   exit_states=tuple(_tupled(x) for x in sub["exit_states"]),
                                   horizon=int(sub["horizon"]))
-        trainer = cls(subsystem, config, env_factory=env_factory, observe=observe, _model=model)
+        trainer = cls.__new__(cls)
+        trainer._setup(subsystem, config, env_factory, observe)
         model.set_env(trainer.vec_env)
+        trainer._attach(model)
         return trainer
+
+
+def _copy_net(net: ActorCriticPolicy) -> ActorCriticPolicy:
+    """A new policy network with ``net``'s parameters and optimizer state (deepcopy fails after training)."""
+    out = type(net)(**net._get_constructor_parameters())
+    out.load_state_dict(net.state_dict())
+    out.optimizer.load_state_dict(copy.deepcopy(net.optimizer.state_dict()))
+    out.to(net.device)
+    return out
 
 
 def _tupled(state: Any) -> State:
