@@ -267,6 +267,7 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemLike, n_rollouts: in
     """
     entry, exits, h = _entry_exit(subsystem, horizon)
     n = _check_count(n_rollouts, "n_rollouts")
+    seed = _check_count(seed, "seed")
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(entry))]
     if env_factory is None:
         successes = _table_rollouts(policy, entry, exits, h, n, rngs, deterministic, slip_prob)

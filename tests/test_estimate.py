@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ pytest.importorskip("minigrid", reason="needs minigrid: pip install 'hlm-toolkit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hlm import load_hlm
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts
 from learning.envs.labyrinth import (
@@ -40,7 +42,8 @@ from learning.estimate import (
     exact_values,
     rollout_counts,
 )
-from verification.certify import subsystem_bound
+from verification.certify import certify, subsystem_bound
+from verification.reachability import max_reach_probability
 
 P_CHOSEN = 1 - SLIP_PROB + SLIP_PROB / N_ACTIONS
 """Probability that the chosen action is the executed one."""
@@ -173,6 +176,19 @@ def test_counts_are_per_entry_state_in_order_and_feed_certify() -> None:
     assert rollout_counts(policy, sub, 300, seed=8, deterministic=False) != counts
 
 
+def test_counts_of_every_labyrinth_subsystem_certify_the_task(models_dir: Path) -> None:
+    """Shortest-path policies: the certified bound lies below the exact task value and near it."""
+    hlm = load_hlm(str(models_dir / "labyrinth.yaml"))
+    counts = {name: rollout_counts(shortest(name), sub, 2_000, seed=i)
+              for i, (name, sub) in enumerate(SUBSYSTEMS.items())}
+    exact = {name: exact_values(shortest(name), sub).value for name, sub in SUBSYSTEMS.items()}
+    cert = certify(hlm, counts, confidence=0.95)
+    route_value = math.prod(exact[name] for name in cert.route)
+    assert 0.9 < cert.value < route_value
+    assert certify(hlm, counts, confidence=0.95, exact=exact).value == pytest.approx(
+        max_reach_probability(hlm, hlm.params(exact)).value)
+
+
 def test_zero_rollouts() -> None:
     (counts,) = rollout_counts(shortest("c0"), SUBSYSTEMS["c0"], 0, seed=0)
     assert counts == RolloutCounts(0, 0, (1, 1, 0))
@@ -188,8 +204,10 @@ def test_validation_errors() -> None:
         rollout_counts(policy, SubsystemSpec("x", ((1, 1, 0),), ((1, 1, 0),), 0), 10, seed=0)
     assert "horizon must be a positive integer, found 0" in str(info.value)
     assert "entry states that are exit states: (1, 1, 0)" in str(info.value)
-    with pytest.raises(ParameterError, match="n_rollouts must be an integer >= 0, found -1"):
+    with pytest.raises(ParameterError, match=re.escape("n_rollouts must be an integer >= 0, found -1")):
         rollout_counts(policy, SUBSYSTEMS["c0"], -1, seed=0)
+    with pytest.raises(ParameterError, match=re.escape("seed must be an integer >= 0, found 1.5")):
+        rollout_counts(policy, SUBSYSTEMS["c0"], 1, seed=1.5)  # type: ignore[arg-type]
     with pytest.raises(ParameterError, match="slip_prob applies only"):
         rollout_counts(policy, SUBSYSTEMS["c0"], 1, seed=0, env_factory=FastLabyrinthEnv, slip_prob=0.0)
     partial = TabularPolicy.from_actions({(1, 1, 0): 0}, 3)  # the table path asks about every state
