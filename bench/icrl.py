@@ -1,0 +1,125 @@
+"""ICRL on the full labyrinth (or the small scenario) over several seeds.
+
+Usage::
+
+    python bench/icrl.py --seeds 0 1 2 --out runs/bench [--env labyrinth] [--paper]
+        [--observation onehot] [--estimator exact] [--no-keep-best] [--plateau N]
+        [--n-train 50000] [--n-max 500000] [--confidence 0.95] [--max-steps N]
+
+Each seed is one run folder ``OUT/seed-S`` (an existing one is resumed, so a
+killed benchmark continues). Prints, per seed: the status, the total training
+steps when the threshold was met, the wall time, the final predicted and
+measured (composed-system) success with its 99% interval, whether the route
+switched, and the steps each subsystem received; then the median steps and the
+ratio to the paper's median (about 1.4 M steps, Neary et al. ICAPS 2022).
+A JSON summary goes to ``OUT/summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from learning.cli import add_config_arguments, config_from_args, format_record
+from learning.icrl import ICRLRun, get_world
+
+PAPER_MEDIAN_STEPS = 1_400_000
+"""The paper's ICRL runs met 0.95 in 1.05 M to 1.6 M steps (median about 1.4 M) over 10 seeds."""
+
+
+class _Lines:
+    """Prints one line per iteration (a :class:`learning.icrl.Reporter`)."""
+
+    def training(self, iteration: int, name: str, done: int, target: int) -> None:
+        """Nothing during training."""
+
+    def iteration(self, record: dict[str, Any]) -> None:
+        """The iteration's line."""
+        print("  " + format_record(record), flush=True)
+
+
+def summarise(records: Sequence[dict[str, Any]], status: str) -> dict[str, Any]:
+    """The figures of one run from its records."""
+    last = records[-1]
+    first_route = next((r["synthesis"]["route"] for r in records if r.get("synthesis")), None)
+    final_route = last["route"]
+    caps = last["caps"]
+    return {
+        "status": status,
+        "steps_to_threshold": last["total_steps"] if status == "met" else None,
+        "total_steps": last["total_steps"],
+        "wall_time": last["wall_time"],
+        "predicted": last["predicted"],
+        "measured": last["measured"],
+        "certificate": last.get("certificate"),
+        "first_route": first_route,
+        "final_route": final_route,
+        "switched": first_route is not None and list(first_route) != list(final_route),
+        "steps": last["steps"],
+        "caps": caps,
+        "iterations": last["iteration"],
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark; exit 0 if every seed met the threshold."""
+    torch.set_num_threads(1)
+    p = argparse.ArgumentParser(prog="bench/icrl.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--out", default="runs/bench")
+    p.add_argument("--model", default=None, help="model file (default: the environment's)")
+    p.add_argument("--env", default="labyrinth", choices=("labyrinth", "small"))
+    p.add_argument("--verbose", action="store_true", help="print every iteration's line")
+    add_config_arguments(p)
+    args = p.parse_args(argv)
+    models = {"labyrinth": "models/labyrinth.yaml", "small": "models/small_labyrinth.yaml"}
+    model = args.model or models[args.env]
+    world = get_world(args.env)
+    config = config_from_args(args, world)
+    out = Path(args.out)
+    rows = []
+    for seed in args.seeds:
+        folder = out / f"seed-{seed}"
+        cfg = config.__class__.from_dict({**config.to_dict(), "seed": seed})
+        t0 = time.perf_counter()
+        if (folder / "state.json").exists():
+            run = ICRLRun.resume(folder, world=world)
+        else:
+            run = ICRLRun.start(folder, model, world, cfg)
+        status = run.run(_Lines() if args.verbose else None)
+        row = summarise(run.records, status)
+        row["seed"] = seed
+        row["session_seconds"] = time.perf_counter() - t0
+        rows.append(row)
+        m = row["measured"]
+        print(f"seed {seed}: {status}, steps {row['total_steps']:,}, wall {row['wall_time']:.0f} s, "
+              f"predicted {row['predicted']:.4f}, measured {m['rate']:.4f} "
+              f"[{m['ci99'][0]:.3f}, {m['ci99'][1]:.3f}] ({m['successes']}/{m['trials']}), "
+              f"switched {row['switched']} ({' '.join(row['first_route'] or [])} -> "
+              f"{' '.join(row['final_route'])})", flush=True)
+        print("    steps: " + ", ".join(f"{k} {v:,}" for k, v in row["steps"].items() if v)
+              + "; caps: " + (", ".join(f"{k} {v['cap']:.3f} ({v['reason']})" for k, v in row["caps"].items())
+                              or "none"), flush=True)
+    met = [r["steps_to_threshold"] for r in rows if r["steps_to_threshold"] is not None]
+    summary: dict[str, Any] = {"config": config.to_dict(), "env": args.env, "runs": rows}
+    if met:
+        median = statistics.median(met)
+        summary["median_steps_to_threshold"] = median
+        print(f"\nmet {len(met)}/{len(rows)}; median steps to {config.threshold:g}: {median:,.0f} "
+              f"(paper about {PAPER_MEDIAN_STEPS:,}: ratio {median / PAPER_MEDIAN_STEPS:.2f}); "
+              f"median wall {statistics.median(r['wall_time'] for r in rows):.0f} s")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return 0 if len(met) == len(rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

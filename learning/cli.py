@@ -1,0 +1,309 @@
+"""``hlm-train``: run ICRL (Algorithm 1) on an environment, and plot a run.
+
+Usage::
+
+    hlm-train MODEL --out runs/NAME [--env labyrinth|small] [--threshold 0.95] [--seed S]
+        [--n-train 50000] [--n-max 500000] [--rollouts 300] [--confidence C] [--resume] ...
+    hlm-train plot runs/NAME [--at STEPS,...]
+
+The first form starts a run in ``runs/NAME`` (or, with ``--resume``,
+continues a killed one from its last checkpoint with its saved settings)
+and shows its progress live: the subsystem in training and its steps, then
+per iteration the estimates, the predicted and the measured task success.
+The second writes PNGs beside the run's log (:mod:`learning.plots`).
+
+Defaults are this project's choices (one-hot observations, exact estimates on
+the known MDP, each subsystem's best snapshot); ``--paper`` selects the
+paper's (raw observations, 300-rollout estimates, the last policy, one
+environment per PPO update). Entry point: ``learning.cli:main``.
+
+Exit status: 0 the threshold was met (with ``--confidence``: certified),
+1 it was not (infeasible, budget spent, or stopped by ``--max-iterations``:
+resume it), 2 bad input or usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from typing import Any, NoReturn
+
+from hlm.errors import HLMError
+from learning.icrl import ICRLConfig, World
+
+EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
+PAPER_THRESHOLD = 0.95
+
+
+class UsageError(HLMError):
+    """Raised when the command line is malformed."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see hlm-train --help)")
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, found '{text}'") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, found {text}")
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found '{text}'") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found {text}")
+    return value
+
+
+def _confidence(text: str) -> float:
+    value = _probability(text)
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a confidence level in (0, 1), found {text}")
+    return value
+
+
+def _horizon(text: str) -> int:
+    return 0 if text == "horizon" else _positive(text)
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """The ICRL settings as flags (shared with ``bench/icrl.py``)."""
+    g = p.add_argument_group("ICRL")
+    g.add_argument("--threshold", type=_probability, metavar="P",
+                   help="required task success probability (default: the model file's, else 0.95)")
+    g.add_argument("--seed", type=int, default=0, metavar="S", help="seeds everything (default 0)")
+    g.add_argument("--n-train", type=_positive, default=50_000, metavar="N",
+                   help="training steps per iteration (default 50000)")
+    g.add_argument("--n-max", type=_positive, default=500_000, metavar="N",
+                   help="training budget per subsystem; spent: the subsystem is capped (default 500000)")
+    g.add_argument("--rollouts", type=_positive, default=300, metavar="N",
+                   help="rollouts per entry state for rollout estimates and certificates (default 300)")
+    g.add_argument("--composite-rollouts", type=_positive, default=None, metavar="N",
+                   help="meta-policy rollouts of the composed system per iteration (default: --rollouts)")
+    g.add_argument("--confidence", type=_confidence, metavar="C",
+                   help="certify the task at confidence C; stop only when the certified bound meets it")
+    g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default="clopper-pearson",
+                   help="the certificate's bound (default clopper-pearson)")
+    g.add_argument("--estimator", choices=("exact", "rollouts"), default=None,
+                   help="subsystem estimates: exact values on the known MDP (default) or rollouts")
+    g.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
+                   help="use each subsystem's best-evaluated snapshot (default on)")
+    g.add_argument("--plateau", type=_positive, default=None, metavar="K",
+                   help="cap a subsystem once its estimate gained at most --plateau-tol over K trainings")
+    g.add_argument("--plateau-tol", type=float, default=0.01, metavar="D",
+                   help="progress that resets --plateau (default 0.01)")
+    g.add_argument("--optimal-caps", action="store_true",
+                   help="cap every subsystem at the best value any policy attains on the known MDP")
+    g.add_argument("--stochastic", action="store_true",
+                   help="evaluate and run sampled actions instead of the policies' modes")
+    g.add_argument("--start-from-file", action="store_true",
+                   help="start from the model file's success figures instead of measuring the untrained "
+                        "policies")
+    g.add_argument("--max-steps", type=_positive, default=None, metavar="N",
+                   help="stop once the subsystems together have trained N steps")
+    g.add_argument("--paper", action="store_true",
+                   help="the paper's settings: raw observations, rollout estimates, last policy, one "
+                        "environment (other flags still override)")
+    t = p.add_argument_group("PPO")
+    t.add_argument("--observation", choices=("raw", "onehot", "multidiscrete"), default=None,
+                   help="observation encoding (default onehot; --paper: raw)")
+    t.add_argument("--n-envs", type=_positive, default=None, metavar="N",
+                   help="vectorised environments per trainer (default 4; --paper: 1)")
+    t.add_argument("--train-horizon", type=_horizon, default=None, metavar="N|horizon",
+                   help="steps per training episode (default: 1600 on the labyrinth, as the paper; the "
+                        "subsystem's horizon on the small scenario)")
+
+
+def config_from_args(args: argparse.Namespace, world: World, file_threshold: float | None = None
+                     ) -> ICRLConfig:
+    """The :class:`ICRLConfig` of parsed flags."""
+    paper = bool(args.paper)
+    ppo = ICRLConfig().ppo
+    horizon = args.train_horizon
+    ppo = replace(
+        ppo,
+        observation=args.observation or ("raw" if paper else "onehot"),
+        n_envs=args.n_envs or (1 if paper else ppo.n_envs),
+        train_horizon=world.train_horizon if horizon is None else (None if horizon == 0 else horizon))
+    threshold = args.threshold if args.threshold is not None else (
+        file_threshold if file_threshold is not None else PAPER_THRESHOLD)
+    return ICRLConfig(
+        threshold=threshold, n_train=args.n_train, n_max=args.n_max, n_rollouts=args.rollouts,
+        composite_rollouts=args.composite_rollouts or args.rollouts,
+        estimator=args.estimator or ("rollouts" if paper else "exact"),
+        confidence=args.confidence, bound=args.bound,
+        keep_best=(not paper) if args.keep_best is None else args.keep_best,
+        plateau_patience=args.plateau, plateau_tol=args.plateau_tol, optimal_caps=args.optimal_caps,
+        deterministic=not args.stochastic, start_from_file=args.start_from_file,
+        max_total_steps=args.max_steps, seed=args.seed, ppo=ppo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hlm-train MODEL ...``."""
+    p = _Parser(
+        prog="hlm-train",
+        description="Train the subsystems of a model with ICRL (Algorithm 1 of Neary et al., ICAPS "
+                    "2022): synthesize subtask specifications, train the subsystem with the largest "
+                    "gap, re-estimate, re-plan, measure the composed system; until the task "
+                    "threshold is met. 'hlm-train plot RUN' draws a run.",
+        epilog="exit status: 0 met (certified with --confidence), 1 not met, 2 bad input or usage")
+    p.add_argument("model", metavar="MODEL.yaml", help="model file (its success figures are ignored)")
+    p.add_argument("--env", default="labyrinth", help="environment: labyrinth (default) or small")
+    p.add_argument("--out", required=True, metavar="DIR", help="run folder (log, checkpoints, plots)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last checkpoint with its saved settings "
+                        "(only --max-steps and --max-iterations apply)")
+    p.add_argument("--max-iterations", type=_positive, default=None, metavar="K",
+                   help="stop after K more iterations (resumable)")
+    p.add_argument("--quiet", action="store_true", help="no live display; only the final summary")
+    add_config_arguments(p)
+    return p
+
+
+def build_plot_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hlm-train plot RUN``."""
+    p = _Parser(prog="hlm-train plot", description="Write a run's figures as PNGs into the run folder.")
+    p.add_argument("run", metavar="RUN", help="run folder")
+    p.add_argument("--at", default=None, metavar="STEPS,...",
+                   help="total steps at which to show the specification table (default: the first "
+                        "iteration and the iterations where the synthesized route changes)")
+    p.add_argument("--out", default=None, metavar="DIR", help="where to write (default: the run folder)")
+    return p
+
+
+class LiveDisplay:
+    """The live progress of a run on stderr: a bar for the training in progress, a line per iteration."""
+
+    def __init__(self, stream: Any = None) -> None:
+        from tqdm import tqdm
+
+        self._tqdm = tqdm
+        self.stream = stream or sys.stderr
+        self.bar: Any = None
+        self.last: Mapping[str, Any] | None = None
+
+    def training(self, iteration: int, name: str, done: int, target: int) -> None:
+        """Advance (or open) the bar of this iteration's training."""
+        if self.bar is None:
+            post = ""
+            if self.last is not None:
+                post = (f"total {self.last['total_steps']:,}, predicted {self.last['predicted']:.3f}, "
+                        f"measured {self.last['measured']['rate']:.3f}")
+            self.bar = self._tqdm(total=target, desc=f"iteration {iteration:>3}: training {name}",
+                                  unit="step", unit_scale=True, leave=False, file=self.stream,
+                                  dynamic_ncols=True, postfix=post)
+        self.bar.update(done - self.bar.n)
+
+    def iteration(self, record: Mapping[str, Any]) -> None:
+        """Close the bar and print the iteration's line."""
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+        self.last = record
+        self._tqdm.write(format_record(record), file=self.stream)
+
+
+def format_record(record: Mapping[str, Any]) -> str:
+    """One line per iteration: trained subsystem, estimates, route, predicted and measured success."""
+    m = record["measured"]
+    trained = record["trained"]
+    head = f"iteration {record['iteration']:>3}"
+    if trained:
+        head += f" {trained:<4} {record['steps'][trained]:>8,} steps"
+    else:
+        head += " initial" if record["iteration"] == 0 else " (nothing trained)"
+    caps = record.get("caps") or {}
+    est = " ".join(f"{k}={v:.3f}{'*' if k in caps else ''}" for k, v in record["estimates"].items())
+    line = (f"{head} | total {record['total_steps']:>9,} | predicted {record['predicted']:.4f} "
+            f"measured {m['rate']:.4f} ({m['successes']}/{m['trials']}) | route {'-'.join(record['route'])}"
+            f" | {est}")
+    cert = record.get("certificate")
+    if cert:
+        line += f" | {cert['statement']}"
+    if record.get("message"):
+        line += f" | {record['message']}"
+    return line
+
+
+def _train(argv: Sequence[str]) -> int:
+    import torch
+
+    from hlm.io import load_model
+    from learning.icrl import ICRLRun, get_world
+
+    torch.set_num_threads(1)
+    args = build_parser().parse_args(argv)
+    display = None if args.quiet else LiveDisplay()
+    if args.resume:
+        run = ICRLRun.resume(args.out, max_total_steps=args.max_steps)
+    else:
+        world = get_world(args.env)
+        spec = load_model(args.model)
+        config = config_from_args(args, world, spec.threshold)
+        run = ICRLRun.start(args.out, args.model, world, config, reporter=display)
+    status = run.run(display, max_iterations=args.max_iterations)
+    last = run.records[-1]
+    m = last["measured"]
+    lo, hi = m["ci99"]
+    print(f"{status}: after {last['iteration']} iterations and {last['total_steps']:,} training steps "
+          f"({last['wall_time']:.0f} s): predicted {last['predicted']:.4f}, measured "
+          f"{m['rate']:.4f} (99% interval [{lo:.4f}, {hi:.4f}], {m['successes']}/{m['trials']}), "
+          f"threshold {run.config.threshold:g}; route {' -> '.join(last['route'])}")
+    if last.get("certificate"):
+        print(f"certificate: {last['certificate']['statement']}")
+    if status == "infeasible":
+        print(f"infeasible: {last.get('message', '')}")
+    elif status == "stopped":
+        print(f"stopped after --max-iterations; continue with: hlm-train {args.model} --out {args.out} "
+              "--resume")
+    print(f"log: {run.out / 'log.jsonl'}")
+    return EXIT_MET if status == "met" else EXIT_NOT_MET
+
+
+def _plot(argv: Sequence[str]) -> int:
+    from learning.plots import plot_run
+
+    args = build_plot_parser().parse_args(argv)
+    at = None
+    if args.at:
+        try:
+            at = [int(float(x)) for x in args.at.split(",") if x.strip()]
+        except ValueError:
+            raise UsageError(f"--at: expected step counts separated by commas, found '{args.at}'") from None
+    for path in plot_run(args.run, out=args.out, at=at):
+        print(path)
+    return EXIT_MET
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``hlm-train`` command; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] == "plot":
+            return _plot(argv[1:])
+        return _train(argv)
+    except HLMError as exc:
+        print(f"hlm-train: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as exc:
+        print(f"hlm-train: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("hlm-train: interrupted; continue with --resume (the iteration in progress is lost)",
+              file=sys.stderr)
+        return EXIT_NOT_MET
+
+
+if __name__ == "__main__":
+    sys.exit(main())

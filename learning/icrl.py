@@ -1,0 +1,909 @@
+"""Iterative compositional RL (ICRL): Algorithm 1 of Neary et al. (ICAPS 2022, Sec. 5).
+
+The loop, one *iteration* at a time:
+
+1. synthesize subtask specifications p_c for the task threshold T
+   (:func:`verification.synthesis.synthesize`): lower bounds are the current
+   estimates (with ``confidence``, the certified lower bounds), upper bounds
+   the caps of subsystems whose budget is spent; infeasible: stop and say so;
+2. pick the subsystem with the largest gap p_c - est_c (the paper's rule,
+   :meth:`~verification.synthesis.SynthesisResult.largest_gap`);
+3. train it ``n_train`` more steps with PPO (:class:`learning.train.SB3PPOTrainer`);
+4. re-estimate it: exact per-entry-state values on the environment's MDP
+   (``estimator="exact"``, :func:`learning.estimate.exact_values`) or rollout
+   counts (``"rollouts"``, :func:`learning.estimate.rollout_counts`), the
+   minimum over entry states (Theorem 1); with ``keep_best`` the estimate is
+   that of the best-evaluated snapshot so far, and that snapshot is the
+   subsystem's policy;
+5. cap it once it has trained ``n_max`` steps (or, with ``plateau_patience``,
+   once its estimate has stopped improving); the cap is its estimate;
+6. re-plan the meta-policy on the estimates
+   (:func:`verification.reachability.max_reach_graph`) and predict the task's
+   success probability;
+7. measure the composed system: meta-policy rollouts from the initial state,
+   each subsystem run until its exit set, lava or its horizon
+   (:func:`composite_rollouts`); with ``confidence``, certify the task
+   (:func:`verification.certify.certify`);
+8. stop when the prediction meets T (with ``confidence``: when the certified
+   bound does), else go on.
+
+Every iteration appends a record to ``log.jsonl`` in the run folder and
+writes a checkpoint: ``state.json`` (settings, per-subsystem state, every
+record), each trainer's Stable-Baselines3 zip and each evaluated policy as a
+table (``.npz``). Files are written under new names and ``state.json`` is
+replaced atomically last, so a run killed at any moment resumes
+(:meth:`ICRLRun.resume`) from its last completed iteration. Randomness is
+derived from ``(seed, iteration, purpose)`` and every trainer is reloaded
+from its zip before it trains, so a resumed run repeats the iterations an
+uninterrupted run would have done, record for record (wall times aside).
+
+Environments are :class:`World` adapters: the 20 x 20 labyrinth
+(:func:`labyrinth_world`) and gridworlds of any layout
+(:func:`layout_world`, e.g. the 10 x 10 fast scenario).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from functools import cache
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from hlm.build import HighLevelModel, build_hlm
+from hlm.errors import HLMError, ParameterError, did_you_mean
+from hlm.io import load_model
+from hlm.model import ModelSpec, RolloutCounts, State
+from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, optimal_values
+from learning.envs.labyrinth import N_ACTIONS, SLIP_PROB, TransitionTable
+from learning.estimate import SubsystemSpec, TabularPolicy, exact_values, rollout_counts
+from learning.train import PPOConfig, SB3PPOTrainer
+from verification.certify import certify, lower_bound, upper_bound
+from verification.reachability import max_reach_graph
+from verification.synthesis import SynthesisProblem, synthesize
+from verification.whitebox import ExplicitMDP
+
+Estimator = Literal["exact", "rollouts"]
+Status = Literal["running", "met", "infeasible", "budget", "stopped"]
+STATE_FILE = "state.json"
+LOG_FILE = "log.jsonl"
+FORMAT_VERSION = 1
+
+
+class RunError(HLMError):
+    """Raised when a run folder cannot be started or resumed (missing, foreign or corrupt)."""
+
+
+# ---------------------------------------------------------------------------
+# Worlds: what ICRL needs from an environment
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class World:
+    """An environment with a known transition table, as ICRL uses it.
+
+    Attributes:
+        name: The ``--env`` name.
+        table: Successor of every state index under every executed action.
+        state_index: The index of a state.
+        index_state: The state of an index.
+        live_states: Walkable states outside lava, where a policy acts.
+        slip_prob: Probability that the chosen action is replaced by a uniform one.
+        make_env: A new Gymnasium environment with the given observation encoding.
+        observer: The observation function of an encoding, for the trainer.
+        mdp: The explicit MDP, for exact values (computed once).
+        rollout_env: None: rollouts run on the labyrinth's table
+            (:func:`learning.estimate.rollout_counts`' fast path); otherwise
+            through :class:`learning.subtask.SubtaskEnv` on ``make_env("raw")``.
+        train_horizon: The default training episode length (None: each
+            subsystem's horizon).
+    """
+
+    name: str
+    table: TransitionTable = field(repr=False)
+    state_index: Callable[[Any], int] = field(repr=False)
+    index_state: Callable[[int], Any] = field(repr=False)
+    live_states: tuple[State, ...] = field(repr=False)
+    slip_prob: float
+    make_env: Callable[[str], Any] = field(repr=False)
+    observer: Callable[[str], Callable[[Sequence[State]], np.ndarray]] = field(repr=False)
+    mdp: Callable[[], ExplicitMDP] = field(repr=False)
+    rollout_env: bool = False
+    train_horizon: int | None = 1600
+
+
+@cache
+def labyrinth_world() -> World:
+    """The 20 x 20 cross-labyrinth (``learning.envs.labyrinth``, table implementation)."""
+    from learning.envs.labyrinth import (
+        FastLabyrinthEnv,
+        index_state,
+        labyrinth_mdp,
+        state_index,
+        transition_table,
+    )
+    from learning.train import labyrinth_observer
+
+    table = transition_table()
+    live = tuple(index_state(s) for s in np.flatnonzero(table.walkable & ~table.failure).tolist())
+    return World(name="labyrinth", table=table, state_index=state_index, index_state=index_state,
+                 live_states=live, slip_prob=SLIP_PROB,
+                 make_env=lambda obs: FastLabyrinthEnv(observation=obs),  # type: ignore[arg-type]
+                 observer=labyrinth_observer, mdp=cache(labyrinth_mdp), rollout_env=False,
+                 train_horizon=1600)
+
+
+def layout_world(layout: GridLayout, name: str | None = None, train_horizon: int | None = None) -> World:
+    """A gridworld of ``layout`` (:mod:`learning.envs.gridworld`)."""
+    from learning.envs.gridworld import GridWorldEnv
+
+    return World(name=name or layout.name, table=layout.table, state_index=layout.state_index,
+                 index_state=layout.index_state, live_states=layout.live_states, slip_prob=SLIP_PROB,
+                 make_env=lambda obs: GridWorldEnv(layout, observation=obs, max_steps=10_000),
+                 observer=layout.observer, mdp=cache(layout.mdp), rollout_env=True,
+                 train_horizon=train_horizon)
+
+
+WORLDS: Mapping[str, Callable[[], World]] = {
+    "labyrinth": labyrinth_world,
+    "small": cache(lambda: layout_world(SMALL_LAYOUT, "small")),
+}
+"""The ``--env`` choices."""
+
+
+def get_world(name: str) -> World:
+    """The world called ``name``.
+
+    Raises:
+        ParameterError: An unknown name (with a suggestion).
+    """
+    if name not in WORLDS:
+        raise ParameterError(f"unknown environment '{name}'{did_you_mean(name, tuple(WORLDS))}; "
+                             f"expected one of {', '.join(WORLDS)}")
+    return WORLDS[name]()
+
+
+def model_subsystems(spec: ModelSpec) -> tuple[SubsystemSpec, ...]:
+    """Each subsystem's entry states (union of its entry conditions), exit states and horizon."""
+    out = []
+    for sub in spec.subsystems:
+        entry = tuple(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
+        out.append(SubsystemSpec(sub.name, entry, spec.conditions[sub.exit].states, sub.horizon))
+    return tuple(out)
+
+
+def without_success_figures(spec: ModelSpec) -> ModelSpec:
+    """The model with every success_prob, rollouts and max_success_prob removed (ICRL measures its own)."""
+    subs = tuple(replace(s, success_prob=None, rollouts=(), max_success_prob=None) for s in spec.subsystems)
+    return replace(spec, subsystems=subs)
+
+
+def check_world(world: World, subsystems: Sequence[SubsystemSpec]) -> None:
+    """Every entry and exit state of the model must be a live state of the world.
+
+    Raises:
+        ParameterError: Every unknown, wall or lava state, together.
+    """
+    live = set(world.live_states)
+    problems = [f"subsystem '{s.name}': {what} state {x!r} is not a walkable, lava-free state of "
+                f"'{world.name}'"
+                for s in subsystems for what, xs in (("entry", s.entry_states), ("exit", s.exit_states))
+                for x in xs if x not in live]
+    if problems:
+        raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(problems))
+
+
+# ---------------------------------------------------------------------------
+# Evaluation: a subsystem's estimate, the composed system's measurement
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A subsystem policy's success estimate.
+
+    Attributes:
+        value: The minimum over entry states (Theorem 1's p_c).
+        entry_values: Per entry state, its value (exact or the success rate).
+        counts: The rollout counts per entry state (empty for exact values).
+    """
+
+    value: float
+    entry_values: tuple[tuple[State, float], ...]
+    counts: tuple[RolloutCounts, ...] = ()
+
+
+def evaluate(world: World, policy: TabularPolicy, subsystem: SubsystemSpec, estimator: Estimator,
+             n_rollouts: int, seed: int, deterministic: bool = True) -> Evaluation:
+    """Estimate a subsystem policy: exact values on the world's MDP, or rollouts from each entry state."""
+    if estimator == "exact":
+        v = exact_values(policy, subsystem, world.mdp(), deterministic=deterministic)
+        return Evaluation(v.value, v.entry_values)
+    if estimator != "rollouts":
+        raise ParameterError(f"estimator must be 'exact' or 'rollouts', found {estimator!r}")
+    factory = (lambda: world.make_env("raw")) if world.rollout_env else None
+    counts = rollout_counts(policy, subsystem, n_rollouts, seed, deterministic=deterministic,
+                            env_factory=factory)
+    rates: tuple[tuple[State, float], ...] = tuple((c.state, c.success_rate) for c in counts)  # type: ignore[misc]
+    return Evaluation(min(r for _, r in rates), rates, counts)
+
+
+@dataclass(frozen=True)
+class CompositeCounts:
+    """Outcomes of meta-policy rollouts of the composed system.
+
+    Attributes:
+        successes: Rollouts that reached the target.
+        trials: Rollouts run.
+        steps: Environment steps taken, over all rollouts.
+        route: The subsystems the meta-policy runs from the initial state.
+    """
+
+    successes: int
+    trials: int
+    steps: int
+    route: tuple[str, ...]
+
+    @property
+    def rate(self) -> float:
+        """successes / trials (0.0 without trials)."""
+        return self.successes / self.trials if self.trials else 0.0
+
+    def interval(self, confidence: float = 0.99) -> tuple[float, float]:
+        """Two-sided Clopper-Pearson interval at ``confidence`` (each side (1 - confidence) / 2)."""
+        side = 1.0 - (1.0 - confidence) / 2.0
+        k, n = self.successes, self.trials
+        return (lower_bound(k, n, side), upper_bound(k, n, side))
+
+
+def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[int | None],
+                       policies: Mapping[str, TabularPolicy], n_rollouts: int, seed: int, *,
+                       deterministic: bool = True, max_steps: int | None = None) -> CompositeCounts:
+    """Run the composed system: the meta-policy picks a subsystem, whose policy runs to its exit, and so on.
+
+    From the model's initial state, the meta-policy's subsystem for the
+    current HLM state runs until it reaches its exit set (then the next HLM
+    state is succ(c): the target ends the rollout as a success), lava or its
+    horizon (failures). A rollout also fails where the meta-policy has no
+    subsystem, after more subsystem runs than the HLM has states (a cycle),
+    or after ``max_steps`` environment steps in all (None: no limit beyond the
+    horizons). All rollouts advance together on the world's table; each step
+    draws one uniform number per active rollout for the slip (and one more
+    before it for a sampled action when ``deterministic`` is False), so with
+    one rollout the draws are those of the environment's ``np_random`` seeded
+    with ``seed`` (the tests hold the two to the same trajectories).
+
+    Complexity: O(total steps) vectorised, plus one table look-up per
+    subsystem policy.
+    """
+    subs = model_subsystems(hlm.spec)
+    index = world.state_index
+    n_states = world.table.next_state.shape[0]
+    n_sub = len(subs)
+    act = np.zeros((n_sub, n_states), dtype=np.int64)
+    cum = np.zeros((n_sub, n_states, N_ACTIONS))
+    cum[:, :, :] = 1.0
+    exit_mask = np.zeros((n_sub, n_states), dtype=bool)
+    live_idx = np.array([index(x) for x in world.live_states], dtype=np.int64)
+    for c, sub in enumerate(subs):
+        exit_mask[c, [index(x) for x in sub.exit_states]] = True
+        policy = policies.get(sub.name)
+        if policy is not None:
+            act[c, live_idx] = policy.actions(world.live_states)
+            cum[c, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)
+    horizon = np.array([s.horizon for s in subs], dtype=np.int64)
+    succ = np.array(hlm.succ, dtype=np.int64)
+    meta = np.array([-1 if c is None else c for c in meta_policy], dtype=np.int64)
+    meta[[hlm.goal, hlm.fail]] = -1
+    route = tuple(hlm.subsystems[c] for c in hlm.route(meta_policy))
+    rng = np.random.default_rng(seed)
+    slip = world.slip_prob
+    n = int(n_rollouts)
+    pos = np.full(n, index(hlm.spec.initial), dtype=np.int64)
+    cur = np.full(n, meta[hlm.initial], dtype=np.int64)
+    t = np.zeros(n, dtype=np.int64)
+    runs = np.ones(n, dtype=np.int64)
+    success = np.zeros(n, dtype=bool)
+    has_policy = np.array([s.name in policies for s in subs], dtype=bool)
+    cur[~has_policy[np.maximum(cur, 0)]] = -1  # a subsystem without a policy cannot run
+    active = np.flatnonzero(cur >= 0)
+    steps_taken = 0
+    total_steps = 0
+    while active.size:
+        s, c = pos[active], cur[active]
+        if deterministic:
+            a = act[c, s]
+        else:
+            a = np.minimum((rng.random(active.size)[:, None] >= cum[c, s]).sum(axis=1), N_ACTIONS - 1)
+        u = rng.random(active.size)
+        if slip > 0:
+            a = np.where(u < slip, np.minimum((u * N_ACTIONS / slip).astype(np.int64), N_ACTIONS - 1), a)
+        nxt = world.table.next_state[s, a]
+        pos[active] = nxt
+        t[active] += 1
+        total_steps += active.size
+        steps_taken += 1
+        done = np.zeros(active.size, dtype=bool)
+        exited = exit_mask[c, nxt]
+        if exited.any():
+            rows = np.flatnonzero(exited)
+            hs = succ[c[rows]]
+            goal = hs == hlm.goal
+            success[active[rows[goal]]] = True
+            done[rows[goal]] = True
+            go_on = rows[~goal]
+            nxt_sub = np.where(hs[~goal] == hlm.fail, -1, meta[hs[~goal]])
+            if go_on.size:
+                idx = active[go_on]
+                runs[idx] += 1
+                ok = (nxt_sub >= 0) & (runs[idx] <= hlm.n_states) & has_policy[np.maximum(nxt_sub, 0)]
+                cur[idx] = np.where(ok, nxt_sub, -1)
+                t[idx] = 0
+                done[go_on[~ok]] = True
+        dead = world.table.failure[nxt] & ~exited
+        timeout = ~exited & (t[active] >= horizon[c])
+        done |= dead | timeout
+        if max_steps is not None and steps_taken >= max_steps:
+            done[:] = True
+        active = active[~done]
+    return CompositeCounts(successes=int(success.sum()), trials=n, steps=int(total_steps), route=route)
+
+
+# ---------------------------------------------------------------------------
+# Settings and records
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ICRLConfig:
+    """Settings of an ICRL run (one dataclass; :mod:`learning.cli` turns it into flags)."""
+
+    threshold: float = 0.95
+    """Required probability T of reaching the target."""
+    n_train: int = 50_000
+    """Training steps per iteration (the paper's N_train; rounded up to whole PPO updates)."""
+    n_max: int = 500_000
+    """Training budget per subsystem (the paper's N_max); a subsystem that has spent it is capped."""
+    n_rollouts: int = 300
+    """Rollouts per entry state for a rollout estimate (and for a certificate's counts)."""
+    composite_rollouts: int = 300
+    """Meta-policy rollouts of the composed system per iteration."""
+    estimator: Estimator = "exact"
+    """``exact``: exact per-entry-state values on the environment's MDP; ``rollouts``: rollout counts."""
+    confidence: float | None = None
+    """If set, also certify the task at this confidence; the run then stops when the certified bound
+    (not the point prediction) meets T, and rollout-based lower bounds drive the synthesis."""
+    bound: str = "clopper-pearson"
+    """The certificate's one-sided bound (``clopper-pearson`` or ``hoeffding``)."""
+    keep_best: bool = True
+    """Use each subsystem's best-evaluated snapshot (its estimate and its policy), not the last one."""
+    plateau_patience: int | None = None
+    """Cap a subsystem before N_max once its estimate has improved by at most ``plateau_tol`` over this
+    many consecutive trainings (and is above 0). None: cap only at N_max, as the paper does."""
+    plateau_tol: float = 0.01
+    """Improvement that counts as progress for ``plateau_patience``."""
+    optimal_caps: bool = False
+    """Cap every subsystem from the start at the best value any policy attains on the known MDP
+    (white-box knowledge: :func:`learning.envs.gridworld.optimal_values`)."""
+    deterministic: bool = True
+    """Evaluate and run the policies' deterministic version (the mode); False: sample actions."""
+    start_from_file: bool = False
+    """Start from the model file's success figures (success_prob / rollouts, max_success_prob) instead
+    of evaluating the untrained policies."""
+    composite_max_steps: int | None = None
+    """Step limit of a composed rollout in all (None: only each subsystem's horizon)."""
+    max_total_steps: int | None = None
+    """Stop (status ``budget``) once the subsystems together have trained this many steps."""
+    progress_steps: int = 10_240
+    """Training is run in chunks of about this many steps between progress reports."""
+    seed: int = 0
+    """Seeds everything: trainers, rollouts, composite measurements."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO settings of every subsystem (its ``seed`` is replaced by one derived from ``seed``)."""
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not 0.0 <= self.threshold <= 1.0:
+            problems.append(f"threshold must be in [0, 1], found {self.threshold!r}")
+        for name in ("n_train", "n_max", "n_rollouts", "composite_rollouts", "progress_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                problems.append(f"{name} must be a positive integer, found {v!r}")
+        if self.estimator not in ("exact", "rollouts"):
+            problems.append(f"estimator must be 'exact' or 'rollouts', found {self.estimator!r}")
+        if self.confidence is not None and not 0.0 < self.confidence < 1.0:
+            problems.append(f"confidence must be in (0, 1), found {self.confidence!r}")
+        if self.bound not in ("clopper-pearson", "hoeffding"):
+            problems.append(f"bound must be 'clopper-pearson' or 'hoeffding', found {self.bound!r}")
+        p = self.plateau_patience
+        if p is not None and (isinstance(p, bool) or not isinstance(p, int) or p < 1):
+            problems.append(f"plateau_patience must be a positive integer or None, found {p!r}")
+        if not (isinstance(self.plateau_tol, int | float) and self.plateau_tol >= 0):
+            problems.append(f"plateau_tol must be >= 0, found {self.plateau_tol!r}")
+        for name in ("composite_max_steps", "max_total_steps"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                problems.append(f"{name} must be a positive integer or None, found {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            problems.append(f"seed must be an integer >= 0, found {self.seed!r}")
+        if problems:
+            raise ParameterError("invalid ICRLConfig:\n  " + "\n  ".join(problems))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as JSON-ready data."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ICRLConfig:
+        """Settings from :meth:`to_dict`'s data (unknown keys are errors)."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ParameterError(f"unknown ICRL settings: {', '.join(unknown)}")
+        values = dict(data)
+        ppo = dict(values.pop("ppo", {}))
+        if "net_arch" in ppo:
+            ppo["net_arch"] = tuple(ppo["net_arch"])
+        return cls(**values, ppo=PPOConfig(**ppo))
+
+
+def derive_seed(seed: int, *keys: int) -> int:
+    """A 31-bit seed for one purpose, from the run's seed and integer keys (iteration, subsystem, ...)."""
+    return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0] >> 1)
+
+
+_TRAIN, _EVAL, _COMPOSITE, _CERT, _INIT = 1, 2, 3, 4, 5
+"""Purposes of :func:`derive_seed`."""
+
+
+@dataclass
+class SubsystemState:
+    """What the run keeps per subsystem (mutable; saved in ``state.json``).
+
+    Attributes:
+        name: The subsystem.
+        steps: Training steps spent on it.
+        estimate: Its current estimate (of the policy in use).
+        entry_values: Per entry state, the estimate's value there.
+        counts: Rollout counts behind the estimate (rollout estimator).
+        best: The best value evaluated so far.
+        history: The value evaluated after each training (for plateau capping).
+        cap: Its cap, once capped (its budget is spent or it stopped improving).
+        cap_reason: ``n_max``, ``plateau``, ``optimal`` or ``file``.
+        optimum: The best value any policy attains (white-box), if computed.
+        trainer_file: Its trainer's zip, relative to the run folder.
+        policy_file: The table of the policy in use (``.npz``), relative to the run folder.
+    """
+
+    name: str
+    steps: int = 0
+    estimate: float = 0.0
+    entry_values: list[tuple[Any, float]] = field(default_factory=list)
+    counts: list[tuple[int, int]] = field(default_factory=list)
+    best: float | None = None
+    history: list[float] = field(default_factory=list)
+    cap: float | None = None
+    cap_reason: str | None = None
+    optimum: float | None = None
+    trainer_file: str = ""
+    policy_file: str = ""
+
+
+def _jsonable(x: Any) -> Any:
+    """Tuples become lists, numpy scalars Python scalars (for JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def _tupled(x: Any) -> Any:
+    if isinstance(x, list):
+        return tuple(_tupled(v) for v in x)
+    return x
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class Reporter(Protocol):
+    """Receives progress from :meth:`ICRLRun.run` (the CLI's live display)."""
+
+    def training(self, iteration: int, name: str, done: int, target: int) -> None:
+        """``done`` of ``target`` steps of this iteration's training of ``name`` are finished."""
+
+    def iteration(self, record: Mapping[str, Any]) -> None:
+        """An iteration (or the initial evaluation, iteration 0) has been recorded."""
+
+
+# ---------------------------------------------------------------------------
+# The run
+# ---------------------------------------------------------------------------
+
+
+class ICRLRun:
+    """One ICRL run in a run folder: start it, run iterations, resume it after a kill.
+
+    Use :meth:`start` or :meth:`resume`, then :meth:`run`.
+
+    Attributes:
+        out: The run folder.
+        model_path: The model file.
+        world: The environment.
+        config: The settings.
+        hlm: The HLM (without the file's success figures unless ``start_from_file``).
+        subsystems: Each subsystem's entry and exit states and horizon.
+        state: Per-subsystem state, by name.
+        records: Every iteration's record so far (iteration 0 is the initial evaluation).
+        status: ``running``, ``met``, ``infeasible``, ``budget`` or ``stopped``.
+    """
+
+    def __init__(self, out: Path, model_path: str, world: World, config: ICRLConfig) -> None:
+        self.out = Path(out)
+        self.model_path = str(model_path)
+        self.world = world
+        self.config = config
+        spec = load_model(self.model_path)
+        self.file_spec = spec
+        self.hlm = build_hlm(without_success_figures(spec))
+        self.subsystems = model_subsystems(spec)
+        check_world(world, self.subsystems)
+        self.state: dict[str, SubsystemState] = {s.name: SubsystemState(s.name) for s in self.subsystems}
+        self.policies: dict[str, TabularPolicy] = {}
+        self.records: list[dict[str, Any]] = []
+        self.status: Status = "running"
+        self.lower: dict[str, float] = {}
+        self.elapsed = 0.0
+
+    # -- construction ----------------------------------------------------------------------
+
+    @classmethod
+    def start(cls, out: str | Path, model_path: str, world: World, config: ICRLConfig,
+              reporter: Reporter | None = None) -> ICRLRun:
+        """Create the run folder, the untrained trainers and the initial evaluation (iteration 0).
+
+        Raises:
+            RunError: The folder already holds a run (resume it, or choose another).
+        """
+        out = Path(out)
+        if (out / STATE_FILE).exists():
+            raise RunError(f"{out} already holds a run; resume it with --resume or choose another --out")
+        for sub in ("trainers", "policies"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
+        run = cls(out, model_path, world, config)
+        t0 = time.perf_counter()
+        run._initialise()
+        run._commit(run._record(0, None, None, {}, t0))
+        if reporter is not None:
+            reporter.iteration(run.records[-1])
+        return run
+
+    @classmethod
+    def resume(cls, out: str | Path, *, world: World | None = None,
+               max_total_steps: int | None = None) -> ICRLRun:
+        """Reopen a run from its last checkpoint; its log is cut back to the checkpoint's records.
+
+        Args:
+            out: The run folder.
+            world: The environment (default: the one named in the checkpoint).
+            max_total_steps: Replaces the saved step budget (the only setting a resume may change).
+
+        Raises:
+            RunError: No checkpoint, or one this version cannot read.
+        """
+        out = Path(out)
+        path = out / STATE_FILE
+        if not path.exists():
+            raise RunError(f"{out}: no checkpoint ({STATE_FILE}) to resume; start the run without --resume")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise RunError(f"{path}: unreadable checkpoint ({exc})") from None
+        if data.get("format") != FORMAT_VERSION:
+            raise RunError(f"{path}: checkpoint format {data.get('format')!r}, expected {FORMAT_VERSION}")
+        config = ICRLConfig.from_dict(data["config"])
+        if max_total_steps is not None:
+            config = replace(config, max_total_steps=max_total_steps)
+        run = cls(out, data["model"], world or get_world(data["world"]), config)
+        for name, s in data["subsystems"].items():
+            st = SubsystemState(**{**s, "entry_values": [(_tupled(x), v) for x, v in s["entry_values"]],
+                                   "counts": [tuple(c) for c in s["counts"]]})
+            run.state[name] = st
+            run.policies[name] = run._load_policy(out / st.policy_file)
+        run.records = data["records"]
+        run.status = data["status"]
+        if run.status == "stopped" or (run.status == "budget" and max_total_steps is not None):
+            run.status = "running"
+        run.lower = dict(data["lower"])
+        run.elapsed = float(data["elapsed"])
+        _write_atomic(out / LOG_FILE, "".join(json.dumps(r) + "\n" for r in run.records))
+        return run
+
+    # -- files -----------------------------------------------------------------------------
+
+    def _trainer(self, name: str) -> SB3PPOTrainer:
+        obs = self.config.ppo.observation
+        sub = self.subsystems[self.hlm.index[name]]
+        factory = lambda: self.world.make_env(obs)  # noqa: E731
+        st = self.state[name]
+        if st.trainer_file:
+            return SB3PPOTrainer.load(self.out / st.trainer_file, env_factory=factory,
+                                      observe=self.world.observer(obs))
+        ppo = replace(self.config.ppo, seed=derive_seed(self.config.seed, _INIT, self.hlm.index[name]))
+        return SB3PPOTrainer(sub, ppo, env_factory=factory, observe=self.world.observer(obs))
+
+    def _save_trainer(self, name: str, trainer: SB3PPOTrainer, iteration: int) -> str:
+        rel = f"trainers/{name}.{iteration:04d}.zip"
+        tmp = self.out / f"trainers/{name}.{iteration:04d}.tmp.zip"
+        trainer.save(tmp)
+        os.replace(tmp, self.out / rel)
+        return rel
+
+    def _save_policy(self, name: str, policy: TabularPolicy, iteration: int) -> str:
+        rel = f"policies/{name}.{iteration:04d}.npz"
+        tmp = self.out / f"policies/{name}.{iteration:04d}.tmp.npz"
+        np.savez(tmp, probs=policy.probs, modes=policy.modes)
+        os.replace(tmp, self.out / rel)
+        return rel
+
+    def _load_policy(self, path: Path) -> TabularPolicy:
+        try:
+            with np.load(path) as f:
+                return TabularPolicy(self.world.live_states, f["probs"], f["modes"])
+        except (OSError, KeyError, ValueError) as exc:
+            raise RunError(f"{path}: unreadable policy table ({exc})") from None
+
+    def _commit(self, record: dict[str, Any]) -> None:
+        """Write the checkpoint (state last, atomically), append the record, delete stale files."""
+        self.records.append(record)
+        data = {
+            "format": FORMAT_VERSION, "model": self.model_path, "world": self.world.name,
+            "config": self.config.to_dict(), "status": self.status, "elapsed": self.elapsed,
+            "lower": self.lower, "records": self.records,
+            "subsystems": {n: _jsonable(asdict(s)) for n, s in self.state.items()},
+        }
+        _write_atomic(self.out / STATE_FILE, json.dumps(data))
+        with open(self.out / LOG_FILE, "a", encoding="utf-8") as f:
+            f.write(json.dumps(record) + "\n")
+        keep = {s.trainer_file for s in self.state.values()} | {s.policy_file for s in self.state.values()}
+        for sub in ("trainers", "policies"):
+            for p in (self.out / sub).iterdir():
+                if f"{sub}/{p.name}" not in keep:
+                    p.unlink()
+
+    # -- the algorithm ---------------------------------------------------------------------
+
+    def _initialise(self) -> None:
+        cfg = self.config
+        file_subs = {s.name: s for s in self.file_spec.subsystems}
+        for c, sub in enumerate(self.subsystems):
+            st = self.state[sub.name]
+            trainer = self._trainer(sub.name)
+            policy = TabularPolicy.of(trainer.policy, self.world.live_states)
+            ev = evaluate(self.world, policy, sub, cfg.estimator, cfg.n_rollouts,
+                          derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic)
+            self._set_estimate(st, ev)
+            st.best = ev.value
+            st.trainer_file = self._save_trainer(sub.name, trainer, 0)
+            st.policy_file = self._save_policy(sub.name, policy, 0)
+            self.policies[sub.name] = policy
+            if cfg.optimal_caps:
+                opt = optimal_values(self.world.table, [self.world.state_index(x) for x in sub.exit_states],
+                                     sub.horizon, self.world.slip_prob)
+                st.optimum = float(min(opt[self.world.state_index(x)] for x in sub.entry_states))
+                st.cap, st.cap_reason = st.optimum, "optimal"
+            if cfg.start_from_file:
+                fs = file_subs[sub.name]
+                if fs.estimate is not None:
+                    st.estimate = float(fs.estimate)
+                if fs.max_success_prob is not None:
+                    st.cap, st.cap_reason = float(fs.max_success_prob), "file"
+        self._update_lower(0)
+
+    @staticmethod
+    def _set_estimate(st: SubsystemState, ev: Evaluation) -> None:
+        st.estimate = ev.value
+        st.entry_values = [(x, v) for x, v in ev.entry_values]
+        st.counts = [(k.successes, k.trials) for k in ev.counts]
+
+    def _estimates(self) -> dict[str, float]:
+        return {n: s.estimate for n, s in self.state.items()}
+
+    def _caps(self) -> dict[str, float]:
+        return {n: s.cap for n, s in self.state.items() if s.cap is not None}
+
+    def _update_lower(self, iteration: int) -> dict[str, Any] | None:
+        """Synthesis lower bounds for the next iteration; the certificate if ``confidence`` is set."""
+        cfg = self.config
+        est = self._estimates()
+        cert_record = None
+        self.lower = {n: min(v, self.state[n].cap) if self.state[n].cap is not None else v
+                      for n, v in est.items()}
+        if cfg.confidence is None:
+            return None
+        if cfg.estimator == "exact":
+            cert = certify(self.hlm, {}, cfg.confidence, cfg.bound, exact=est)  # type: ignore[arg-type]
+        else:
+            counts = {}
+            for c, sub in enumerate(self.subsystems):  # fresh counts: the estimates' own are selected
+                ev = evaluate(self.world, self.policies[sub.name], sub, "rollouts", cfg.n_rollouts,
+                              derive_seed(cfg.seed, _CERT, iteration, c), cfg.deterministic)
+                counts[sub.name] = ev.counts
+            cert = certify(self.hlm, counts, cfg.confidence, cfg.bound)  # type: ignore[arg-type]
+            for b in cert.subsystems:
+                cap = self.state[b.name].cap
+                self.lower[b.name] = cap if cap is not None else min(b.lower, est[b.name])
+        cert_record = {"value": cert.value, "confidence": cert.confidence, "statement": cert.statement,
+                       "holds": cert.holds(cfg.threshold), "route": list(cert.route),
+                       "lower": {b.name: b.lower for b in cert.subsystems}}
+        return cert_record
+
+    def total_steps(self) -> int:
+        """Training steps of all subsystems together."""
+        return sum(s.steps for s in self.state.values())
+
+    def _plan(self) -> tuple[float, tuple[int | None, ...], tuple[str, ...]]:
+        r = max_reach_graph(self.hlm, self._estimates())
+        return r.value, r.policy, r.route
+
+    def _record(self, iteration: int, trained: str | None, synthesis: Any, timings: dict[str, float],
+                t0: float) -> dict[str, Any]:
+        cfg = self.config
+        cert = self._update_lower(iteration)
+        predicted, policy, route = self._plan()
+        t1 = time.perf_counter()
+        meta = policy if route or synthesis is None or synthesis.spec is None else synthesis.policy
+        comp = composite_rollouts(self.world, self.hlm, meta, self.policies, cfg.composite_rollouts,
+                                  derive_seed(cfg.seed, _COMPOSITE, iteration),
+                                  deterministic=cfg.deterministic, max_steps=cfg.composite_max_steps)
+        timings = {**timings, "composite": time.perf_counter() - t1}
+        lo, hi = comp.interval(0.99)
+        met = (cert["holds"] if cert is not None else predicted >= cfg.threshold)
+        if met:
+            self.status = "met"
+        elif cfg.max_total_steps is not None and self.total_steps() >= cfg.max_total_steps:
+            self.status = "budget"
+        spec = None
+        if synthesis is not None and synthesis.spec is not None:
+            spec = {n: float(v) for n, v in zip(self.hlm.subsystems, synthesis.spec.tolist(), strict=True)}
+        self.elapsed += time.perf_counter() - t0
+        return _jsonable({
+            "iteration": iteration, "total_steps": self.total_steps(), "trained": trained,
+            "steps": {n: s.steps for n, s in self.state.items()},
+            "estimates": self._estimates(),
+            "entry_values": {n: [[x, v] for x, v in s.entry_values] for n, s in self.state.items()},
+            "counts": {n: s.counts for n, s in self.state.items() if s.counts},
+            "caps": {n: {"cap": s.cap, "reason": s.cap_reason} for n, s in self.state.items()
+                     if s.cap is not None},
+            "lower": self.lower,
+            "synthesis": None if synthesis is None else {
+                "status": synthesis.status, "spec": spec, "route": list(synthesis.route),
+                "predicted_at_spec": synthesis.predicted},
+            "route": list(comp.route), "predicted": predicted,
+            "measured": {"successes": comp.successes, "trials": comp.trials, "rate": comp.rate,
+                         "ci99": [lo, hi], "steps": comp.steps},
+            "certificate": cert, "status": self.status, "timings": timings,
+            "wall_time": self.elapsed,
+        })
+
+    def iterate(self, reporter: Reporter | None = None) -> dict[str, Any]:
+        """Run one iteration and checkpoint it; returns its record.
+
+        Raises:
+            RunError: The run has already ended.
+        """
+        if self.status != "running":
+            raise RunError(f"the run has ended (status {self.status}); nothing to do")
+        cfg = self.config
+        t0 = time.perf_counter()
+        iteration = len(self.records)
+        problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
+                                              caps=self._caps())
+        synthesis = synthesize(self.hlm, cfg.threshold, problem=problem)
+        timings = {"synthesis": time.perf_counter() - t0}
+        if synthesis.status == "infeasible":
+            self.status = "infeasible"
+            record = self._record(iteration, None, synthesis, timings, t0)
+            record["message"] = synthesis.describe()
+            self._commit(record)
+            return record
+        pick = synthesis.largest_gap()
+        if pick is None:  # the lower bounds already meet T: nothing to train
+            self.status = "met"
+            record = self._record(iteration, None, synthesis, timings, t0)
+            self._commit(record)
+            return record
+        name = pick[0]
+        c = self.hlm.index[name]
+        st = self.state[name]
+        t1 = time.perf_counter()
+        trainer = self._trainer(name)
+        trainer.model.set_random_seed(derive_seed(cfg.seed, _TRAIN, iteration))
+        unit = trainer.config.steps_per_update
+        updates = math.ceil(min(cfg.n_train, cfg.n_max - st.steps) / unit)
+        chunk = max(1, cfg.progress_steps // unit)
+        start_steps = trainer.steps_done
+        done_updates = 0
+        while done_updates < updates:
+            k = min(chunk, updates - done_updates)
+            trainer.train(k * unit)
+            done_updates += k
+            if reporter is not None:
+                reporter.training(iteration, name, done_updates * unit, updates * unit)
+        st.steps += trainer.steps_done - start_steps
+        timings["train"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        policy = TabularPolicy.of(trainer.policy, self.world.live_states)
+        ev = evaluate(self.world, policy, self.subsystems[c], cfg.estimator, cfg.n_rollouts,
+                      derive_seed(cfg.seed, _EVAL, iteration, c), cfg.deterministic)
+        st.history.append(ev.value)
+        improved = st.best is None or ev.value > st.best
+        if not cfg.keep_best or improved:
+            self._set_estimate(st, ev)
+            self.policies[name] = policy
+            st.policy_file = self._save_policy(name, policy, iteration)
+        st.best = ev.value if st.best is None else max(st.best, ev.value)
+        st.trainer_file = self._save_trainer(name, trainer, iteration)
+        if st.cap_reason not in ("n_max", "plateau"):  # white-box and file caps give way to these
+            if st.steps >= cfg.n_max:
+                st.cap, st.cap_reason = st.estimate, "n_max"
+            elif self._plateaued(st):
+                st.cap, st.cap_reason = st.estimate, "plateau"
+        timings["evaluate"] = time.perf_counter() - t2
+        record = self._record(iteration, name, synthesis, timings, t0)
+        self._commit(record)
+        return record
+
+    def _plateaued(self, st: SubsystemState) -> bool:
+        p = self.config.plateau_patience
+        if p is None or len(st.history) <= p or not st.best:
+            return False
+        before = max([*st.history[:-p], -1.0])
+        return max(st.history[-p:]) <= before + self.config.plateau_tol
+
+    def run(self, reporter: Reporter | None = None, max_iterations: int | None = None) -> Status:
+        """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``)."""
+        k = 0
+        while self.status == "running":
+            if max_iterations is not None and k >= max_iterations:
+                self.status = "stopped"
+                break
+            record = self.iterate(reporter)
+            k += 1
+            if reporter is not None:
+                reporter.iteration(record)
+        return self.status
+
+
+def read_log(out: str | Path) -> list[dict[str, Any]]:
+    """The records of a run folder's ``log.jsonl`` (a torn last line is ignored).
+
+    Raises:
+        RunError: No log.
+    """
+    path = Path(out) / LOG_FILE
+    if not path.exists():
+        raise RunError(f"{out}: no {LOG_FILE}; is this a run folder?")
+    records = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return records
