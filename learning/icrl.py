@@ -165,8 +165,8 @@ def get_world(name: str) -> World:
         ParameterError: An unknown name (with a suggestion).
     """
     if name not in WORLDS:
-        raise ParameterError(f"unknown environment '{name}'{did_you_mean(name, tuple(WORLDS))}; "
-                             f"expected one of {', '.join(WORLDS)}")
+        raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(WORLDS)})"
+                             f"{did_you_mean(name, tuple(WORLDS))}")
     return WORLDS[name]()
 
 
@@ -197,7 +197,8 @@ def check_world(world: World, subsystems: Sequence[SubsystemSpec]) -> None:
                 for s in subsystems for what, xs in (("entry", s.entry_states), ("exit", s.exit_states))
                 for x in xs if x not in live]
     if problems:
-        raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(problems))
+        shown = problems[:8] + ([f"... and {len(problems) - 8} more"] if len(problems) > 8 else [])
+        raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(shown))
 
 
 # ---------------------------------------------------------------------------

@@ -1,0 +1,231 @@
+"""Figures of an ICRL run, drawn from its ``log.jsonl`` (:mod:`learning.icrl`).
+
+:func:`plot_run` writes three PNGs into the run folder:
+
+- ``task_success.png``: the HLM's predicted task success and the measured
+  success of the composed system (with its 99% Clopper-Pearson interval)
+  against total training steps, the threshold, and below them each
+  subsystem's estimate (the paper's Figure 3); caps are marked;
+- ``schedule.png``: which subsystem trained when (the training schedule);
+- ``specifications.png``: the synthesized subtask specifications p_c at
+  chosen points, with the estimates and the route (the paper's Table 1); the
+  same table is also written as ``specifications.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from learning.icrl import read_log
+
+_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
+           "tab:gray", "tab:olive", "tab:cyan", "navy", "darkgoldenrod")
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _names(records: Sequence[dict[str, Any]]) -> list[str]:
+    return list(records[0]["estimates"])
+
+
+def plot_task_success(records: Sequence[dict[str, Any]], path: Path, threshold: float | None = None) -> Path:
+    """Predicted and measured task success, and each subsystem's estimate, against total steps."""
+    plt = _pyplot()
+    steps = [r["total_steps"] for r in records]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7.5), sharex=True,
+                                      gridspec_kw={"height_ratios": [1.2, 1]})
+    measured = [r["measured"]["rate"] for r in records]
+    lo = [r["measured"]["ci99"][0] for r in records]
+    hi = [r["measured"]["ci99"][1] for r in records]
+    top.fill_between(steps, lo, hi, step="post", color="tab:orange", alpha=0.2,
+                     label="measured, 99% interval")
+    top.step(steps, measured, where="post", color="tab:orange", marker="o", ms=3,
+             label="measured (composed system)")
+    top.step(steps, [r["predicted"] for r in records], where="post", color="tab:blue", lw=2,
+             label="predicted (HLM)")
+    certs = [(r["total_steps"], r["certificate"]["value"]) for r in records if r.get("certificate")]
+    if certs:
+        top.step(*zip(*certs, strict=True), where="post", color="tab:green", ls="--",
+                 label="certified lower bound")
+    if threshold is not None:
+        top.axhline(threshold, color="black", ls=":", lw=1, label=f"threshold {threshold:g}")
+    routes = [r["synthesis"]["route"] if r.get("synthesis") else None for r in records]
+    for r, route, before in zip(records[1:], routes[1:], routes[:-1], strict=True):
+        if route and before and route != before:
+            top.axvline(r["total_steps"], color="gray", lw=0.8)
+            top.annotate("route " + "-".join(r["synthesis"]["route"]), (r["total_steps"], 0.02),
+                         rotation=90, fontsize=7, color="gray", va="bottom", ha="right")
+    top.set_ylim(-0.02, 1.02)
+    top.set_ylabel("task success probability")
+    top.legend(loc="upper left", fontsize=8)
+    top.grid(alpha=0.3)
+    for i, name in enumerate(_names(records)):
+        est = [r["estimates"][name] for r in records]
+        if max(est) <= 0 and not any(r["steps"][name] for r in records):
+            continue
+        color = _COLORS[i % len(_COLORS)]
+        bottom.step(steps, est, where="post", color=color, label=name)
+        capped = next((r for r in records if name in r.get("caps", {})
+                       and r["caps"][name]["reason"] in ("n_max", "plateau")), None)
+        if capped is not None:
+            bottom.plot([capped["total_steps"]], [capped["caps"][name]["cap"]], marker="x", color=color,
+                        ms=8, mew=2)
+    bottom.set_ylim(-0.02, 1.02)
+    bottom.set_xlabel("total training steps")
+    bottom.set_ylabel("subsystem estimate  (x: capped)")
+    bottom.legend(loc="lower right", fontsize=7, ncol=4)
+    bottom.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_schedule(records: Sequence[dict[str, Any]], path: Path) -> Path:
+    """The training schedule: one row per subsystem, a bar for each of its training iterations."""
+    plt = _pyplot()
+    names = _names(records)
+    fig, ax = plt.subplots(figsize=(9, 0.35 * len(names) + 1.5))
+    for r, prev in zip(records[1:], records[:-1], strict=True):
+        name = r.get("trained")
+        if not name:
+            continue
+        i = names.index(name)
+        ax.barh(i, r["total_steps"] - prev["total_steps"], left=prev["total_steps"], height=0.6,
+                color=_COLORS[i % len(_COLORS)], edgecolor="black", lw=0.3)
+    last = records[-1]
+    for i, name in enumerate(names):
+        label = f"{last['steps'][name]:,}"
+        cap = last.get("caps", {}).get(name)
+        if cap is not None:
+            label += f" (capped {cap['cap']:.3f}, {cap['reason']})"
+        ax.annotate(label, (last["total_steps"], i), xytext=(4, 0), textcoords="offset points",
+                    fontsize=7, va="center")
+    ax.set_yticks(range(len(names)), names)
+    ax.invert_yaxis()
+    ax.set_xlim(0, max(1, last["total_steps"]) * 1.35)
+    ax.set_xlabel("total training steps")
+    ax.set_title("training schedule (steps per subsystem at the right)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def table_points(records: Sequence[dict[str, Any]], at: Sequence[int] | None = None) -> list[dict[str, Any]]:
+    """The records to tabulate: the last one at or before each of ``at`` (total steps); by default the
+    first iteration with a specification and every iteration whose synthesized route changed."""
+    with_spec = [r for r in records if r.get("synthesis") and r["synthesis"].get("spec")]
+    if not with_spec:
+        return []
+    if at is None:
+        out = [with_spec[0]]
+        for r in with_spec[1:]:
+            if r["synthesis"]["route"] != out[-1]["synthesis"]["route"]:
+                out.append(r)
+        if out[-1] is not with_spec[-1]:
+            out.append(with_spec[-1])
+        return out
+    chosen = []
+    for steps in at:
+        before = [r for r in with_spec if r["total_steps"] <= steps]
+        r = before[-1] if before else with_spec[0]
+        if r not in chosen:
+            chosen.append(r)
+    return chosen
+
+
+def _table_rows(records: Sequence[dict[str, Any]], points: Sequence[dict[str, Any]]
+                ) -> tuple[list[str], list[list[str]], list[list[bool]]]:
+    names = _names(records)
+    header = ["subsystem"] + [f"{r['total_steps']:,} steps (it. {r['iteration']})" for r in points]
+    rows, bold = [], []
+    for name in names:
+        row, b = [name], [False]
+        for r in points:
+            spec = r["synthesis"]["spec"][name]
+            used = name in r["synthesis"]["route"]
+            # the estimate the synthesis started from: the previous record's lower bound
+            prev = records[records.index(r) - 1] if records.index(r) > 0 else r
+            cap = " cap" if name in prev.get("caps", {}) else ""
+            row.append(f"{spec:.3f} (est {prev['lower'][name]:.3f}{cap})")
+            b.append(used)
+        rows.append(row)
+        bold.append(b)
+    return header, rows, bold
+
+
+def plot_specifications(records: Sequence[dict[str, Any]], path: Path, at: Sequence[int] | None = None
+                        ) -> Path:
+    """The synthesized specifications p_c at chosen points (bold: on the route), as Table 1."""
+    plt = _pyplot()
+    points = table_points(records, at)
+    fig, ax = plt.subplots(figsize=(2.2 + 2.6 * max(1, len(points)), 0.32 * len(_names(records)) + 1.4))
+    ax.axis("off")
+    if not points:
+        ax.text(0.5, 0.5, "no specification was synthesized", ha="center", va="center")
+    else:
+        header, rows, bold = _table_rows(records, points)
+        table = ax.table(cellText=rows, colLabels=header, loc="center", cellLoc="center")
+        table.auto_set_font_size(False)
+        table.set_fontsize(8)
+        table.scale(1, 1.3)
+        for (i, j), cell in table.get_celld().items():
+            if i == 0:
+                cell.set_text_props(weight="bold")
+                cell.set_facecolor("#dddddd")
+            elif bold[i - 1][j]:
+                cell.set_text_props(weight="bold")
+                cell.set_facecolor("#e8f0ff")
+        ax.set_title("subtask specifications p_c (bold: on the synthesized route; est: lower bound used)",
+                     fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def specifications_markdown(records: Sequence[dict[str, Any]], at: Sequence[int] | None = None) -> str:
+    """The table of :func:`plot_specifications` as Markdown (route entries in bold)."""
+    points = table_points(records, at)
+    if not points:
+        return "no specification was synthesized\n"
+    header, rows, bold = _table_rows(records, points)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row, b in zip(rows, bold, strict=True):
+        lines.append("| " + " | ".join(f"**{c}**" if x else c for c, x in zip(row, b, strict=True)) + " |")
+    routes = ["route at " + f"{r['total_steps']:,}: " + " -> ".join(r["synthesis"]["route"]) for r in points]
+    return "\n".join(lines) + "\n\n" + "\n".join(routes) + "\n"
+
+
+def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] | None = None) -> list[Path]:
+    """Write a run's figures (and ``specifications.md``); returns the paths written.
+
+    Raises:
+        RunError: The folder has no log.
+    """
+    import json
+
+    records = read_log(run)
+    folder = Path(out) if out is not None else Path(run)
+    folder.mkdir(parents=True, exist_ok=True)
+    threshold = None
+    state = Path(run) / "state.json"
+    if state.exists():
+        threshold = json.loads(state.read_text(encoding="utf-8"))["config"]["threshold"]
+    paths = [plot_task_success(records, folder / "task_success.png", threshold),
+             plot_schedule(records, folder / "schedule.png"),
+             plot_specifications(records, folder / "specifications.png", at)]
+    md = folder / "specifications.md"
+    md.write_text(specifications_markdown(records, at), encoding="utf-8")
+    return [*paths, md]

@@ -1,0 +1,394 @@
+"""learning.icrl, learning.envs.gridworld, learning.cli (hlm-train) and learning.plots.
+
+Reference facts: the labyrinth rebuilt as a generic gridworld is the labyrinth's table;
+the finite-horizon optimum of a one-step corridor in closed form; the table simulation of the
+composed system is the environment stepped one action at a time (same seeds, same
+trajectories). The fast scenario (models/small_labyrinth.yaml) runs ICRL end to end: it must
+try route A, switch to route B after capping a2 (whose optimum is below the threshold), meet
+0.95, and its measured composed success must agree with the prediction; a run stopped after
+some iterations and resumed must repeat the uninterrupted run's iterations.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium", reason="needs gymnasium: pip install 'hlm-toolkit[learning]'")
+pytest.importorskip("minigrid", reason="needs minigrid: pip install 'hlm-toolkit[learning]'")
+pytest.importorskip("stable_baselines3",
+                    reason="needs stable-baselines3: pip install 'hlm-toolkit[learning]'")
+
+import torch
+
+from hlm.build import build_hlm
+from hlm.errors import ParameterError
+from hlm.io import load_model
+from learning.cli import main
+from learning.envs import labyrinth as lab
+from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, GridWorldEnv, optimal_values
+from learning.estimate import TabularPolicy, exact_values
+from learning.icrl import (
+    ICRLConfig,
+    ICRLRun,
+    RunError,
+    composite_rollouts,
+    evaluate,
+    get_world,
+    model_subsystems,
+    read_log,
+)
+from learning.train import PPOConfig
+from verification.reachability import max_reach_graph
+
+from .conftest import MODELS
+
+torch.set_num_threads(1)
+SMALL = str(MODELS / "small_labyrinth.yaml")
+LABYRINTH = str(MODELS / "labyrinth.yaml")
+FAST = ICRLConfig(n_train=5_000, n_max=30_000, seed=0,
+                  ppo=PPOConfig(observation="onehot", train_horizon=None))
+"""The fast scenario's settings: 5 k steps per iteration, a 30 k cap, one-hot observations, best snapshots."""
+VOLATILE = ("wall_time", "timings")
+
+
+def labyrinth_as_layout() -> GridLayout:
+    return GridLayout.from_rects("labyrinth", lab.WIDTH, lab.HEIGHT, lab.WALL_RECTS, lab.DOORS,
+                                 lab.LAVA_CELLS, [lab.GOAL_CELL], lab.INITIAL_STATE)
+
+
+def greedy_policy(world: Any, exit_states: Any, horizon: int) -> TabularPolicy:
+    """A deterministic policy greedy for the horizon-``horizon`` optimum (no lava-ahead gambles)."""
+    v = optimal_values(world.table, [world.state_index(x) for x in exit_states], horizon)
+    q = v[world.table.next_state] @ lab.executed_action_probs().T
+    actions = {x: int(np.argmax(q[world.state_index(x)])) for x in world.live_states}
+    return TabularPolicy.from_actions(actions, lab.N_ACTIONS)
+
+
+def reference_composite(world: Any, hlm: Any, meta: Any, policies: Any, seed: int) -> tuple[bool, int]:
+    """The composed system stepped one action at a time through the world's Gymnasium environment."""
+    subs = model_subsystems(hlm.spec)
+    env = world.make_env("raw").unwrapped
+    env.reset(seed=seed, options={"state": hlm.spec.initial})
+    h, runs, steps = hlm.initial, 0, 0
+    while True:
+        c = meta[h]
+        runs += 1
+        if c is None or runs > hlm.n_states:
+            return False, steps
+        sub = subs[c]
+        for _ in range(sub.horizon):
+            env.step(int(policies[sub.name].actions([env.get_state()])[0]))
+            steps += 1
+            state = env.get_state()
+            if state in sub.exit_states:
+                break
+            if env.is_failure(state):
+                return False, steps
+        else:
+            return False, steps
+        h = hlm.succ[c]
+        if h == hlm.goal:
+            return True, steps
+        if h == hlm.fail:
+            return False, steps
+
+
+def strip(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in record.items() if k not in VOLATILE}
+
+
+# -- gridworlds -------------------------------------------------------------------------------
+
+
+def test_the_labyrinth_as_a_generic_layout_is_the_labyrinth() -> None:
+    layout = labyrinth_as_layout()
+    table = lab.transition_table()
+    assert (layout.width, layout.height) == (20, 20)
+    np.testing.assert_array_equal(layout.table.next_state, table.next_state)
+    for name in ("walkable", "failure", "goal"):
+        np.testing.assert_array_equal(getattr(layout.table, name), getattr(table, name))
+    for obs in ("raw", "onehot", "multidiscrete"):
+        np.testing.assert_array_equal(layout.observation_table(obs)[1], lab.observation_table(obs)[1])
+    mdp, ref = layout.mdp(), lab.labyrinth_mdp()
+    assert mdp.states == ref.states
+    assert abs(mdp.mdp.matrix - ref.mdp.matrix).max() == 0
+
+
+def test_optimal_values_of_a_one_step_corridor_in_closed_form() -> None:
+    corridor = GridLayout.from_text("corridor", "#####\n#...#\n#####", (1, 1, 0))
+    exit_index = [corridor.state_index((2, 1, 0))]
+    hit = 1 - 0.1 + 0.1 / 3  # the chosen action is executed
+    v = [optimal_values(corridor.table, exit_index, h)[corridor.state_index((1, 1, 0))] for h in range(4)]
+    # forward at once; after a slipped turn (facing a wall) one turn back and forward again
+    assert v == pytest.approx([0.0, hit, hit, hit + (2 * 0.1 / 3) * hit * hit], abs=1e-12)
+
+
+def test_optimal_values_bound_every_policy_and_the_small_nook_caps_route_a() -> None:
+    world = get_world("labyrinth")
+    for name in ("c0", "c4", "c8"):
+        sub = lab.SUBSYSTEMS[name]
+        best = optimal_values(world.table, [world.state_index(x) for x in sub.exit_states], sub.horizon)
+        shortest = TabularPolicy.from_actions(lab.shortest_path_policy(sub.exit_states), 3)
+        value = exact_values(shortest, sub).values
+        index = np.array([world.mdp().index[x] for x in world.live_states])
+        assert np.all(value[index] <= best[[world.state_index(x) for x in world.live_states]] + 1e-12)
+    small = get_world("small")
+    a2 = next(s for s in model_subsystems(load_model(SMALL)) if s.name == "a2")
+    v = optimal_values(small.table, [small.state_index(x) for x in a2.exit_states], a2.horizon)
+    assert v[small.state_index(a2.entry_states[0])] == pytest.approx(0.8811, abs=1e-4)
+    greedy = greedy_policy(small, a2.exit_states, a2.horizon)
+    assert exact_values(greedy, a2, small.mdp()).value <= v[small.state_index(a2.entry_states[0])] + 1e-12
+
+
+def test_layout_errors_name_the_problem() -> None:
+    with pytest.raises(ParameterError, match=re.escape("row 1 has 3 cells, expected 4")):
+        GridLayout.from_text("bad", "####\n#.#\n####", (1, 1, 0))
+    with pytest.raises(ParameterError, match=re.escape("unknown cell characters 'x'")):
+        GridLayout.from_text("bad", "####\n#.x#\n####", (1, 1, 0))
+    with pytest.raises(ParameterError, match=re.escape("must be a floor or goal cell")):
+        GridLayout.from_text("bad", "####\n#.L#\n####", (2, 1, 0))
+    with pytest.raises(ParameterError, match=re.escape("(1, 6, 0) is in lava")):
+        SMALL_LAYOUT.check_state((1, 6, 0))
+
+
+def test_gridworld_env_steps_as_its_table() -> None:
+    env = GridWorldEnv(SMALL_LAYOUT, observation="onehot")
+    obs, _ = env.reset(seed=3, options={"state": (2, 5, 1)})
+    assert obs.shape == (24,) and env.get_state() == (2, 5, 1)
+    rng = np.random.default_rng(3)
+    s = SMALL_LAYOUT.state_index((2, 5, 1))
+    for a in [2, 0, 2, 1, 2, 2]:
+        _, _, terminated, _, info = env.step(a)
+        s = SMALL_LAYOUT.table.next_state[s, lab.slip_action(a, float(rng.random()), lab.SLIP_PROB)]
+        assert env.get_state() == SMALL_LAYOUT.index_state(s)
+        if terminated:
+            assert info["failure"]
+            break
+
+
+# -- evaluation and the composed system ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("env_name", ["labyrinth", "small"])
+def test_composite_rollouts_are_the_environment_stepped_by_hand(env_name: str) -> None:
+    world = get_world(env_name)
+    spec = load_model(LABYRINTH if env_name == "labyrinth" else SMALL)
+    hlm = build_hlm(spec)
+    subs = model_subsystems(spec)
+    policies = {s.name: greedy_policy(world, s.exit_states, s.horizon) for s in subs}
+    route = ("c1", "c3", "c8", "c10", "c11") if env_name == "labyrinth" else ("a1", "a2")
+    meta = max_reach_graph(hlm, {n: 0.9 if n in route else 0.0 for n in hlm.subsystems}).policy
+    outcomes = []
+    for seed in range(25):
+        one = composite_rollouts(world, hlm, meta, policies, 1, seed)
+        ok, steps = reference_composite(world, hlm, meta, policies, seed)
+        assert (one.successes == 1, one.steps) == (ok, steps), seed
+        outcomes.append(ok)
+    assert one.route == route
+    if env_name == "small":  # the nook kills some rollouts; both outcomes occur
+        assert 0 < sum(outcomes) < len(outcomes)
+
+
+def test_composite_success_is_the_product_of_the_exact_values() -> None:
+    world = get_world("small")
+    spec = load_model(SMALL)
+    hlm = build_hlm(spec)
+    subs = {s.name: s for s in model_subsystems(spec)}
+    policies = {n: greedy_policy(world, s.exit_states, s.horizon) for n, s in subs.items()}
+    values = {n: exact_values(policies[n], s, world.mdp()).value for n, s in subs.items()}
+    meta = max_reach_graph(hlm, {**values, "b1": 0.0}).policy  # force route A through the nook
+    predicted = values["a1"] * values["a2"]
+    counts = composite_rollouts(world, hlm, meta, policies, 20_000, seed=7)
+    assert counts.route == ("a1", "a2")
+    lo, hi = counts.interval(0.999)
+    assert lo <= predicted <= hi
+    assert 0.8 < predicted < 0.8812  # the optimum of a2 (a1 is safe)
+
+
+def test_rollout_estimates_agree_with_exact_values() -> None:
+    world = get_world("small")
+    sub = next(s for s in model_subsystems(load_model(SMALL)) if s.name == "a2")
+    policy = greedy_policy(world, sub.exit_states, sub.horizon)
+    exact = evaluate(world, policy, sub, "exact", 0, 0)
+    rolled = evaluate(world, policy, sub, "rollouts", 4000, 1)
+    assert exact.counts == () and rolled.counts[0].trials == 4000
+    assert abs(rolled.value - exact.value) < 4 * np.sqrt(exact.value * (1 - exact.value) / 4000)
+
+
+# -- settings ---------------------------------------------------------------------------------
+
+
+def test_config_round_trips_and_rejects_bad_values() -> None:
+    cfg = replace(FAST, confidence=0.9, plateau_patience=2)
+    assert ICRLConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ParameterError, match=re.escape("n_train must be a positive integer, found 0")):
+        ICRLConfig(n_train=0)
+    with pytest.raises(ParameterError, match=re.escape("estimator must be 'exact' or 'rollouts'")):
+        ICRLConfig(estimator="guess")  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match=re.escape("unknown ICRL settings: colour")):
+        ICRLConfig.from_dict({"colour": 1})
+    with pytest.raises(ParameterError, match=re.escape(
+            "unknown environment 'labyrinht' (expected one of labyrinth, small); did you mean 'labyrinth'?")):
+        get_world("labyrinht")
+
+
+def test_a_model_that_does_not_fit_the_environment_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(ParameterError, match=re.escape(
+            "subsystem 'c0': exit state (3, 5, 0) is not a walkable, lava-free state of 'small'")) as info:
+        ICRLRun.start(tmp_path / "run", LABYRINTH, get_world("small"), FAST)
+    assert str(info.value).endswith("... and 17 more")
+
+
+def test_infeasible_caps_stop_the_run_and_say_so(tmp_path: Path) -> None:
+    text = Path(SMALL).read_text()
+    text = text.replace("    horizon: 20\n", "    horizon: 20\n    max_success_prob: 0.5\n")
+    text = text.replace("    exit: east_door\n    horizon: 50\n",
+                        "    exit: east_door\n    horizon: 50\n    max_success_prob: 0.5\n")
+    model = tmp_path / "capped.yaml"
+    model.write_text(text)
+    run = ICRLRun.start(tmp_path / "run", str(model), get_world("small"), replace(FAST, start_from_file=True))
+    assert run.run() == "infeasible"
+    last = run.records[-1]
+    assert last["trained"] is None and last["total_steps"] == 0
+    assert last["message"].startswith("infeasible: the best achievable probability under the caps is")
+
+
+def test_optimal_caps_skip_the_route_no_policy_can_make_good(tmp_path: Path) -> None:
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), replace(FAST, optimal_caps=True))
+    run.run(max_iterations=1)
+    assert run.status == "stopped"
+    first = run.records[1]
+    assert first["synthesis"]["route"] == ["b1", "b2", "b3"]
+    assert first["caps"]["a2"] == {"cap": pytest.approx(0.8811, abs=1e-4), "reason": "optimal"}
+
+
+# -- the fast scenario, end to end --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fast_run(tmp_path_factory: pytest.TempPathFactory) -> ICRLRun:
+    run = ICRLRun.start(tmp_path_factory.mktemp("icrl") / "small", SMALL, get_world("small"), FAST)
+    run.run()
+    return run
+
+
+def test_fast_scenario_switches_route_and_meets_the_threshold(fast_run: ICRLRun) -> None:
+    records = fast_run.records
+    assert fast_run.status == "met"
+    routes = [tuple(r["synthesis"]["route"]) for r in records if r["synthesis"]]
+    assert routes[0] == ("a1", "a2") and routes[-1] == ("b1", "b2", "b3")
+    switch = routes.index(("b1", "b2", "b3"))
+    before = records[switch]  # the last record before the first synthesis of route B
+    assert before["caps"]["a2"]["reason"] == "n_max"
+    assert before["steps"]["a2"] >= FAST.n_max
+    last = records[-1]
+    assert last["predicted"] >= FAST.threshold
+    assert last["route"] == ["b1", "b2", "b3"]
+    assert last["total_steps"] <= 150_000
+    assert all(s <= FAST.n_max + 512 for s in last["steps"].values())
+
+
+def test_fast_scenario_measurement_agrees_with_the_prediction(fast_run: ICRLRun) -> None:
+    for r in fast_run.records:  # exact estimates: the prediction is the composed system's true value
+        lo, hi = r["measured"]["ci99"]
+        assert lo <= r["predicted"] <= hi, r["iteration"]
+    last = fast_run.records[-1]
+    hlm = fast_run.hlm
+    meta = max_reach_graph(hlm, last["estimates"]).policy
+    big = composite_rollouts(fast_run.world, hlm, meta, fast_run.policies, 3000, seed=99)
+    lo, hi = big.interval(0.99)
+    assert lo <= last["predicted"] <= hi
+
+
+def test_log_and_checkpoint_hold_every_iteration(fast_run: ICRLRun) -> None:
+    log = read_log(fast_run.out)
+    assert [strip(r) for r in log] == [strip(r) for r in fast_run.records]
+    assert [r["iteration"] for r in log] == list(range(len(log)))
+    state = json.loads((fast_run.out / "state.json").read_text())
+    assert state["status"] == "met" and len(state["records"]) == len(log)
+    trainers = sorted(p.name for p in (fast_run.out / "trainers").iterdir())
+    assert len(trainers) == 5 and all(p.endswith(".zip") for p in trainers)
+    first = log[1]
+    assert set(first) >= {"iteration", "total_steps", "trained", "steps", "estimates", "caps", "synthesis",
+                          "route", "predicted", "measured", "certificate", "wall_time"}
+
+
+def test_resume_repeats_the_uninterrupted_iterations(fast_run: ICRLRun, tmp_path: Path) -> None:
+    out = tmp_path / "resumed"
+    run = ICRLRun.start(out, SMALL, get_world("small"), FAST)
+    assert run.run(max_iterations=3) == "stopped"
+    (out / "trainers" / "a2.0099.tmp.zip").write_bytes(b"a torn write")  # a killed iteration's leftovers
+    with open(out / "log.jsonl", "a") as f:
+        f.write('{"iteration": 4, "tot')
+    again = ICRLRun.resume(out)
+    assert len(read_log(out)) == 4  # the torn line is gone
+    again.run(max_iterations=2)
+    n = len(again.records)
+    assert n == 6
+    assert [strip(r) for r in again.records] == [strip(r) for r in fast_run.records[:n]]
+    assert not (out / "trainers" / "a2.0099.tmp.zip").exists()
+
+
+def test_resume_and_start_errors(tmp_path: Path, fast_run: ICRLRun) -> None:
+    with pytest.raises(RunError, match=re.escape("no checkpoint (state.json) to resume")):
+        ICRLRun.resume(tmp_path)
+    with pytest.raises(RunError, match=re.escape("already holds a run; resume it with --resume")):
+        ICRLRun.start(fast_run.out, SMALL, get_world("small"), FAST)
+    with pytest.raises(RunError, match=re.escape("the run has ended (status met)")):
+        fast_run.iterate()
+
+
+# -- hlm-train and its plots ----------------------------------------------------------------------
+
+
+def test_cli_runs_stops_resumes_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli"
+    args = [SMALL, "--env", "small", "--out", str(out), "--n-train", "512", "--n-max", "1024",
+            "--rollouts", "50", "--seed", "3", "--confidence", "0.9"]
+    assert main([*args, "--max-iterations", "2"]) == 1
+    captured = capsys.readouterr()
+    assert "stopped after --max-iterations" in captured.out
+    assert "iteration   1" in captured.err and "iteration   2" in captured.err
+    assert main([*args, "--resume", "--max-iterations", "1", "--quiet"]) == 1
+    assert "stopped after --max-iterations" in capsys.readouterr().out
+    log = read_log(out)
+    assert [r["iteration"] for r in log] == [0, 1, 2, 3]
+    assert all(r["certificate"]["confidence"] == 0.9 for r in log)
+    assert main(["plot", str(out)]) == 0
+    written = capsys.readouterr().out.split()
+    assert [Path(p).name for p in written] == ["task_success.png", "schedule.png", "specifications.png",
+                                               "specifications.md"]
+    for p in written:
+        assert Path(p).stat().st_size > 1000 or p.endswith(".md")
+    assert (out / "task_success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| subsystem |" in (out / "specifications.md").read_text()
+
+
+def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([SMALL, "--env", "smal", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hlm-train: error: unknown environment 'smal'") and err.count("\n") == 1
+    assert main([SMALL, "--out", str(tmp_path / "y"), "--resume"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert main([SMALL, "--out", str(tmp_path / "z"), "--n-train", "0"]) == 2
+    assert "expected a positive integer, found 0" in capsys.readouterr().err
+    assert main(["plot", str(tmp_path / "nothing")]) == 2
+    assert "no log.jsonl" in capsys.readouterr().err
+
+
+def test_plots_of_the_fast_run(fast_run: ICRLRun, tmp_path: Path) -> None:
+    from learning.plots import plot_run, specifications_markdown
+
+    paths = plot_run(fast_run.out, out=tmp_path)
+    assert all(p.stat().st_size > 0 for p in paths)
+    md = specifications_markdown(fast_run.records)
+    assert "route at" in md and "**" in md and "b3" in md
+    at = specifications_markdown(fast_run.records, at=[0, 10**9])
+    assert at.count("route at") == 2
