@@ -183,6 +183,10 @@ class TabularPolicy:
         out: np.ndarray = self.probs[self._rows(states)]
         return out
 
+    def action(self, state: State) -> int:
+        """The deterministic action at one state."""
+        return int(self.actions([state])[0])
+
     def actions(self, states: Sequence[State]) -> np.ndarray:
         """The deterministic actions at ``states``."""
         assert self.modes is not None  # set in __post_init__
@@ -262,8 +266,9 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemLike, n_rollouts: in
             not have, or negative counts.
 
     Complexity: O(horizon x n_rollouts) per entry state, vectorised on the
-    table (about a millisecond for 300 rollouts of 100 steps) plus one
-    policy evaluation at every state.
+    table (2-3 ms for 300 rollouts of up to 100 steps, a PPO policy's
+    evaluation at every state included); through ``env_factory`` about
+    0.3 s (table environment) or 0.65 s (MiniGrid) for 300 rollouts.
     """
     entry, exits, h = _entry_exit(subsystem, horizon)
     n = _check_count(n_rollouts, "n_rollouts")

@@ -171,6 +171,10 @@ class SB3Policy:
         out: np.ndarray = z / z.sum(axis=1, keepdims=True)
         return out
 
+    def action(self, state: State) -> int:
+        """The deterministic action at one state."""
+        return int(self.actions([state])[0])
+
     def actions(self, states: Sequence[State]) -> np.ndarray:
         """The deterministic actions (the mode: what ``predict(deterministic=True)`` returns)."""
         if not len(states):

@@ -70,6 +70,7 @@ def test_tabular_policies_are_state_policies() -> None:
     assert isinstance(policy, StatePolicy)
     assert policy.n_actions == 3
     assert policy.actions([(1, 1, 0)]).tolist() == [shortest_path_policy([(3, 5, 0)])[(1, 1, 0)]]
+    assert policy.action((1, 1, 0)) == shortest_path_policy([(3, 5, 0)])[(1, 1, 0)]
     noisy = noisy_shortest("c0")
     assert np.array_equal(noisy.actions(noisy.states), policy.actions(policy.states))
     assert np.allclose(noisy.action_probs([(1, 1, 0)]).sum(axis=1), 1.0)

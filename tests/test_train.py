@@ -131,6 +131,7 @@ def test_policy_agrees_with_sb3_predict_and_is_a_state_policy() -> None:
         obs = table[[s for s in range(len(table)) if index_state(s) in set(LIVE)]]
         predicted, _ = trainer.model.predict(obs, deterministic=True)
         assert np.array_equal(actions, predicted)
+        assert policy.action(LIVE[7]) == actions[7]
         torch_probs = trainer.model.policy.get_distribution(trainer.model.policy.obs_to_tensor(obs)[0])
         assert np.allclose(probs, torch_probs.distribution.probs.detach().numpy(), atol=1e-6)
 
