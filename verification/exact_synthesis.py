@@ -28,13 +28,67 @@ shortest path on the weights w(mu) gives a lower bound g(mu) on the optimum
 (weak duality), and every path found gives an upper bound F(pi). We
 maximise the concave g by a bracketing search on mu, jumping to the level lam
 of the current path where possible: when the shortest path at mu = lam(pi)
-is pi itself, g(mu) = F(pi) and pi is optimal. Any remaining duality gap is
-closed exactly by enumerating simple paths in increasing order of their
-Lagrangian weight (Yen's k-shortest simple paths): once the next path's
-bound sum w(mu) - mu B reaches the best F found, no unseen path can be
-better. The returned ``bound`` is that certificate.
+is pi itself, g(mu) = F(pi) and pi is optimal.
 
-Each shortest path is one call of scipy's Dijkstra: O((S + C) log S).
+Closing a duality gap. For a walk W from the initial state (states may
+repeat; a subsystem counts as often as W runs it) and a level lam let
+
+    cost_W(lam) = sum_{c in W} (clip(lam, lower_c, upper_c) - lower_c),
+    res_W(lam)  = -sum_{c in W} log clip(lam, lower_c, upper_c),
+    F(W) = min { cost_W(lam) : res_W(lam) <= B },
+
+cost nondecreasing and res nonincreasing in lam, every term >= 0; the least
+feasible lam is W's level. For a simple path F is the F above.
+
+(a) Walks suffice. Cutting a cycle out of a walk removes terms, which lowers
+    both functions at every lam and so F. Hence the minimum over walks to
+    the goal is the minimum over simple paths, and a walk found is returned
+    as the simple path left when its cycles are cut out (:meth:`_Graph.shortcut`).
+(b) Levels. Past the trivial case (the estimates meet T) every level is
+    >= T: below T each term with lower_c <= lam has clip <= lam < T, so the
+    product is < T unless every lower_c > lam, and then the cost is 0 and
+    the estimates meet T. If lam in [a, b], every q = clip(lam) lies in
+    [clip(a), clip(b)], so the weights w_c(mu) minimised over that interval
+    only still bound F (less mu B) for every walk with its level there, and
+    no walk has a level <= b if even -log clip(b) is too long a path to the
+    goal. Bisection over the bounds lower_c, upper_c (of the edges left by
+    (e)) rules out the longest intervals [a, 1] and [T, b] whose bound
+    reaches the incumbent; the window left holds the grid lam_0 < ... < lam_K:
+    its ends and every lower_c, upper_c inside of the edges left by (e).
+(c) Dominance. Between consecutive grid points each clip is a constant or
+    lam itself, so the difference of two cost functions is linear there
+    and that of two resource functions is a + b log lam: both monotone, so
+    they are <= 0 on [lam_i, lam_K] iff they are at the grid points. A label
+    is a walk to a state v with its cost and resource on the grid; its range
+    starts at the grid point below the least lam with res(lam) + (least
+    resource from v to the goal at lam_K) <= B, since no completion is
+    feasible at a lower level. If labels A and B end at v and A's cost and
+    resource are at most B's on B's range, then for every completion S, at
+    the level of B + S (in B's range) A + S costs no more and uses no more
+    resource: F(A + S) <= F(B + S), and B is dropped. The level of A + S lies
+    in A's range, so this chains when A is dropped later.
+(d) Bounds. A label's walk and any completion cost at least its window
+    weight (the weights of (b) at mu*, the best multiplier) plus the
+    least window weight from v to the goal, less mu* B, and at least its
+    cost at the start of its range plus the least cost from v to the goal
+    at lam_0 (reverse Dijkstra runs). A label whose bound reaches the
+    incumbent less tol / 2 is dropped.
+(e) Edges. An edge s -> t is left out when the least bound of (d) through
+    it (forward distance to s, the edge, reverse distance from t) reaches
+    the incumbent less tol / 2, or no walk through it is feasible at lam_K.
+
+The search pops labels in increasing bound, extends each along the edges
+left, and offers every walk that reaches the goal as a new incumbent. When
+the least bound left reaches the incumbent less tol / 2, every walk is
+accounted for (extended, dominated or bounded), and ``bound`` is the least
+bound of anything left out or dropped, so the gap is at most tol / 2. Stopped
+by ``time_limit`` or ``max_labels``, the bound also takes the labels not
+extended, and the status is ``limit``. Dominance allows a slack of 1e-12 per
+step (the sums it compares are rounded), the certificate holds to that
+precision; the returned specification is exact (recomputed on its path).
+
+Each shortest path is one call of scipy's Dijkstra: O((S + C) log S); each
+label costs O(K) to make and O(K) per label it is compared with.
 """
 
 from __future__ import annotations
@@ -43,7 +97,6 @@ import heapq
 import itertools
 import math
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -114,7 +167,11 @@ def _product(p: np.ndarray) -> float:
 
 
 class _Graph:
-    """The HLM's choices with p_c > 0 possible, as edges s -> succ(c)."""
+    """The HLM's choices with p_c > 0 possible, as edges s -> succ(c).
+
+    Parallel edges (several subsystems from s to the same state) are kept; for
+    shortest paths each (s, t) pair weighs its lightest edge.
+    """
 
     def __init__(self, problem: SynthesisProblem) -> None:
         hlm = problem.hlm
@@ -127,69 +184,113 @@ class _Graph:
         self.n = hlm.n_states
         self.source = hlm.initial
         self.goal = hlm.goal
+        self.calls = 0  # Dijkstra runs
+        n = self.n
+        # Edges sorted by (src, dst), stably: the first edge of a pair has the smallest index.
+        order = np.lexsort((self.dst, self.src))
+        key = self.src[order] * n + self.dst[order]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        self._order = order
+        self._starts = np.flatnonzero(first)
+        self._ends = np.append(self._starts[1:], order.size)
+        self._pair_key = key[first]
+        pair_src, pair_dst = self.src[order][first], self.dst[order][first]
+        self._fwd_indptr = np.searchsorted(pair_src, np.arange(n + 1))
+        self._fwd_indices = pair_dst
+        rev = np.lexsort((pair_src, pair_dst))
+        self._rev = rev
+        self._rev_indptr = np.searchsorted(pair_dst[rev], np.arange(n + 1))
+        self._rev_indices = pair_src[rev]
+        #: Edges leaving state s: out_edges[out_ptr[s]:out_ptr[s + 1]].
+        self.out_edges = order
+        self.out_ptr = np.searchsorted(self.src[order], np.arange(n + 1))
 
-    def shortest(self, weight: np.ndarray, mask: np.ndarray | None = None,
-                 source: int | None = None) -> tuple[float, list[int]] | None:
-        """Shortest path (edge indices) from ``source`` to the goal over the masked edges."""
-        src = self.source if source is None else source
-        idx = np.arange(self.src.size) if mask is None else np.flatnonzero(mask)
-        if idx.size == 0:
+    def _pair_weights(self, weight: np.ndarray) -> np.ndarray:
+        return np.minimum.reduceat(weight[self._order], self._starts)
+
+    def to_goal(self, weight: np.ndarray) -> np.ndarray:
+        """Shortest distance from every state to the goal (inf where unreachable)."""
+        if self._starts.size == 0:
+            dist = np.full(self.n, np.inf)
+            dist[self.goal] = 0.0
+            return dist
+        self.calls += 1
+        data = self._pair_weights(weight)[self._rev]
+        graph = sp.csr_matrix((data, self._rev_indices, self._rev_indptr), shape=(self.n, self.n))
+        return np.asarray(dijkstra(graph, directed=True, indices=self.goal))
+
+    def from_source(self, weight: np.ndarray) -> np.ndarray:
+        """Shortest distance from the initial state to every state (inf where unreachable)."""
+        if self._starts.size == 0:
+            dist = np.full(self.n, np.inf)
+            dist[self.source] = 0.0
+            return dist
+        self.calls += 1
+        data = self._pair_weights(weight)
+        graph = sp.csr_matrix((data, self._fwd_indices, self._fwd_indptr), shape=(self.n, self.n))
+        return np.asarray(dijkstra(graph, directed=True, indices=self.source))
+
+    def shortest(self, weight: np.ndarray) -> tuple[float, list[int]] | None:
+        """Shortest path (edge indices) from the initial state to the goal."""
+        if self._starts.size == 0:
             return None
-        s, t, w = self.src[idx], self.dst[idx], weight[idx]
-        # Parallel edges: keep the lightest (first on ties).
-        order = np.lexsort((idx, w, t, s))
-        s, t, w, idx = s[order], t[order], w[order], idx[order]
-        first = np.ones(s.size, dtype=bool)
-        first[1:] = (s[1:] != s[:-1]) | (t[1:] != t[:-1])
-        s, t, w, idx = s[first], t[first], w[first], idx[first]
-        graph = sp.csr_matrix((w, (s, t)), shape=(self.n, self.n))
-        dist, pred = dijkstra(graph, directed=True, indices=src, return_predecessors=True)
+        self.calls += 1
+        data = self._pair_weights(weight)
+        graph = sp.csr_matrix((data, self._fwd_indices, self._fwd_indptr), shape=(self.n, self.n))
+        dist, pred = dijkstra(graph, directed=True, indices=self.source, return_predecessors=True)
         if not np.isfinite(dist[self.goal]):
             return None
-        key = s * self.n + t
+        states = [self.goal]
+        pred_of = pred.tolist()
+        while states[-1] != self.source:
+            states.append(pred_of[states[-1]])
+        states.reverse()
+        s = np.asarray(states, dtype=np.int64)
+        pairs = np.searchsorted(self._pair_key, s[:-1] * self.n + s[1:]).tolist()
         path: list[int] = []
-        v = self.goal
-        while v != src:
-            u = int(pred[v])
-            path.append(int(idx[np.searchsorted(key, u * self.n + v)]))
-            v = u
-        path.reverse()
+        for p in pairs:
+            lo, hi = int(self._starts[p]), int(self._ends[p])
+            if hi - lo == 1:
+                path.append(int(self._order[lo]))
+            else:  # the lightest of the parallel edges, the first on ties
+                edges = self._order[lo:hi]
+                path.append(int(edges[np.argmin(weight[edges])]))
         return float(dist[self.goal]), path
 
-    def simple_paths(self, weight: np.ndarray) -> Iterator[tuple[float, list[int]]]:
-        """Simple paths from the initial state to the goal in increasing weight (Yen, 1971)."""
-        first = self.shortest(weight)
-        if first is None:
-            return
-        found: list[list[int]] = [first[1]]
-        yield first
-        seen = {tuple(first[1])}
-        candidates: list[tuple[float, list[int]]] = []
-        while True:
-            prev = found[-1]
-            for i in range(len(prev)):
-                root = prev[:i]
-                spur = int(self.src[prev[i]]) if i < len(prev) else self.goal
-                mask = np.ones(self.src.size, dtype=bool)
-                for path in found:
-                    if path[:i] == root and len(path) > i:
-                        mask[path[i]] = False
-                root_nodes = [int(self.src[e]) for e in root]
-                if root_nodes:
-                    banned = np.isin(self.src, root_nodes) | np.isin(self.dst, root_nodes)
-                    mask &= ~banned
-                spur_path = self.shortest(weight, mask, source=spur)
-                if spur_path is None:
-                    continue
-                total = root + spur_path[1]
-                if tuple(total) not in seen:
-                    seen.add(tuple(total))
-                    heapq.heappush(candidates, (float(np.sum(weight[total])), total))
-            if not candidates:
-                return
-            w, path = heapq.heappop(candidates)
-            found.append(path)
-            yield w, path
+    def shortcut(self, walk: list[int]) -> list[int]:
+        """The simple path left of a walk (edge indices) when every cycle is cut out."""
+        path: list[int] = []
+        at: dict[int, int] = {int(self.src[walk[0]]): 0} if walk else {}
+        for e in walk:
+            t = int(self.dst[e])
+            if t in at:
+                del path[at[t]:]
+                at = {s: i for s, i in at.items() if i <= at[t]}
+            else:
+                path.append(e)
+                at[t] = len(path)
+        return path
+
+
+class _Incumbent:
+    """The best path found so far and its specification."""
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, threshold: float) -> None:
+        self.lower, self.upper, self.threshold = lower, upper, threshold
+        self.cost = math.inf
+        self.path: list[int] = []
+        self.values = np.empty(0)
+
+    def consider(self, path: list[int]) -> float | None:
+        """Offer a simple path; returns its level lam, or None if even its caps fall short."""
+        sol = path_specification(self.lower[path], self.upper[path], self.threshold)
+        if sol is None:
+            return None
+        cost = float(np.sum(sol[1] - self.lower[path]))
+        if cost < self.cost:
+            self.cost, self.path, self.values = cost, path, sol[1]
+        return sol[0]
 
 
 def _weights(mu: float, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -201,19 +302,266 @@ def _weights(mu: float, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarra
     return np.maximum(w, 0.0), r
 
 
-def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int = 100_000,
+def _window_weights(mu: float, lower: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray) -> np.ndarray:
+    """min of q - lower - mu log q over q_lo <= q <= q_hi (q_lo > 0): w_c(mu) for lam in a window."""
+    q = np.clip(mu, q_lo, q_hi)
+    w: np.ndarray = np.maximum(q - lower - mu * np.log(q), 0.0)
+    return w
+
+
+_EPS = 1e-12
+"""Slack of the dominance test (rounding of the sums it compares)."""
+_MAX_FLOATS = 1 << 27
+"""Memory for labels, in floats (1 GiB): the search stops with status ``limit`` beyond it."""
+
+
+def _window(graph: _Graph, grid: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+            threshold: float, budget: float, mu: float, cut: float) -> tuple[int, int, float]:
+    """The part grid[bottom:top + 1] of the grid (from ``threshold`` to 1) where levels can lie.
+
+    Intervals of lam whose Lagrangian bound reaches ``cut`` hold no level of a
+    walk better than ``cut``; bisection finds the largest such intervals
+    [grid[top], 1] and [threshold, grid[bottom]]. Returns bottom, top and the
+    smallest bound of an interval ruled out (inf if none was).
+    """
+    floor = math.inf
+    least_cost: dict[float, float] = {}
+
+    def ruled_out(a: float, b: float) -> bool:
+        nonlocal floor
+        q_lo, q_hi = np.clip(a, lower, upper), np.clip(b, lower, upper)
+        if b < 1.0 and graph.to_goal(-np.log(q_hi))[graph.source] > budget + _EPS:
+            return True  # no walk reaches the threshold at a level <= b
+        if a not in least_cost:
+            least_cost[a] = float(graph.to_goal(q_lo - lower)[graph.source])
+        value = least_cost[a]
+        if mu > 0 and value < cut:
+            w = _window_weights(mu, lower, q_lo, q_hi)
+            value = max(value, float(graph.to_goal(w)[graph.source]) - mu * budget)
+        if value >= cut:
+            floor = min(floor, value)
+            return True
+        return False
+
+    top = grid.size - 1
+    if ruled_out(float(grid[top]), 1.0):
+        a = 0  # the smallest i with [grid[i], 1] ruled out lies in (a, top]
+        while top - a > 1:
+            m = (a + top) // 2
+            if ruled_out(float(grid[m]), 1.0):
+                top = m
+            else:
+                a = m
+    bottom = 0
+    if ruled_out(threshold, float(grid[0])):
+        b = top  # the largest i with [threshold, grid[i]] ruled out lies in [bottom, b)
+        while b - bottom > 1:
+            m = (bottom + b) // 2
+            if ruled_out(threshold, float(grid[m])):
+                bottom = m
+            else:
+                b = m
+    return bottom, top, floor
+
+
+def _useful(graph: _Graph, lower: np.ndarray, upper: np.ndarray, lam_lo: float, lam_hi: float,
+            budget: float, mu: float, cut: float
+            ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Edges on some walk that may beat ``cut`` with its level in [lam_lo, lam_hi].
+
+    Returns the mask, the smallest bound of a walk through an edge left out
+    (inf if none is), the edges' window weights w, and the bounds from every
+    state to the goal: Lagrangian (by w, less mu * budget), resource and cost.
+    """
+    q_lo, q_hi = np.clip(lam_lo, lower, upper), np.clip(lam_hi, lower, upper)
+    w = _window_weights(mu, lower, q_lo, q_hi)
+    r = -np.log(q_hi)
+    c = q_lo - lower
+    h_lagrange = graph.to_goal(w) - mu * budget
+    h_res = graph.to_goal(r)
+    h_cost = graph.to_goal(c)
+    src, dst = graph.src, graph.dst
+    value = np.maximum(graph.from_source(w)[src] + w + h_lagrange[dst],
+                       graph.from_source(c)[src] + c + h_cost[dst])
+    value[graph.from_source(r)[src] + r + h_res[dst] > budget + _EPS] = np.inf
+    mask = value < cut
+    floor = float(value[~mask].min()) if not mask.all() else math.inf
+    return mask, floor, w, h_lagrange, h_res, h_cost
+
+
+class _Bag:
+    """The labels kept at one state, their (cost, resource) on the grid interleaved in a row."""
+
+    __slots__ = ("before", "ids", "size", "vals")
+
+    def __init__(self, width: int) -> None:
+        self.ids: list[int] = []
+        self.vals = np.empty((4, width))
+        self.before = np.empty((4, width), dtype=bool)  # columns left of the label's range
+        self.size = 0
+
+    def dominates(self, row: np.ndarray, col: int) -> bool:
+        """Whether a kept label is at most ``row`` + slack on every column from ``col`` on."""
+        m = self.size
+        return m > 0 and bool((self.vals[:m, col:] <= row[col:] + _EPS).all(axis=1).any())
+
+    def remove_dominated(self, row: np.ndarray) -> list[int]:
+        """Drop the kept labels that ``row`` is at most on all their range; returns their ids."""
+        m = self.size
+        if m == 0:
+            return []
+        gone = np.all((row <= self.vals[:m]) | self.before[:m], axis=1)
+        if not gone.any():
+            return []
+        keep = ~gone
+        flags: list[bool] = np.asarray(gone).tolist()
+        removed = [i for i, g in zip(self.ids, flags, strict=True) if g]
+        self.ids = [i for i, g in zip(self.ids, flags, strict=True) if not g]
+        self.size = len(self.ids)
+        self.vals[:self.size] = self.vals[:m][keep]
+        self.before[:self.size] = self.before[:m][keep]
+        return removed
+
+    def add(self, label: int, row: np.ndarray, before: np.ndarray) -> None:
+        if self.size == self.vals.shape[0]:
+            self.vals = np.concatenate([self.vals, np.empty_like(self.vals)])
+            self.before = np.concatenate([self.before, np.empty_like(self.before)])
+        self.vals[self.size] = row
+        self.before[self.size] = before
+        self.ids.append(label)
+        self.size += 1
+
+
+def _label_search(graph: _Graph, inc: _Incumbent, lower: np.ndarray, upper: np.ndarray,
+                  budget: float, mu: float, slack: float, deadline: float, max_labels: int
+                  ) -> tuple[float, bool, int]:
+    """Close the duality gap by a best-first label search over walks (see the module docstring).
+
+    Returns (bound, complete, labels): a certified lower bound on the optimum,
+    whether the search ran to its end, and how many labels it created.
+    """
+    threshold = inc.threshold
+    cut = inc.cost - slack
+    # The grid: the bounds of the edges that walks better than the cut may use, between the
+    # ends of the window; then the same once more with the window's sharper weights.
+    mask = _useful(graph, lower, upper, threshold, 1.0, budget, mu, cut)[0]
+    grid = np.unique(np.concatenate([lower[mask], upper[mask], [threshold, 1.0]]))
+    grid = grid[(grid >= threshold) & (grid <= 1.0)]
+    bottom, top, floor = _window(graph, grid, lower, upper, threshold, budget, mu, cut)
+    lam_lo, lam_hi = float(grid[bottom]), float(grid[top])
+    mask, dropped, w, h_lagrange, h_res, h_cost = _useful(graph, lower, upper, lam_lo, lam_hi,
+                                                          budget, mu, cut)
+    floor = min(floor, dropped)
+    lam = np.unique(np.concatenate([lower[mask], upper[mask], [lam_lo, lam_hi]]))
+    lam = lam[(lam >= lam_lo) & (lam <= lam_hi)]
+    k = lam.size
+    if h_res[graph.source] > budget + _EPS or not mask.any():
+        return min(floor, inc.cost), True, 0
+    edges_by_state = graph.out_edges[mask[graph.out_edges]]
+    out_ptr = np.searchsorted(graph.src[edges_by_state], np.arange(graph.n + 1))
+    cols = np.arange(2 * k)
+    # Label y: a walk from the initial state; rows[y] = (cost, resource) at lam[0], lam[1], ...
+    rows = np.zeros((64, 2 * k))
+    weight, parent, via, alive = [0.0], [-1], [-1], [True]
+    bags: dict[int, _Bag] = {}
+    source_bag = bags[graph.source] = _Bag(2 * k)
+    source_bag.add(0, rows[0], cols < 0)
+    heap = [(float(max(h_lagrange[graph.source], h_cost[graph.source])), 0)]
+    complete, pops = True, 0
+    out_edges, dst, goal = edges_by_state, graph.dst, graph.goal
+    while heap:
+        lb, x = heap[0]
+        cut = inc.cost - slack
+        if lb >= cut:
+            floor = min(floor, lb)  # and every label left has a bound at least as large
+            break
+        heapq.heappop(heap)
+        if not alive[x]:
+            continue
+        pops += 1
+        if pops % 64 == 0 and time.perf_counter() > deadline:
+            heapq.heappush(heap, (lb, x))
+            complete = False
+            break
+        v = graph.source if via[x] < 0 else int(dst[via[x]])
+        edges = out_edges[out_ptr[v]:out_ptr[v + 1]]
+        if edges.size == 0:
+            continue
+        heads = dst[edges]
+        low = lower[edges, None]
+        q = np.clip(lam, low, upper[edges, None])
+        new = np.empty((edges.size, k, 2))
+        here = rows[x].reshape(k, 2)
+        np.add(here[:, 0], q - low, out=new[:, :, 0])
+        np.subtract(here[:, 1], np.log(q), out=new[:, :, 1])
+        ok = new[:, :, 1] + h_res[heads, None] <= budget + _EPS
+        first = np.maximum(np.argmax(ok, axis=1) - 1, 0)  # lam[first] <= the least feasible level
+        w_new = weight[x] + w[edges]
+        bounds = np.maximum(w_new + h_lagrange[heads],
+                            new[np.arange(edges.size), first, 0] + h_cost[heads])
+        new = new.reshape(edges.size, 2 * k)
+        for j, (e, t, feasible, b_j, s0, w_j) in enumerate(zip(
+                edges.tolist(), heads.tolist(), ok[:, -1].tolist(), bounds.tolist(), first.tolist(),
+                w_new.tolist(), strict=True)):
+            if not feasible:
+                continue
+            if b_j >= cut:
+                floor = min(floor, b_j)
+                continue
+            if t == goal:
+                walk = [e]
+                y = x
+                while via[y] >= 0:
+                    walk.append(via[y])
+                    y = parent[y]
+                walk.reverse()
+                inc.consider(graph.shortcut(walk))
+                cut = inc.cost - slack
+                continue
+            row = new[j]
+            bag = bags.get(t)
+            if bag is None:
+                bag = bags[t] = _Bag(2 * k)
+            elif bag.dominates(row, 2 * s0):
+                continue
+            else:
+                for y in bag.remove_dominated(row):
+                    alive[y] = False
+            y = len(weight)
+            if y >= max_labels or y * 2 * k >= _MAX_FLOATS:
+                heapq.heappush(heap, (lb, x))  # its bound covers the children not made
+                complete = False
+                break
+            if y == rows.shape[0]:
+                rows = np.concatenate([rows, np.empty_like(rows)])
+            rows[y] = row
+            weight.append(w_j)
+            parent.append(x)
+            via.append(e)
+            alive.append(True)
+            bag.add(y, row, cols < 2 * s0)
+            heapq.heappush(heap, (b_j, y))
+        if not complete:
+            break
+    if not complete:
+        floor = min([floor] + [b for b, y in heap if alive[y]])
+    return min(floor, inc.cost), complete, len(weight)
+
+
+def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int = 1_000_000,
                 max_dual_steps: int = 200, time_limit: float | None = None) -> SynthesisResult:
-    """Globally optimal subtask specifications by Lagrangian bounds and path enumeration.
+    """Globally optimal subtask specifications by Lagrangian bounds and a label search.
 
     Args:
         problem: The decomposition problem.
         tol: Absolute optimality tolerance on sum (p - lower).
-        max_paths: Paths the enumeration may list before giving up (status ``limit``).
+        max_labels: Labels the search may create before giving up (status ``limit``).
         max_dual_steps: Steps of the search for the best multiplier.
         time_limit: Seconds before giving up (status ``limit``), or None.
 
     Returns:
-        The result; ``bound`` is a certified lower bound on the optimum.
+        The result; ``bound`` is a certified lower bound on the optimum and
+        ``iterations`` counts the Dijkstra runs plus the labels of the search.
     """
     t0 = time.perf_counter()
     infeasible = infeasible_result(problem, "exact", 0.0, 1)
@@ -227,22 +575,10 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int 
     upper = problem.upper[graph.sub]
     threshold = problem.threshold
     budget = -math.log(threshold)
-    calls = 0
-    best: tuple[float, list[int], np.ndarray] | None = None
-
-    def consider(path: list[int]) -> float | None:
-        nonlocal best
-        sol = path_specification(lower[path], upper[path], threshold)
-        if sol is None:
-            return None
-        cost = float(np.sum(sol[1] - lower[path]))
-        if best is None or cost < best[0]:
-            best = (cost, path, sol[1])
-        return sol[0]
+    labels = 0
+    inc = _Incumbent(lower, upper, threshold)
 
     def evaluate(mu: float) -> tuple[float, float, list[int]]:
-        nonlocal calls
-        calls += 1
         w, r = _weights(mu, lower, upper)
         found = graph.shortest(w)
         assert found is not None  # feasible, so the goal is reachable over edges with upper > 0
@@ -259,10 +595,10 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int 
     for _ in range(max_dual_steps):
         tried.add(mu)
         g, slope, path = evaluate(mu)
-        lam = consider(path)
+        lam = inc.consider(path)
         if g > bound:
             bound, best_mu = g, mu
-        if best is not None and best[0] - bound <= tol:
+        if inc.cost - bound <= tol:
             break
         if slope > 0:
             lo = (mu, g, slope)
@@ -286,25 +622,16 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int 
             mu = cut
         else:
             mu = (lo[0] + hi[0]) / 2
-    assert best is not None
+    assert inc.path
     status = "optimal"
-    if best[0] - bound > tol:
-        # Close the duality gap exactly: enumerate paths by Lagrangian weight at the best mu.
-        w, _ = _weights(best_mu, lower, upper)
-        status = "limit"
-        for k, (weight, path) in enumerate(graph.simple_paths(w)):
-            calls += 1
-            lagrangian = weight - best_mu * budget
-            if lagrangian >= best[0] - tol:
-                bound = max(bound, min(lagrangian, best[0]))
-                status = "optimal"
-                break
-            consider(path)
-            if k >= max_paths or (time_limit is not None and time.perf_counter() - t0 > time_limit):
-                break
-        else:
-            bound, status = best[0], "optimal"  # every simple path was enumerated
-    cost, path, values = best
+    if inc.cost - bound > tol:
+        deadline = math.inf if time_limit is None else t0 + time_limit
+        found, complete, labels = _label_search(graph, inc, lower, upper, budget, best_mu,
+                                                tol / 2, deadline, max_labels)
+        bound = max(bound, found)
+        if not complete and inc.cost - bound > tol:
+            status = "limit"
+    cost, path, values = inc.cost, inc.path, inc.values
     spec = problem.lower.copy()
     spec[graph.sub[path]] = values
     spec.setflags(write=False)
@@ -312,7 +639,7 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_paths: int 
     return SynthesisResult(problem=problem, status=status, spec=spec,  # type: ignore[arg-type]
                            objective=problem.objective(spec), bound=min(bound, cost),
                            policy=check.policy, predicted=check.value, solver="exact",
-                           seconds=time.perf_counter() - t0, iterations=calls)
+                           seconds=time.perf_counter() - t0, iterations=graph.calls + labels)
 
 
 def _timed(result: SynthesisResult, t0: float) -> SynthesisResult:
