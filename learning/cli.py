@@ -228,6 +228,9 @@ def format_record(record: Mapping[str, Any]) -> str:
     line = (f"{head} | total {record['total_steps']:>9,} | predicted {record['predicted']:.4f} "
             f"measured {m['rate']:.4f} ({m['successes']}/{m['trials']}) | route {'-'.join(record['route'])}"
             f" | {est}")
+    synthesis = record.get("synthesis")
+    if synthesis and synthesis.get("spec"):
+        line += f" | specified route {'-'.join(synthesis['route'])}"
     cert = record.get("certificate")
     if cert:
         line += f" | {cert['statement']}"

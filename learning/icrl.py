@@ -47,6 +47,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -73,6 +74,7 @@ Estimator = Literal["exact", "rollouts"]
 Status = Literal["running", "met", "infeasible", "budget", "stopped"]
 STATE_FILE = "state.json"
 LOG_FILE = "log.jsonl"
+MODEL_FILE = "model.yaml"
 FORMAT_VERSION = 1
 
 
@@ -585,9 +587,12 @@ class ICRLRun:
         out = Path(out)
         if (out / STATE_FILE).exists():
             raise RunError(f"{out} already holds a run; resume it with --resume or choose another --out")
+        load_model(model_path)  # a bad model file fails before anything is written
         for sub in ("trainers", "policies"):
             (out / sub).mkdir(parents=True, exist_ok=True)
-        run = cls(out, model_path, world, config)
+        copy = out / MODEL_FILE  # the run keeps its own copy: a resume does not depend on the original
+        shutil.copyfile(model_path, copy)
+        run = cls(out, str(copy), world, config)
         t0 = time.perf_counter()
         run._initialise()
         run._commit(run._record(0, None, None, {}, t0))
@@ -621,7 +626,7 @@ class ICRLRun:
         config = ICRLConfig.from_dict(data["config"])
         if max_total_steps is not None:
             config = replace(config, max_total_steps=max_total_steps)
-        run = cls(out, data["model"], world or get_world(data["world"]), config)
+        run = cls(out, str(out / MODEL_FILE), world or get_world(data["world"]), config)
         for name, s in data["subsystems"].items():
             st = SubsystemState(**{**s, "entry_values": [(_tupled(x), v) for x, v in s["entry_values"]],
                                    "counts": [tuple(c) for c in s["counts"]]})
@@ -674,7 +679,7 @@ class ICRLRun:
         """Write the checkpoint (state last, atomically), append the record, delete stale files."""
         self.records.append(record)
         data = {
-            "format": FORMAT_VERSION, "model": self.model_path, "world": self.world.name,
+            "format": FORMAT_VERSION, "model": MODEL_FILE, "world": self.world.name,
             "config": self.config.to_dict(), "status": self.status, "elapsed": self.elapsed,
             "lower": self.lower, "records": self.records,
             "subsystems": {n: _jsonable(asdict(s)) for n, s in self.state.items()},
@@ -841,6 +846,8 @@ class ICRLRun:
         chunk = max(1, cfg.progress_steps // unit)
         start_steps = trainer.steps_done
         done_updates = 0
+        if reporter is not None:
+            reporter.training(iteration, name, 0, updates * unit)
         while done_updates < updates:
             k = min(chunk, updates - done_updates)
             trainer.train(k * unit)

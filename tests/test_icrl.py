@@ -392,3 +392,18 @@ def test_plots_of_the_fast_run(fast_run: ICRLRun, tmp_path: Path) -> None:
     assert "route at" in md and "**" in md and "b3" in md
     at = specifications_markdown(fast_run.records, at=[0, 10**9])
     assert at.count("route at") == 2
+
+
+@pytest.mark.slow
+def test_labyrinth_run_meets_the_threshold_faster_than_the_paper(tmp_path: Path) -> None:
+    """The full labyrinth (about 10 minutes on 2 cores): exact estimates, one-hot observations, best
+    snapshots and plateau capping meet 0.95, certified by the exact values, before the paper's
+    fastest run (1.05 M steps)."""
+    cfg = ICRLConfig(plateau_patience=2, confidence=0.95, ppo=PPOConfig(observation="onehot"))
+    run = ICRLRun.start(tmp_path / "labyrinth", LABYRINTH, get_world("labyrinth"), cfg)
+    assert run.run() == "met"
+    last = run.records[-1]
+    assert last["certificate"]["holds"] and last["certificate"]["value"] == pytest.approx(last["predicted"])
+    assert last["total_steps"] < 1_050_000
+    lo, hi = last["measured"]["ci99"]
+    assert lo <= last["predicted"] <= hi
