@@ -103,6 +103,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="cap a subsystem once its estimate gained at most --plateau-tol over K trainings")
     g.add_argument("--plateau-tol", type=float, default=0.01, metavar="D",
                    help="progress that resets --plateau (default 0.01)")
+    g.add_argument("--plateau-min", type=_probability, default=0.5, metavar="P",
+                   help="--plateau applies only once a subsystem's best value is at least P (default 0.5)")
     g.add_argument("--optimal-caps", action="store_true",
                    help="cap every subsystem at the best value any policy attains on the known MDP")
     g.add_argument("--stochastic", action="store_true",
@@ -144,7 +146,8 @@ def config_from_args(args: argparse.Namespace, world: World, file_threshold: flo
         estimator=args.estimator or ("rollouts" if paper else "exact"),
         confidence=args.confidence, bound=args.bound,
         keep_best=(not paper) if args.keep_best is None else args.keep_best,
-        plateau_patience=args.plateau, plateau_tol=args.plateau_tol, optimal_caps=args.optimal_caps,
+        plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
+        optimal_caps=args.optimal_caps,
         deterministic=not args.stochastic, start_from_file=args.start_from_file,
         max_total_steps=args.max_steps, seed=args.seed, ppo=ppo)
 

@@ -389,9 +389,12 @@ class ICRLConfig:
     """Use each subsystem's best-evaluated snapshot (its estimate and its policy), not the last one."""
     plateau_patience: int | None = None
     """Cap a subsystem before N_max once its estimate has improved by at most ``plateau_tol`` over this
-    many consecutive trainings (and is above 0). None: cap only at N_max, as the paper does."""
+    many consecutive trainings (see ``plateau_min``). None: cap only at N_max, as the paper does."""
     plateau_tol: float = 0.01
     """Improvement that counts as progress for ``plateau_patience``."""
+    plateau_min: float = 0.5
+    """``plateau_patience`` applies only to a subsystem whose best value is at least this: one that has
+    not yet learned (PPO can take 100 k steps to find a far exit) is never capped early."""
     optimal_caps: bool = False
     """Cap every subsystem from the start at the best value any policy attains on the known MDP
     (white-box knowledge: :func:`learning.envs.gridworld.optimal_values`)."""
@@ -430,6 +433,8 @@ class ICRLConfig:
             problems.append(f"plateau_patience must be a positive integer or None, found {p!r}")
         if not (isinstance(self.plateau_tol, int | float) and self.plateau_tol >= 0):
             problems.append(f"plateau_tol must be >= 0, found {self.plateau_tol!r}")
+        if not (isinstance(self.plateau_min, int | float) and 0 <= self.plateau_min <= 1):
+            problems.append(f"plateau_min must be in [0, 1], found {self.plateau_min!r}")
         for name in ("composite_max_steps", "max_total_steps"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
@@ -880,7 +885,7 @@ class ICRLRun:
 
     def _plateaued(self, st: SubsystemState) -> bool:
         p = self.config.plateau_patience
-        if p is None or len(st.history) <= p or not st.best:
+        if p is None or len(st.history) <= p or st.best is None or st.best < self.config.plateau_min:
             return False
         before = max([*st.history[:-p], -1.0])
         return max(st.history[-p:]) <= before + self.config.plateau_tol
