@@ -38,6 +38,7 @@ from learning.icrl import (
     ICRLConfig,
     ICRLRun,
     RunError,
+    SubsystemState,
     composite_rollouts,
     evaluate,
     get_world,
@@ -237,6 +238,22 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
     with pytest.raises(ParameterError, match=re.escape(
             "unknown environment 'labyrinht' (expected one of labyrinth, small); did you mean 'labyrinth'?")):
         get_world("labyrinht")
+
+
+@pytest.mark.parametrize(("history", "capped"), [
+    ([0.2, 0.6, 0.605, 0.607], True),  # two trainings without +0.01 after reaching 0.6
+    ([0.6, 0.7, 0.705], False),  # +0.105 within the last two trainings
+    ([0.0, 0.0, 0.0, 0.0], False),  # never learned: PPO may still find the exit
+    ([0.3, 0.4, 0.405, 0.41], False),  # below plateau_min
+    ([0.9, 0.9], False),  # not enough trainings yet
+])
+def test_plateau_capping(history: list[float], capped: bool) -> None:
+    run = ICRLRun.__new__(ICRLRun)
+    run.config = replace(FAST, plateau_patience=2)
+    st = SubsystemState("x", history=history, best=max(history))
+    assert run._plateaued(st) is capped
+    run.config = FAST  # no patience: never
+    assert run._plateaued(st) is False
 
 
 def test_a_model_that_does_not_fit_the_environment_is_an_error(tmp_path: Path) -> None:
