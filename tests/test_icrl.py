@@ -35,6 +35,7 @@ from learning.envs import labyrinth as lab
 from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, GridWorldEnv, optimal_values
 from learning.estimate import TabularPolicy, exact_values
 from learning.icrl import (
+    CompositeCounts,
     ICRLConfig,
     ICRLRun,
     RunError,
@@ -143,7 +144,7 @@ def test_optimal_values_bound_every_policy_and_the_small_nook_caps_route_a() -> 
     small = get_world("small")
     a2 = next(s for s in model_subsystems(load_model(SMALL)) if s.name == "a2")
     v = optimal_values(small.table, [small.state_index(x) for x in a2.exit_states], a2.horizon)
-    assert v[small.state_index(a2.entry_states[0])] == pytest.approx(0.8811, abs=1e-4)
+    assert v[small.state_index(a2.entry_states[0])] == pytest.approx(0.8913, abs=1e-4)
     greedy = greedy_policy(small, a2.exit_states, a2.horizon)
     assert exact_values(greedy, a2, small.mdp()).value <= v[small.state_index(a2.entry_states[0])] + 1e-12
 
@@ -210,7 +211,7 @@ def test_composite_success_is_the_product_of_the_exact_values() -> None:
     assert counts.route == ("a1", "a2")
     lo, hi = counts.interval(0.999)
     assert lo <= predicted <= hi
-    assert 0.8 < predicted < 0.8812  # the optimum of a2 (a1 is safe)
+    assert 0.8 < predicted < 0.8914  # the optimum of a2 (a1 is safe)
 
 
 def test_rollout_estimates_agree_with_exact_values() -> None:
@@ -283,7 +284,7 @@ def test_optimal_caps_skip_the_route_no_policy_can_make_good(tmp_path: Path) -> 
     assert run.status == "stopped"
     first = run.records[1]
     assert first["synthesis"]["route"] == ["b1", "b2", "b3"]
-    assert first["caps"]["a2"] == {"cap": pytest.approx(0.8811, abs=1e-4), "reason": "optimal"}
+    assert first["caps"]["a2"] == {"cap": pytest.approx(0.8913, abs=1e-4), "reason": "optimal"}
 
 
 # -- the fast scenario, end to end --------------------------------------------------------------
@@ -313,8 +314,11 @@ def test_fast_scenario_switches_route_and_meets_the_threshold(fast_run: ICRLRun)
 
 
 def test_fast_scenario_measurement_agrees_with_the_prediction(fast_run: ICRLRun) -> None:
-    for r in fast_run.records:  # exact estimates: the prediction is the composed system's true value
-        lo, hi = r["measured"]["ci99"]
+    records = fast_run.records
+    level = 1 - 0.01 / len(records)  # exact estimates: each prediction is the composed system's true
+    for r in records:  # value; all records' intervals hold together with probability >= 0.99
+        m = r["measured"]
+        lo, hi = CompositeCounts(m["successes"], m["trials"], 0, ()).interval(level)
         assert lo <= r["predicted"] <= hi, r["iteration"]
     last = fast_run.records[-1]
     hlm = fast_run.hlm

@@ -12,7 +12,7 @@ for one runs on the other.
 
 :data:`SMALL_LAYOUT` is the 10 x 10 scenario of ``models/small_labyrinth.yaml``
 (the fast ICRL scenario): the short route west passes an L-shaped lava nook
-whose best policy succeeds with probability 0.881 (:func:`optimal_values`),
+whose best policy succeeds with probability 0.891 (:func:`optimal_values`),
 the longer route east through two doors is safe.
 
 States are indexed ``(y * width + x) * 4 + dir``, as in the labyrinth.
@@ -378,14 +378,16 @@ SMALL_LAYOUT = GridLayout.from_text("small_labyrinth", """
     ##.#####.#
     #L..L#...#
     #LL......#
-    #LLLL#..G#
+    #LLLL#G..#
     ##########
 """, initial_state=(1, 1, 0))
-"""The fast scenario's 10 x 10 map (``models/small_labyrinth.yaml``): start (1, 1, 0), goal (8, 8).
+"""The fast scenario's 10 x 10 map (``models/small_labyrinth.yaml``): start (1, 1, 0), goal (6, 8).
 
 The start room (top left) has a south door (2, 5) into a lava staircase whose
 three corners each face lava, then a door (5, 7) into the goal room; and an
 east door (5, 2) into a safe room whose south door (8, 5) opens onto the goal
 room. Within 20 steps from (2, 5, 1) no policy reaches the goal with
-probability above 0.8811 (the safe way round is too long for that horizon).
+probability above 0.8913 (the safe way round needs 28 or more). The last
+leg of the safe route turns twice, so untrained policies rarely make it and
+ICRL first tries the shorter route through the lava.
 """
