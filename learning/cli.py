@@ -105,6 +105,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="progress that resets --plateau (default 0.01)")
     g.add_argument("--plateau-min", type=_probability, default=0.5, metavar="P",
                    help="--plateau applies only once a subsystem's best value is at least P (default 0.5)")
+    g.add_argument("--restart", type=_positive, default=None, metavar="K",
+                   help="restart a subsystem's PPO from a fresh network after K trainings that left its "
+                        "best value below --plateau-min")
     g.add_argument("--optimal-caps", action="store_true",
                    help="cap every subsystem at the best value any policy attains on the known MDP")
     g.add_argument("--stochastic", action="store_true",
@@ -147,7 +150,7 @@ def config_from_args(args: argparse.Namespace, world: World, file_threshold: flo
         confidence=args.confidence, bound=args.bound,
         keep_best=(not paper) if args.keep_best is None else args.keep_best,
         plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
-        optimal_caps=args.optimal_caps,
+        restart_patience=args.restart, optimal_caps=args.optimal_caps,
         deterministic=not args.stochastic, start_from_file=args.start_from_file,
         max_total_steps=args.max_steps, seed=args.seed, ppo=ppo)
 
@@ -224,6 +227,8 @@ def format_record(record: Mapping[str, Any]) -> str:
     head = f"iteration {record['iteration']:>3}"
     if trained:
         head += f" {trained:<4} {record['steps'][trained]:>8,} steps"
+        if record.get("restarted"):
+            head += " (restarted)"
     else:
         head += " initial" if record["iteration"] == 0 else " (nothing trained)"
     caps = record.get("caps") or {}

@@ -395,6 +395,10 @@ class ICRLConfig:
     plateau_min: float = 0.5
     """``plateau_patience`` applies only to a subsystem whose best value is at least this: one that has
     not yet learned (PPO can take 100 k steps to find a far exit) is never capped early."""
+    restart_patience: int | None = None
+    """Restart a subsystem's PPO from a fresh network (a new seed) once it has trained this many times
+    since its last start without its best value reaching ``plateau_min``: PPO without an entropy bonus
+    can collapse onto a policy that never reaches a far exit. The steps spent still count. None: never."""
     optimal_caps: bool = False
     """Cap every subsystem from the start at the best value any policy attains on the known MDP
     (white-box knowledge: :func:`learning.envs.gridworld.optimal_values`)."""
@@ -433,6 +437,9 @@ class ICRLConfig:
             problems.append(f"plateau_patience must be a positive integer or None, found {p!r}")
         if not (isinstance(self.plateau_tol, int | float) and self.plateau_tol >= 0):
             problems.append(f"plateau_tol must be >= 0, found {self.plateau_tol!r}")
+        r = self.restart_patience
+        if r is not None and (isinstance(r, bool) or not isinstance(r, int) or r < 1):
+            problems.append(f"restart_patience must be a positive integer or None, found {r!r}")
         if not (isinstance(self.plateau_min, int | float) and 0 <= self.plateau_min <= 1):
             problems.append(f"plateau_min must be in [0, 1], found {self.plateau_min!r}")
         for name in ("composite_max_steps", "max_total_steps"):
@@ -486,6 +493,8 @@ class SubsystemState:
         cap: Its cap, once capped (its budget is spent or it stopped improving).
         cap_reason: ``n_max``, ``plateau``, ``optimal`` or ``file``.
         optimum: The best value any policy attains (white-box), if computed.
+        restarts: How often its trainer was restarted from a fresh network.
+        since_start: Trainings since its trainer was (re)started.
         trainer_file: Its trainer's zip, relative to the run folder.
         policy_file: The table of the policy in use (``.npz``), relative to the run folder.
     """
@@ -500,6 +509,8 @@ class SubsystemState:
     cap: float | None = None
     cap_reason: str | None = None
     optimum: float | None = None
+    restarts: int = 0
+    since_start: int = 0
     trainer_file: str = ""
     policy_file: str = ""
 
@@ -656,7 +667,8 @@ class ICRLRun:
         if st.trainer_file:
             return SB3PPOTrainer.load(self.out / st.trainer_file, env_factory=factory,
                                       observe=self.world.observer(obs))
-        ppo = replace(self.config.ppo, seed=derive_seed(self.config.seed, _INIT, self.hlm.index[name]))
+        keys = (self.hlm.index[name],) + ((st.restarts,) if st.restarts else ())
+        ppo = replace(self.config.ppo, seed=derive_seed(self.config.seed, _INIT, *keys))
         return SB3PPOTrainer(sub, ppo, env_factory=factory, observe=self.world.observer(obs))
 
     def _save_trainer(self, name: str, trainer: SB3PPOTrainer, iteration: int) -> str:
@@ -844,6 +856,12 @@ class ICRLRun:
         c = self.hlm.index[name]
         st = self.state[name]
         t1 = time.perf_counter()
+        restarted = (cfg.restart_patience is not None and st.since_start >= cfg.restart_patience
+                     and (st.best or 0.0) < cfg.plateau_min)
+        if restarted:
+            st.restarts += 1
+            st.since_start = 0
+            st.trainer_file = ""  # the old zip is deleted at the next checkpoint
         trainer = self._trainer(name)
         trainer.model.set_random_seed(derive_seed(cfg.seed, _TRAIN, iteration))
         unit = trainer.config.steps_per_update
@@ -860,6 +878,7 @@ class ICRLRun:
             if reporter is not None:
                 reporter.training(iteration, name, done_updates * unit, updates * unit)
         st.steps += trainer.steps_done - start_steps
+        st.since_start += 1
         timings["train"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         policy = TabularPolicy.of(trainer.policy, self.world.live_states)
@@ -880,6 +899,7 @@ class ICRLRun:
                 st.cap, st.cap_reason = st.estimate, "plateau"
         timings["evaluate"] = time.perf_counter() - t2
         record = self._record(iteration, name, synthesis, timings, t0)
+        record["restarted"] = restarted
         self._commit(record)
         return record
 

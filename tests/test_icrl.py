@@ -257,6 +257,16 @@ def test_plateau_capping(history: list[float], capped: bool) -> None:
     assert run._plateaued(st) is False
 
 
+def test_a_subsystem_that_never_learns_is_restarted(tmp_path: Path) -> None:
+    cfg = replace(FAST, n_train=1024, n_max=8192, restart_patience=2)
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
+    run.run(max_iterations=3)
+    assert [r["trained"] for r in run.records[1:]] == ["a2"] * 3  # route A first; a2 learns nothing
+    assert [r["restarted"] for r in run.records[1:]] == [False, False, True]
+    assert run.records[-1]["steps"]["a2"] == 3 * 1024  # the steps before the restart still count
+    assert run.state["a2"].restarts == 1 and run.state["a2"].since_start == 1
+
+
 def test_a_model_that_does_not_fit_the_environment_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(ParameterError, match=re.escape(
             "subsystem 'c0': exit state (3, 5, 0) is not a walkable, lava-free state of 'small'")) as info:
