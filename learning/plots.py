@@ -59,10 +59,10 @@ def plot_task_success(records: Sequence[dict[str, Any]], path: Path, threshold: 
     if threshold is not None:
         top.axhline(threshold, color="black", ls=":", lw=1, label=f"threshold {threshold:g}")
     routes = [r["synthesis"]["route"] if r.get("synthesis") else None for r in records]
-    for r, route, before in zip(records[1:], routes[1:], routes[:-1], strict=True):
-        if route and before and route != before:
-            top.axvline(r["total_steps"], color="gray", lw=0.8)
-            top.annotate("route " + "-".join(r["synthesis"]["route"]), (r["total_steps"], 0.02),
+    for prev, route, before in zip(records[:-1], routes[1:], routes[:-1], strict=True):
+        if route and before and route != before:  # synthesized before the training of that iteration
+            top.axvline(prev["total_steps"], color="gray", lw=0.8)
+            top.annotate("route " + "-".join(route), (prev["total_steps"], 0.02),
                          rotation=90, fontsize=7, color="gray", va="bottom", ha="right")
     top.set_ylim(-0.02, 1.02)
     top.set_ylabel("task success probability")
@@ -122,9 +122,16 @@ def plot_schedule(records: Sequence[dict[str, Any]], path: Path) -> Path:
     return path
 
 
+def _synthesized_at(records: Sequence[dict[str, Any]], r: dict[str, Any]) -> int:
+    """Total steps when ``r``'s specification was synthesized (before that iteration's training)."""
+    i = records.index(r)
+    return int(records[i - 1]["total_steps"]) if i else 0
+
+
 def table_points(records: Sequence[dict[str, Any]], at: Sequence[int] | None = None) -> list[dict[str, Any]]:
-    """The records to tabulate: the last one at or before each of ``at`` (total steps); by default the
-    first iteration with a specification and every iteration whose synthesized route changed."""
+    """The records to tabulate: the last one synthesized at or before each of ``at`` (total steps); by
+    default the first iteration with a specification and every iteration whose synthesized route
+    changed, and the last."""
     with_spec = [r for r in records if r.get("synthesis") and r["synthesis"].get("spec")]
     if not with_spec:
         return []
@@ -138,7 +145,7 @@ def table_points(records: Sequence[dict[str, Any]], at: Sequence[int] | None = N
         return out
     chosen = []
     for steps in at:
-        before = [r for r in with_spec if r["total_steps"] <= steps]
+        before = [r for r in with_spec if _synthesized_at(records, r) <= steps]
         r = before[-1] if before else with_spec[0]
         if r not in chosen:
             chosen.append(r)
@@ -148,7 +155,8 @@ def table_points(records: Sequence[dict[str, Any]], at: Sequence[int] | None = N
 def _table_rows(records: Sequence[dict[str, Any]], points: Sequence[dict[str, Any]]
                 ) -> tuple[list[str], list[list[str]], list[list[bool]]]:
     names = _names(records)
-    header = ["subsystem"] + [f"{r['total_steps']:,} steps (it. {r['iteration']})" for r in points]
+    header = ["subsystem"] + [f"at {_synthesized_at(records, r):,} steps (it. {r['iteration']})"
+                              for r in points]
     rows, bold = [], []
     for name in names:
         row, b = [name], [False]
@@ -204,7 +212,8 @@ def specifications_markdown(records: Sequence[dict[str, Any]], at: Sequence[int]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row, b in zip(rows, bold, strict=True):
         lines.append("| " + " | ".join(f"**{c}**" if x else c for c, x in zip(row, b, strict=True)) + " |")
-    routes = ["route at " + f"{r['total_steps']:,}: " + " -> ".join(r["synthesis"]["route"]) for r in points]
+    routes = [f"route at {_synthesized_at(records, r):,} steps: " + " -> ".join(r["synthesis"]["route"])
+              for r in points]
     return "\n".join(lines) + "\n\n" + "\n".join(routes) + "\n"
 
 
