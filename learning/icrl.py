@@ -389,12 +389,12 @@ class ICRLConfig:
     """Use each subsystem's best-evaluated snapshot (its estimate and its policy), not the last one."""
     plateau_patience: int | None = None
     """Cap a subsystem before N_max once its estimate has improved by at most ``plateau_tol`` over this
-    many consecutive trainings (see ``plateau_min``). None: cap only at N_max, as the paper does."""
+    many consecutive trainings, provided the task stays feasible under the caps (so a subsystem the
+    task cannot do without trains on to N_max). None: cap only at N_max, as the paper does."""
     plateau_tol: float = 0.01
     """Improvement that counts as progress for ``plateau_patience``."""
     plateau_min: float = 0.5
-    """``plateau_patience`` applies only to a subsystem whose best value is at least this: one that has
-    not yet learned (PPO can take 100 k steps to find a far exit) is never capped early."""
+    """A subsystem whose best value is below this has not learned (``restart_patience``)."""
     restart_patience: int | None = None
     """Restart a subsystem's PPO from a fresh network (a new seed) once it has trained this many times
     since its last start without its best value reaching ``plateau_min``: PPO without an entropy bonus
@@ -895,7 +895,7 @@ class ICRLRun:
         if st.cap_reason not in ("n_max", "plateau"):  # white-box and file caps give way to these
             if st.steps >= cfg.n_max:
                 st.cap, st.cap_reason = st.estimate, "n_max"
-            elif self._plateaued(st):
+            elif self._plateaued(st) and self._feasible_with_cap(name, st.estimate):
                 st.cap, st.cap_reason = st.estimate, "plateau"
         timings["evaluate"] = time.perf_counter() - t2
         record = self._record(iteration, name, synthesis, timings, t0)
@@ -904,11 +904,17 @@ class ICRLRun:
         return record
 
     def _plateaued(self, st: SubsystemState) -> bool:
+        """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``."""
         p = self.config.plateau_patience
-        if p is None or len(st.history) <= p or st.best is None or st.best < self.config.plateau_min:
+        if p is None or len(st.history) <= p:
             return False
-        before = max([*st.history[:-p], -1.0])
-        return max(st.history[-p:]) <= before + self.config.plateau_tol
+        return max(st.history[-p:]) <= max(st.history[:-p]) + self.config.plateau_tol
+
+    def _feasible_with_cap(self, name: str, cap: float) -> bool:
+        """Whether some meta-policy could meet T with ``name`` capped at ``cap`` (others: cap or 1)."""
+        upper = {n: 1.0 if s.cap is None else s.cap for n, s in self.state.items()}
+        upper[name] = cap
+        return max_reach_graph(self.hlm, upper).value >= self.config.threshold
 
     def run(self, reporter: Reporter | None = None, max_iterations: int | None = None) -> Status:
         """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``)."""

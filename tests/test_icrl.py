@@ -244,17 +244,25 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
 @pytest.mark.parametrize(("history", "capped"), [
     ([0.2, 0.6, 0.605, 0.607], True),  # two trainings without +0.01 after reaching 0.6
     ([0.6, 0.7, 0.705], False),  # +0.105 within the last two trainings
-    ([0.0, 0.0, 0.0, 0.0], False),  # never learned: PPO may still find the exit
-    ([0.3, 0.4, 0.405, 0.41], False),  # below plateau_min
+    ([0.0, 0.0, 0.0, 0.0], True),  # stuck at 0 (capped only if the task can do without it)
+    ([0.0, 0.0, 0.3], False),
     ([0.9, 0.9], False),  # not enough trainings yet
 ])
-def test_plateau_capping(history: list[float], capped: bool) -> None:
+def test_plateau_rule(history: list[float], capped: bool) -> None:
     run = ICRLRun.__new__(ICRLRun)
     run.config = replace(FAST, plateau_patience=2)
     st = SubsystemState("x", history=history, best=max(history))
     assert run._plateaued(st) is capped
     run.config = FAST  # no patience: never
     assert run._plateaued(st) is False
+
+
+def test_plateau_caps_only_what_the_task_can_do_without(tmp_path: Path) -> None:
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), replace(FAST, plateau_patience=1))
+    assert run._feasible_with_cap("a2", 0.0)  # route B remains
+    run.state["a2"].cap = 0.0
+    assert not run._feasible_with_cap("b2", 0.5)  # then B is the only way: b2 must train on
+    assert run._feasible_with_cap("b2", 0.96)
 
 
 def test_a_subsystem_that_never_learns_is_restarted(tmp_path: Path) -> None:
