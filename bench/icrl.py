@@ -22,7 +22,7 @@ import json
 import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,7 @@ class _Lines:
     def training(self, iteration: int, name: str, done: int, target: int) -> None:
         """Nothing during training."""
 
-    def iteration(self, record: dict[str, Any]) -> None:
+    def iteration(self, record: Mapping[str, Any]) -> None:
         """The iteration's line."""
         print("  " + format_record(record), flush=True)
 

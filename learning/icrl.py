@@ -295,12 +295,12 @@ def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[
     cum[:, :, :] = 1.0
     exit_mask = np.zeros((n_sub, n_states), dtype=bool)
     live_idx = np.array([index(x) for x in world.live_states], dtype=np.int64)
-    for c, sub in enumerate(subs):
-        exit_mask[c, [index(x) for x in sub.exit_states]] = True
+    for k, sub in enumerate(subs):
+        exit_mask[k, [index(x) for x in sub.exit_states]] = True
         policy = policies.get(sub.name)
         if policy is not None:
-            act[c, live_idx] = policy.actions(world.live_states)
-            cum[c, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)
+            act[k, live_idx] = policy.actions(world.live_states)
+            cum[k, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)
     horizon = np.array([s.horizon for s in subs], dtype=np.int64)
     succ = np.array(hlm.succ, dtype=np.int64)
     meta = np.array([-1 if c is None else c for c in meta_policy], dtype=np.int64)
@@ -681,7 +681,7 @@ class ICRLRun:
     def _save_policy(self, name: str, policy: TabularPolicy, iteration: int) -> str:
         rel = f"policies/{name}.{iteration:04d}.npz"
         tmp = self.out / f"policies/{name}.{iteration:04d}.tmp.npz"
-        np.savez(tmp, probs=policy.probs, modes=policy.modes)
+        np.savez(tmp, probs=policy.probs, modes=np.asarray(policy.modes))
         os.replace(tmp, self.out / rel)
         return rel
 
@@ -756,8 +756,7 @@ class ICRLRun:
         cfg = self.config
         est = self._estimates()
         cert_record = None
-        self.lower = {n: min(v, self.state[n].cap) if self.state[n].cap is not None else v
-                      for n, v in est.items()}
+        self.lower = {n: v if (cap := self.state[n].cap) is None else min(v, cap) for n, v in est.items()}
         if cfg.confidence is None:
             return None
         if cfg.estimator == "exact":
@@ -806,7 +805,7 @@ class ICRLRun:
         if synthesis is not None and synthesis.spec is not None:
             spec = {n: float(v) for n, v in zip(self.hlm.subsystems, synthesis.spec.tolist(), strict=True)}
         self.elapsed += time.perf_counter() - t0
-        return _jsonable({
+        record: dict[str, Any] = _jsonable({
             "iteration": iteration, "total_steps": self.total_steps(), "trained": trained,
             "steps": {n: s.steps for n, s in self.state.items()},
             "estimates": self._estimates(),
@@ -824,6 +823,7 @@ class ICRLRun:
             "certificate": cert, "status": self.status, "timings": timings,
             "wall_time": self.elapsed,
         })
+        return record
 
     def iterate(self, reporter: Reporter | None = None) -> dict[str, Any]:
         """Run one iteration and checkpoint it; returns its record.

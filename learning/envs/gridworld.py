@@ -173,19 +173,21 @@ class GridLayout:
         """
         if isinstance(state, list | np.ndarray):
             state = tuple(np.asarray(state).tolist())
-        ok = (isinstance(state, tuple) and len(state) == 3
-              and all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in state))
-        xyd = tuple(int(v) for v in state) if ok else ()  # type: ignore[union-attr]
-        if not ok or not (0 <= xyd[0] < self.width and 0 <= xyd[1] < self.height
-                          and 0 <= xyd[2] < N_DIRECTIONS):
+        xyd: GridState | None = None
+        if (isinstance(state, tuple) and len(state) == 3
+                and all(isinstance(v, int | np.integer) and not isinstance(v, bool) for v in state)):
+            x, y, d = (int(v) for v in state)
+            if 0 <= x < self.width and 0 <= y < self.height and 0 <= d < N_DIRECTIONS:
+                xyd = (x, y, d)
+        if xyd is None:
             raise ParameterError(f"{what}: expected (x, y, dir) with 0 <= x < {self.width}, "
                                  f"0 <= y < {self.height}, 0 <= dir < {N_DIRECTIONS}; found {state!r}")
-        s = self.state_index(xyd)  # type: ignore[arg-type]
+        s = self.state_index(xyd)
         if not self.table.walkable[s]:
             raise ParameterError(f"{what}: {xyd!r} is in a wall")
         if self.table.failure[s]:
             raise ParameterError(f"{what}: {xyd!r} is in lava (a failure state)")
-        return xyd  # type: ignore[return-value]
+        return xyd
 
     def observation_table(self, observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
         """The observation space of an encoding and the observation of every state index.
@@ -200,6 +202,7 @@ class GridLayout:
         w, h = self.width, self.height
         xyd = np.array([self.index_state(s) for s in range(self.n_states)], dtype=np.int64)
         space: spaces.Space[Any]
+        table: np.ndarray
         if observation == "raw":
             space = spaces.Box(low=0.0, high=np.array([w - 1, h - 1, N_DIRECTIONS - 1], np.float32),
                                shape=(3,), dtype=np.float32)
@@ -325,7 +328,8 @@ class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
     def set_state(self, state: GridState) -> np.ndarray:
         """Move the agent to ``state`` (walkable, not lava) and return its observation."""
         self._s = self.layout.state_index(self.layout.check_state(state))
-        return self._obs_table[self._s].copy()
+        out: np.ndarray = self._obs_table[self._s].copy()
+        return out
 
     def is_valid_state(self, state: object) -> bool:
         """Whether ``state`` is an (x, y, dir) tuple of ints in the grid, off the walls (lava included)."""
