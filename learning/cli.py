@@ -100,11 +100,12 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
                    help="use each subsystem's best-evaluated snapshot (default on)")
     g.add_argument("--plateau", type=_positive, default=None, metavar="K",
-                   help="cap a subsystem once its estimate gained at most --plateau-tol over K trainings")
+                   help="cap a subsystem once its estimate gained at most --plateau-tol over K trainings, "
+                        "if the task stays feasible without more from it")
     g.add_argument("--plateau-tol", type=float, default=0.01, metavar="D",
                    help="progress that resets --plateau (default 0.01)")
     g.add_argument("--plateau-min", type=_probability, default=0.5, metavar="P",
-                   help="--plateau applies only once a subsystem's best value is at least P (default 0.5)")
+                   help="below this best value a subsystem has not learned (for --restart; default 0.5)")
     g.add_argument("--restart", type=_positive, default=None, metavar="K",
                    help="restart a subsystem's PPO from a fresh network after K trainings that left its "
                         "best value below --plateau-min")

@@ -16,7 +16,9 @@ The loop, one *iteration* at a time:
    that of the best-evaluated snapshot so far, and that snapshot is the
    subsystem's policy;
 5. cap it once it has trained ``n_max`` steps (or, with ``plateau_patience``,
-   once its estimate has stopped improving); the cap is its estimate;
+   once its estimate has stopped improving and the task can do without
+   more from it); the cap is its estimate; with ``restart_patience``, a
+   subsystem that has not learned restarts from a fresh network;
 6. re-plan the meta-policy on the estimates
    (:func:`verification.reachability.max_reach_graph`) and predict the task's
    success probability;
