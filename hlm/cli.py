@@ -35,7 +35,8 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see hlm-check --help)")
 
 
-def _probability(text: str) -> float:
+def probability_arg(text: str) -> float:
+    """argparse type: a probability in [0, 1]."""
     try:
         value = float(text)
     except ValueError:
@@ -45,8 +46,9 @@ def _probability(text: str) -> float:
     return value
 
 
-def _confidence(text: str) -> float:
-    value = _probability(text)
+def confidence_arg(text: str) -> float:
+    """argparse type: a confidence level in (0, 1)."""
+    value = probability_arg(text)
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"expected a confidence level in (0, 1), found {text}")
     return value
@@ -58,7 +60,7 @@ def _overrides(text: str) -> dict[str, float]:
         name, sep, value = item.rpartition("=")
         if not sep or not name:
             raise argparse.ArgumentTypeError(f"expected NAME=P, found '{item}'")
-        out[name] = _probability(value)
+        out[name] = probability_arg(value)
     return out
 
 
@@ -72,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "meta-policy, and compares it with the threshold.",
         epilog="exit status: 0 holds, 1 does not hold, 2 bad input or usage")
     p.add_argument("model", metavar="MODEL.yaml", help="model file (version 1, see README)")
-    p.add_argument("--threshold", type=_probability, metavar="P",
+    p.add_argument("--threshold", type=probability_arg, metavar="P",
                    help="required probability of reaching the target (overrides the file's)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--export-prism", metavar="FILE",
@@ -89,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("exact", "minlp"), default="exact",
                    help="--synthesize's solver: exact (structural, default) or minlp (McCormick "
                         "branch-and-bound with HiGHS)")
-    p.add_argument("--confidence", type=_confidence, metavar="C",
+    p.add_argument("--confidence", type=confidence_arg, metavar="C",
                    help="certify the task from the file's rollout counts: per-subsystem lower "
                         "confidence bounds (union bound over the subsystems a route could use) and "
                         "the HLM evaluated at them; exit 0 only if the certified bound meets the "

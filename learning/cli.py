@@ -30,6 +30,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any, NoReturn
 
+from hlm.cli import confidence_arg, probability_arg
 from hlm.errors import HLMError
 from learning.icrl import ICRLConfig, World
 
@@ -56,23 +57,6 @@ def _positive(text: str) -> int:
     return value
 
 
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found '{text}'") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found {text}")
-    return value
-
-
-def _confidence(text: str) -> float:
-    value = _probability(text)
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a confidence level in (0, 1), found {text}")
-    return value
-
-
 def _horizon(text: str) -> int:
     return 0 if text == "horizon" else _positive(text)
 
@@ -80,7 +64,7 @@ def _horizon(text: str) -> int:
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """The ICRL settings as flags (shared with ``bench/icrl.py``)."""
     g = p.add_argument_group("ICRL")
-    g.add_argument("--threshold", type=_probability, metavar="P",
+    g.add_argument("--threshold", type=probability_arg, metavar="P",
                    help="required task success probability (default: the model file's, else 0.95)")
     g.add_argument("--seed", type=int, default=0, metavar="S", help="seeds everything (default 0)")
     g.add_argument("--n-train", type=_positive, default=50_000, metavar="N",
@@ -91,7 +75,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="rollouts per entry state for rollout estimates and certificates (default 300)")
     g.add_argument("--composite-rollouts", type=_positive, default=None, metavar="N",
                    help="meta-policy rollouts of the composed system per iteration (default: --rollouts)")
-    g.add_argument("--confidence", type=_confidence, metavar="C",
+    g.add_argument("--confidence", type=confidence_arg, metavar="C",
                    help="certify the task at confidence C; stop only when the certified bound meets it")
     g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default="clopper-pearson",
                    help="the certificate's bound (default clopper-pearson)")
@@ -104,7 +88,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                         "if the task stays feasible without more from it")
     g.add_argument("--plateau-tol", type=float, default=0.01, metavar="D",
                    help="progress that resets --plateau (default 0.01)")
-    g.add_argument("--plateau-min", type=_probability, default=0.5, metavar="P",
+    g.add_argument("--plateau-min", type=probability_arg, default=0.5, metavar="P",
                    help="below this best value a subsystem has not learned (for --restart; default 0.5)")
     g.add_argument("--restart", type=_positive, default=None, metavar="K",
                    help="restart a subsystem's PPO from a fresh network after K trainings that left its "
