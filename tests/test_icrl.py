@@ -435,14 +435,17 @@ def test_plots_of_the_fast_run(fast_run: ICRLRun, tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_labyrinth_run_meets_the_threshold_faster_than_the_paper(tmp_path: Path) -> None:
-    """The full labyrinth (about 10 minutes on 2 cores): exact estimates, one-hot observations, best
-    snapshots and plateau capping meet 0.95, certified by the exact values, before the paper's
-    fastest run (1.05 M steps)."""
-    cfg = ICRLConfig(plateau_patience=2, confidence=0.95, ppo=PPOConfig(observation="onehot"))
+    """The full labyrinth (5 to 10 minutes on 2 cores) with bench/icrl.py's best settings: exact
+    estimates, one-hot observations, best snapshots, 25 k steps per iteration, plateau capping and
+    restarts meet 0.95, certified by the exact values, in half the paper's median (1.4 M steps);
+    seed 0 took 551,936 steps here."""
+    cfg = ICRLConfig(n_train=25_000, plateau_patience=2, restart_patience=4, confidence=0.95,
+                     ppo=PPOConfig(observation="onehot"))
     run = ICRLRun.start(tmp_path / "labyrinth", LABYRINTH, get_world("labyrinth"), cfg)
     assert run.run() == "met"
     last = run.records[-1]
     assert last["certificate"]["holds"] and last["certificate"]["value"] == pytest.approx(last["predicted"])
-    assert last["total_steps"] < 1_050_000
+    assert last["total_steps"] < 700_000
+    assert last["route"] == ["c1", "c3", "c8", "c10", "c11"]
     lo, hi = last["measured"]["ci99"]
     assert lo <= last["predicted"] <= hi
