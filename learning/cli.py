@@ -30,16 +30,12 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any, NoReturn
 
-from hlm.cli import confidence_arg, probability_arg
+from hlm.cli import UsageError, confidence_arg, probability_arg
 from hlm.errors import HLMError
 from learning.icrl import ICRLConfig, World
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 PAPER_THRESHOLD = 0.95
-
-
-class UsageError(HLMError):
-    """Raised when the command line is malformed."""
 
 
 class _Parser(argparse.ArgumentParser):

@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from hlm.errors import ParameterError
+from learning.estimate import SubsystemLike
 
 
 @runtime_checkable
@@ -40,22 +41,6 @@ class StatefulEnv(Protocol):
 
     def is_failure(self, state: Any) -> bool:
         """Whether ``state`` is a failure state (absorbing; the episode ends there)."""
-
-
-class SubsystemLike(Protocol):
-    """A record with a subsystem's entry states, exit states and horizon."""
-
-    @property
-    def entry_states(self) -> tuple[Hashable, ...]:
-        """Where the subsystem starts."""
-
-    @property
-    def exit_states(self) -> tuple[Hashable, ...]:
-        """Where it should end."""
-
-    @property
-    def horizon(self) -> int:
-        """Steps it may take."""
 
 
 class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
