@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import re
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from tests.conftest import MODELS
 from tests.strategies import random_specs
 from verification.exact_synthesis import solve_exact
 from verification.external_solvers import (
+    ExternalResult,
     ExternalSolver,
     _rows,
     bound_violation,
@@ -28,7 +30,7 @@ from verification.external_solvers import (
     threshold_shortfall,
 )
 from verification.reachability import max_reach_graph
-from verification.synthesis import SynthesisProblem, synthesis_model
+from verification.synthesis import SynthesisProblem, SynthesisResult, synthesis_model
 
 requires_gurobi = pytest.mark.skipif(not is_available("gurobi"),
                                      reason="needs gurobipy: pip install gurobipy")
@@ -90,8 +92,26 @@ def test_agrees_with_exact(solver: ExternalSolver, problem: SynthesisProblem) ->
     # Their bound is valid (to their tolerances) whether or not they finished...
     assert theirs.bound <= exact.objective + REL_TOL * max(1.0, exact.objective)
     if theirs.status == "optimal":
-        # ...and where they finish, the objectives agree.
-        assert _rel(theirs.objective, exact.objective) <= REL_TOL, (theirs.describe(), exact.describe())
+        # ...and where they finish, they are not worse than the optimum...
+        assert theirs.objective <= exact.objective + REL_TOL * max(1.0, exact.objective), \
+            (theirs.describe(), exact.describe())
+        # ...and not better than the optimum at the threshold their P values really meet:
+        # a solution below the optimum must miss the threshold (their feasibility tolerance
+        # along a product of k values moves the objective by up to dSum/dT times it).
+        _assert_not_below_optimum(problem, theirs, exact)
+
+
+def _assert_not_below_optimum(problem: SynthesisProblem, theirs: ExternalResult,
+                              exact: SynthesisResult) -> None:
+    assert theirs.spec is not None
+    clipped = np.clip(theirs.spec, problem.lower, problem.upper)
+    shortfall = threshold_shortfall(problem, clipped)
+    assert shortfall <= 1e-4, theirs.describe()
+    met = replace(problem, threshold=problem.threshold - shortfall)
+    optimum = exact if shortfall == 0.0 else solve_exact(met)
+    assert optimum.status == "optimal"
+    assert problem.objective(clipped) >= optimum.objective - 1e-9 * max(1.0, optimum.objective), \
+        (theirs.describe(), f"threshold met {met.threshold!r}", optimum.describe())
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
