@@ -72,7 +72,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--composite-rollouts", type=_positive, default=None, metavar="N",
                    help="meta-policy rollouts of the composed system per iteration (default: --rollouts)")
     g.add_argument("--confidence", type=confidence_arg, metavar="C",
-                   help="certify the task at confidence C; stop only when the certified bound meets it")
+                   help="certify the task at confidence C; stop only when the certified bound meets "
+                   "it (with rollout estimates C holds for the run: look k gets (1 - C) / (k (k + 1)))")
     g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default="clopper-pearson",
                    help="the certificate's bound (default clopper-pearson)")
     g.add_argument("--estimator", choices=("exact", "rollouts"), default=None,

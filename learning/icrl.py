@@ -27,7 +27,10 @@ The loop, one *iteration* at a time:
    (:func:`composite_rollouts`); with ``confidence``, certify the task
    (:func:`verification.certify.certify`);
 8. stop when the prediction meets T (with ``confidence``: when the certified
-   bound does), else go on.
+   bound does; with rollouts, the run certifies with fresh counts only when
+   its bounds meet T, and look k spends alpha / (k (k + 1)) of the error,
+   so the certificate it stops on holds at the stated confidence however
+   many looks it took), else go on.
 
 Every iteration appends a record to ``log.jsonl`` in the run folder and
 writes a checkpoint: ``state.json`` (settings, per-subsystem state, every
@@ -67,7 +70,7 @@ from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, optimal_values
 from learning.envs.labyrinth import N_ACTIONS, SLIP_PROB, TransitionTable
 from learning.estimate import SubsystemSpec, TabularPolicy, exact_values, rollout_counts
 from learning.train import PPOConfig, SB3PPOTrainer
-from verification.certify import certify, lower_bound, upper_bound
+from verification.certify import certify, look_confidence, lower_bound, upper_bound
 from verification.reachability import max_reach_graph
 from verification.synthesis import SynthesisProblem, synthesize
 from verification.whitebox import ExplicitMDP
@@ -384,7 +387,9 @@ class ICRLConfig:
     """``exact``: exact per-entry-state values on the environment's MDP; ``rollouts``: rollout counts."""
     confidence: float | None = None
     """If set, also certify the task at this confidence; the run then stops when the certified bound
-    (not the point prediction) meets T, and rollout-based lower bounds drive the synthesis."""
+    (not the point prediction) meets T, and rollout-based lower bounds drive the synthesis. With
+    rollouts the confidence holds for the run as a whole: its repeated looks share the error budget
+    (:func:`verification.certify.look_confidence`)."""
     bound: str = "clopper-pearson"
     """The certificate's one-sided bound (``clopper-pearson`` or ``hoeffding``)."""
     keep_best: bool = True
@@ -476,7 +481,7 @@ def derive_seed(seed: int, *keys: int) -> int:
     return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0] >> 1)
 
 
-_TRAIN, _EVAL, _COMPOSITE, _CERT, _INIT = 1, 2, 3, 4, 5
+_TRAIN, _EVAL, _COMPOSITE, _CERT, _INIT, _LOOK = 1, 2, 3, 4, 5, 6
 """Purposes of :func:`derive_seed`."""
 
 
@@ -754,29 +759,64 @@ class ICRLRun:
         return {n: s.cap for n, s in self.state.items() if s.cap is not None}
 
     def _update_lower(self, iteration: int) -> dict[str, Any] | None:
-        """Synthesis lower bounds for the next iteration; the certificate if ``confidence`` is set."""
+        """Synthesis lower bounds for the next iteration; the certificate if ``confidence`` is set.
+
+        With exact values the certificate is Theorem 1 at those values: no
+        statistics, so checking it every iteration costs no confidence. With
+        rollouts every iteration draws fresh counts and bounds each subsystem
+        at the confidence of the run's next *look*
+        (:func:`verification.certify.look_confidence`: look k gets
+        alpha / (k (k + 1))); these bounds drive the synthesis. Only when they
+        meet T does the run look: it draws fresh counts again, certifies at that
+        level, and stops if the certificate holds. However many looks a run
+        makes, the one it stops on is false with probability <= alpha.
+        """
         cfg = self.config
         est = self._estimates()
-        cert_record = None
         self.lower = {n: v if (cap := self.state[n].cap) is None else min(v, cap) for n, v in est.items()}
         if cfg.confidence is None:
             return None
         if cfg.estimator == "exact":
             cert = certify(self.hlm, {}, cfg.confidence, cfg.bound, exact=est)  # type: ignore[arg-type]
-        else:
-            counts = {}
-            for c, sub in enumerate(self.subsystems):  # fresh counts: the estimates' own are selected
-                ev = evaluate(self.world, self.policies[sub.name], sub, "rollouts", cfg.n_rollouts,
-                              derive_seed(cfg.seed, _CERT, iteration, c), cfg.deterministic)
-                counts[sub.name] = ev.counts
-            cert = certify(self.hlm, counts, cfg.confidence, cfg.bound)  # type: ignore[arg-type]
-            for b in cert.subsystems:
-                cap = self.state[b.name].cap
-                self.lower[b.name] = cap if cap is not None else min(b.lower, est[b.name])
-        cert_record = {"value": cert.value, "confidence": cert.confidence, "statement": cert.statement,
-                       "holds": cert.holds(cfg.threshold), "route": list(cert.route),
-                       "lower": {b.name: b.lower for b in cert.subsystems}}
-        return cert_record
+            return {"value": cert.value, "confidence": cert.confidence, "statement": cert.statement,
+                    "holds": cert.holds(cfg.threshold), "route": list(cert.route),
+                    "lower": {b.name: b.lower for b in cert.subsystems}, "look": None}
+        look = 1 + sum(1 for r in self.records if (r.get("certificate") or {}).get("look"))
+        level = look_confidence(cfg.confidence, look)
+        guide = certify(self.hlm, self._fresh_counts(_CERT, iteration), level, cfg.bound)  # type: ignore[arg-type]
+        record: dict[str, Any] = {
+            "value": guide.value, "confidence": cfg.confidence, "holds": False,
+            "route": list(guide.route), "lower": {b.name: b.lower for b in guide.subsystems},
+            "statement": f"not certified: bounds at the next look's level {level:.6g} give "
+                         f"P(task) >= {guide.value:.6g} < {cfg.threshold:g}",
+            "look": None}
+        used = guide
+        if guide.holds(cfg.threshold):
+            cert = certify(self.hlm, self._fresh_counts(_LOOK, iteration), level, cfg.bound)  # type: ignore[arg-type]
+            holds = cert.holds(cfg.threshold)
+            record.update({
+                "value": cert.value, "holds": holds, "route": list(cert.route),
+                "lower": {b.name: b.lower for b in cert.subsystems},
+                "look": {"index": look, "confidence": level, "guide_value": guide.value},
+                "statement": (f"P(task) >= {cert.value:.6g} with confidence >= {cfg.confidence:.6g} "
+                              f"(look {look} of the run, at {level:.6g})" if holds else
+                              f"not certified: look {look} at {level:.6g} gave P(task) >= "
+                              f"{cert.value:.6g} < {cfg.threshold:g}")})
+            used = cert
+        for b in used.subsystems:
+            cap = self.state[b.name].cap
+            self.lower[b.name] = cap if cap is not None else min(b.lower, est[b.name])
+        return record
+
+    def _fresh_counts(self, purpose: int, iteration: int) -> dict[str, tuple[RolloutCounts, ...]]:
+        """New rollout counts of every subsystem's current policy (not those its estimate selected)."""
+        cfg = self.config
+        counts = {}
+        for c, sub in enumerate(self.subsystems):
+            ev = evaluate(self.world, self.policies[sub.name], sub, "rollouts", cfg.n_rollouts,
+                          derive_seed(cfg.seed, purpose, iteration, c), cfg.deterministic)
+            counts[sub.name] = tuple(ev.counts)
+        return counts
 
     def total_steps(self) -> int:
         """Training steps of all subsystems together."""
@@ -850,8 +890,22 @@ class ICRLRun:
             return record
         pick = synthesis.largest_gap()
         if pick is None:  # the lower bounds already meet T: nothing to train
-            self.status = "met"
             record = self._record(iteration, None, synthesis, timings, t0)
+            if cfg.confidence is None or record["certificate"]["holds"]:
+                self.status = "met"
+            else:  # only the caps (spent budgets) lift the lower bounds to T; no training can help
+                lower = record["certificate"]["lower"]
+                capped = [n for n, s in self.state.items() if s.cap is not None and lower[n] < s.cap]
+                self.status = "infeasible"
+                which = "; ".join(f"{n}: certified >= {lower[n]:.4g}, cap {self.state[n].cap:.4g}"
+                                  for n in capped)
+                record["message"] = (
+                    f"the bounds meet {cfg.threshold:g} only with capped subsystems at their caps "
+                    f"({which}), "
+                    "and their budgets are spent; "
+                    f"{record['certificate']['statement']}; more rollouts per entry state "
+                    "(--rollouts) would tighten their bounds")
+            record["status"] = self.status
             self._commit(record)
             return record
         name = pick[0]

@@ -23,6 +23,7 @@ from verification.certify import (
     certify,
     certify_hlm,
     consecutive_successes_needed,
+    look_confidence,
     lower_bound,
     relevant_subsystems,
     rollouts_needed,
@@ -470,3 +471,43 @@ def test_sequential_validation() -> None:
         SequentialTest(1.0, 0.01)
     with pytest.raises(ParameterError, match="the rollouts ran out after 3 before the test decided"):
         SequentialTest(0.9, 0.01).run([True, True, True])
+
+
+# -- repeated looks --------------------------------------------------------------------------------
+
+
+def test_look_confidence_spends_at_most_alpha_over_any_number_of_looks() -> None:
+    assert look_confidence(0.9, 1) == pytest.approx(0.95)
+    assert look_confidence(0.9, 4) == pytest.approx(1 - 0.1 / 20)
+    spent = sum(1 - look_confidence(0.99, k) for k in range(1, 100_001))
+    assert spent == pytest.approx(0.01 * (1 - 1 / 100_001), rel=1e-9)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ParameterError, match="look must be an integer >= 1"):
+            look_confidence(0.9, bad)  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match="confidence"):
+        look_confidence(1.0, 1)
+
+
+def test_stopping_at_the_first_look_that_holds_is_false_at_most_alpha_of_the_time() -> None:
+    """A subsystem with p = 0.94 < T = 0.95 is certified afresh (Clopper-Pearson, 300 new rollouts)
+    after each of 40 trainings; the run stops at the first certificate that holds. At a fixed
+    confidence of 0.9, 40% of runs end with a false certificate (measured); with the looks'
+    spending, 1%. (Hoeffding's bound hardly ever errs here, so it would show nothing.)"""
+    p, threshold, n, looks, runs, confidence = 0.94, 0.95, 300, 40, 4000, 0.9
+    alpha = 1 - confidence
+
+    def least_successes(level: float) -> int:  # the certificate holds iff successes >= this
+        k = n
+        while k >= 0 and lower_bound(k, n, level) >= threshold:
+            k -= 1
+        return k + 1
+
+    fixed = least_successes(confidence)
+    spent = np.array([least_successes(look_confidence(confidence, k)) for k in range(1, looks + 1)])
+    assert np.all(np.diff(spent) >= 0)  # later looks ask for more
+    successes = np.random.default_rng(7).binomial(n, p, size=(runs, looks))
+    false_fixed = np.mean(np.any(successes >= fixed, axis=1))
+    false_spent = np.mean(np.any(successes >= spent, axis=1))
+    se = math.sqrt(alpha * (1 - alpha) / runs)
+    assert false_spent <= alpha + 3 * se, false_spent
+    assert false_fixed > 3 * alpha, false_fixed

@@ -12,6 +12,7 @@ some iterations and resumed must repeat the uninterrupted run's iterations.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -47,6 +48,7 @@ from learning.icrl import (
     read_log,
 )
 from learning.train import PPOConfig
+from verification.certify import look_confidence
 from verification.reachability import max_reach_graph
 
 from .conftest import MODELS
@@ -344,6 +346,49 @@ def test_fast_scenario_measurement_agrees_with_the_prediction(fast_run: ICRLRun)
     big = composite_rollouts(fast_run.world, hlm, meta, fast_run.policies, 3000, seed=99)
     lo, hi = big.interval(0.99)
     assert lo <= last["predicted"] <= hi
+
+
+def test_rollout_certificates_look_with_spent_confidence_and_bound_the_true_value(tmp_path: Path) -> None:
+    """Rollout estimates, Hoeffding bounds, sampled actions: the run stops on a look's certificate,
+    each look at its share of alpha (look k: alpha / (k (k + 1))), and the certified value is below
+    the composed system's true success probability (from the final policies' exact values)."""
+    cfg = replace(FAST, estimator="rollouts", confidence=0.9, bound="hoeffding", deterministic=False,
+                  threshold=0.5, seed=1)
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
+    assert run.run(max_iterations=25) == "met"
+    certs = [r["certificate"] for r in run.records]
+    looks = [c["look"] for c in certs if c["look"] is not None]
+    assert [lk["index"] for lk in looks] == list(range(1, len(looks) + 1))
+    for lk in looks:
+        assert lk["confidence"] == pytest.approx(look_confidence(0.9, lk["index"]))
+        assert lk["guide_value"] >= cfg.threshold  # a look is taken only when the guide meets T
+    assert all(not c["holds"] for c in certs[:-1]) and certs[-1]["holds"]
+    last = certs[-1]
+    assert last["confidence"] == 0.9 and last["value"] >= cfg.threshold
+    assert f"(look {len(looks)} of the run" in last["statement"]
+    assert all(c["value"] < cfg.threshold for c in certs[:-1] if c["look"] is None)
+    subs = {s.name: s for s in run.subsystems}
+    true = {n: exact_values(run.policies[n], subs[n], run.world.mdp(), deterministic=False).value
+            for n in last["route"]}
+    assert last["value"] <= math.prod(true.values())
+    for n in last["route"]:
+        assert last["lower"][n] <= true[n]
+
+
+def test_caps_that_meet_the_task_without_a_certificate_end_the_run(tmp_path: Path) -> None:
+    """Route B capped at 1.0 (budgets spent) lifts the synthesis' lower bounds to T, but the untrained
+    policies' rollouts certify nothing: no training can help, so the run ends and says why."""
+    cfg = replace(FAST, estimator="rollouts", confidence=0.9, n_rollouts=20)
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
+    for n in ("b1", "b2", "b3"):
+        run.state[n].cap, run.state[n].cap_reason = 1.0, "n_max"
+        run.state[n].estimate = 1.0
+    run._update_lower(0)
+    record = run.iterate()
+    assert run.status == "infeasible" and record["status"] == "infeasible"
+    assert record["trained"] is None and not record["certificate"]["holds"]
+    assert "only with capped subsystems at their caps (b1: certified >= 0, cap 1; b2:" in record["message"]
+    assert "more rollouts per entry state (--rollouts)" in record["message"]
 
 
 def test_log_and_checkpoint_hold_every_iteration(fast_run: ICRLRun) -> None:

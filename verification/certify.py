@@ -719,6 +719,31 @@ def certify_hlm(hlm: HighLevelModel, confidence: float, bound: Bound = "clopper-
     return certify(hlm, counts, confidence, bound, split=split, cover=cover, policy=policy)
 
 
+def look_confidence(confidence: float, look: int) -> float:
+    """Confidence of the ``look``-th of any number of certificates that share one error budget.
+
+    A procedure that certifies again and again (after every training
+    iteration) and stops at the first certificate that holds makes a false
+    claim if *any* of its certificates is false. Giving look k the error
+    alpha / (k (k + 1)) spends at most alpha over all looks, however many
+    there are (the sum telescopes to alpha (1 - 1/(K + 1)) after K), so the
+    certificate it stops on holds with confidence >= ``confidence``,
+    whatever the stopping rule, provided each look's counts are fresh
+    rollouts of policies fixed before they were drawn.
+
+    Args:
+        confidence: 1 - alpha, for the whole sequence of looks.
+        look: 1 for the first look, 2 for the second, ...
+
+    Raises:
+        ParameterError: confidence outside (0, 1), or look < 1.
+    """
+    alpha = _delta(confidence)
+    if isinstance(look, bool) or not isinstance(look, int) or look < 1:
+        raise ParameterError(f"look must be an integer >= 1, found {look!r}")
+    return 1.0 - alpha / (look * (look + 1))
+
+
 def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | None = None,
                      max_rollouts: int | None = None, anytime: bool = False
                      ) -> tuple[tuple[State | None, int | None], ...]:
