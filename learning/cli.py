@@ -2,7 +2,7 @@
 
 Usage::
 
-    hlm-train MODEL --out runs/NAME [--env labyrinth|small] [--threshold 0.95] [--seed S]
+    hlm-train MODEL --out runs/NAME [--env labyrinth|small|MAP.txt] [--threshold 0.95] [--seed S]
         [--n-train 50000] [--n-max 500000] [--rollouts 300] [--confidence C] [--resume] ...
     hlm-train plot runs/NAME [--at STEPS,...]
 
@@ -147,7 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "threshold is met. 'hlm-train plot RUN' draws a run.",
         epilog="exit status: 0 met (certified with --confidence), 1 not met, 2 bad input or usage")
     p.add_argument("model", metavar="MODEL.yaml", help="model file (its success figures are ignored)")
-    p.add_argument("--env", default="labyrinth", help="environment: labyrinth (default) or small")
+    p.add_argument("--env", default="labyrinth", metavar="ENV|MAP",
+                   help="environment: labyrinth (default), small, or a map file of your own gridworld "
+                        "(rows of # wall, . floor, L lava, G goal; the model's initial state is the "
+                        "start)")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder (log, checkpoints, plots)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last checkpoint with its saved settings "
@@ -241,8 +244,8 @@ def _train(argv: Sequence[str]) -> int:
     if args.resume:
         run = ICRLRun.resume(args.out, max_total_steps=args.max_steps)
     else:
-        world = get_world(args.env)
         spec = load_model(args.model)
+        world = get_world(args.env, spec.initial)
         config = config_from_args(args, world, spec.threshold)
         run = ICRLRun.start(args.out, args.model, world, config, reporter=display)
     status = run.run(display, max_iterations=args.max_iterations)

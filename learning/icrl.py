@@ -80,6 +80,7 @@ Status = Literal["running", "met", "infeasible", "budget", "stopped"]
 STATE_FILE = "state.json"
 LOG_FILE = "log.jsonl"
 MODEL_FILE = "model.yaml"
+MAP_FILE = "map.txt"
 FORMAT_VERSION = 1
 
 
@@ -111,6 +112,8 @@ class World:
             through :class:`learning.subtask.SubtaskEnv` on ``make_env("raw")``.
         train_horizon: The default training episode length (None: each
             subsystem's horizon).
+        map_text: For a gridworld drawn in a map file (``--env FILE``), the
+            map; a run keeps a copy so that it resumes without the original.
     """
 
     name: str
@@ -124,6 +127,7 @@ class World:
     mdp: Callable[[], ExplicitMDP] = field(repr=False)
     rollout_env: bool = False
     train_horizon: int | None = 1600
+    map_text: str | None = field(default=None, repr=False)
 
 
 @cache
@@ -158,6 +162,23 @@ def layout_world(layout: GridLayout, name: str | None = None, train_horizon: int
                  train_horizon=train_horizon)
 
 
+def map_world(path: str | Path, initial_state: object) -> World:
+    """A gridworld drawn in a text file (``#`` wall, ``.`` floor, ``L`` lava, ``G`` goal; one row per
+    line, top first), with the labyrinth's dynamics; episodes start at ``initial_state`` (x, y, dir).
+
+    Raises:
+        ParameterError: The file cannot be read, its map is invalid, or the initial state is not
+            an (x, y, dir) floor state of it.
+    """
+    if not (isinstance(initial_state, tuple) and len(initial_state) == 3
+            and all(isinstance(v, int) for v in initial_state)):
+        raise ParameterError(f"a map file's world needs an initial state (x, y, dir), found "
+                             f"{initial_state!r}")
+    layout = GridLayout.from_file(path, initial_state)
+    world = layout_world(layout, name=f"map:{layout.name}", train_horizon=None)
+    return replace(world, map_text="\n".join(layout.rows) + "\n")
+
+
 WORLDS: Mapping[str, Callable[[], World]] = {
     "labyrinth": labyrinth_world,
     "small": cache(lambda: layout_world(SMALL_LAYOUT, "small")),
@@ -165,16 +186,19 @@ WORLDS: Mapping[str, Callable[[], World]] = {
 """The ``--env`` choices."""
 
 
-def get_world(name: str) -> World:
-    """The world called ``name``.
+def get_world(name: str, initial_state: State | None = None) -> World:
+    """The world called ``name``, or the gridworld drawn in the map file ``name``
+    (:func:`map_world`, starting at ``initial_state``: the model file's initial state).
 
     Raises:
-        ParameterError: An unknown name (with a suggestion).
+        ParameterError: An unknown name that is no file either (with a suggestion), or a bad map.
     """
-    if name not in WORLDS:
-        raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(WORLDS)})"
-                             f"{did_you_mean(name, tuple(WORLDS))}")
-    return WORLDS[name]()
+    if name in WORLDS:
+        return WORLDS[name]()
+    if Path(name).is_file():
+        return map_world(name, initial_state)
+    raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(WORLDS)}, or a "
+                         f"map file){did_you_mean(name, tuple(WORLDS))}")
 
 
 def model_subsystems(spec: ModelSpec) -> tuple[SubsystemSpec, ...]:
@@ -610,11 +634,14 @@ class ICRLRun:
         out = Path(out)
         if (out / STATE_FILE).exists():
             raise RunError(f"{out} already holds a run; resume it with --resume or choose another --out")
-        load_model(model_path)  # a bad model file fails before anything is written
+        # a bad model file, or one that does not fit the world, fails before anything is written
+        check_world(world, model_subsystems(load_model(model_path)))
         for sub in ("trainers", "policies"):
             (out / sub).mkdir(parents=True, exist_ok=True)
         copy = out / MODEL_FILE  # the run keeps its own copy: a resume does not depend on the original
         shutil.copyfile(model_path, copy)
+        if world.map_text is not None:
+            _write_atomic(out / MAP_FILE, world.map_text)
         run = cls(out, str(copy), world, config)
         t0 = time.perf_counter()
         run._initialise()
@@ -649,6 +676,9 @@ class ICRLRun:
         config = ICRLConfig.from_dict(data["config"])
         if max_total_steps is not None:
             config = replace(config, max_total_steps=max_total_steps)
+        if world is None and data.get("map") is not None:
+            world = map_world(out / data["map"], load_model(str(out / MODEL_FILE)).initial)
+            world = replace(world, name=data["world"])
         run = cls(out, str(out / MODEL_FILE), world or get_world(data["world"]), config)
         for name, s in data["subsystems"].items():
             st = SubsystemState(**{**s, "entry_values": [(_tupled(x), v) for x, v in s["entry_values"]],
@@ -704,6 +734,7 @@ class ICRLRun:
         self.records.append(record)
         data = {
             "format": FORMAT_VERSION, "model": MODEL_FILE, "world": self.world.name,
+            "map": None if self.world.map_text is None else MAP_FILE,
             "config": self.config.to_dict(), "status": self.status, "elapsed": self.elapsed,
             "lower": self.lower, "records": self.records,
             "subsystems": {n: _jsonable(asdict(s)) for n, s in self.state.items()},

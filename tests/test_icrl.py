@@ -239,7 +239,7 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
     with pytest.raises(ParameterError, match=re.escape("unknown ICRL settings: colour")):
         ICRLConfig.from_dict({"colour": 1})
     with pytest.raises(ParameterError, match=re.escape(
-            "unknown environment 'labyrinht' (expected one of labyrinth, small); did you mean 'labyrinth'?")):
+            "unknown environment 'labyrinht' (expected one of labyrinth, small, or a map file); did you mean 'labyrinth'?")):
         get_world("labyrinht")
 
 
@@ -453,6 +453,41 @@ def test_cli_runs_stops_resumes_and_plots(tmp_path: Path, capsys: pytest.Capture
         assert Path(p).stat().st_size > 1000 or p.endswith(".md")
     assert (out / "task_success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| subsystem |" in (out / "specifications.md").read_text()
+
+
+def test_a_map_file_of_your_own_trains_like_the_built_in_world(tmp_path: Path) -> None:
+    """--env MAP: the small scenario's map drawn in a file gives the run --env small gives, record for
+    record; the run keeps a copy of the map and resumes without the original."""
+    drawn = tmp_path / "my_map.txt"
+    drawn.write_text("\n".join(SMALL_LAYOUT.rows) + "\n")
+    args = ["--n-train", "512", "--n-max", "1024", "--rollouts", "20", "--seed", "5", "--quiet"]
+    assert main([SMALL, "--env", "small", "--out", str(tmp_path / "builtin"), *args,
+                 "--max-iterations", "2"]) == 1
+    assert main([SMALL, "--env", str(drawn), "--out", str(tmp_path / "mine"), *args,
+                 "--max-iterations", "1"]) == 1
+    drawn.unlink()
+    assert (tmp_path / "mine" / "map.txt").read_text().splitlines() == list(SMALL_LAYOUT.rows)
+    assert main([SMALL, "--out", str(tmp_path / "mine"), "--resume", "--max-iterations", "1",
+                 "--quiet"]) == 1
+    mine, builtin = read_log(tmp_path / "mine"), read_log(tmp_path / "builtin")
+    assert len(mine) == 3 and [strip(r) for r in mine] == [strip(r) for r in builtin]
+    state = json.loads((tmp_path / "mine" / "state.json").read_text())
+    assert state["world"] == "map:my_map" and state["map"] == "map.txt"
+
+
+def test_a_bad_map_file_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.txt"
+    bad.write_text("#####\n#.X.#\n#####\n")
+    assert main([SMALL, "--env", str(bad), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hlm-train: error: layout 'bad':") and "unknown cell characters 'X'" in err
+    fine = tmp_path / "fine.txt"
+    fine.write_text("#####\n#...#\n#####\n")
+    assert main([SMALL, "--env", str(fine), "--out", str(tmp_path / "y")]) == 2
+    err = capsys.readouterr().err
+    assert "the model does not fit the environment" in err
+    assert "subsystem 'a1': exit state (2, 5, 1) is not a walkable, lava-free state of 'map:fine'" in err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
 def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -93,6 +94,20 @@ class GridLayout:
         """A layout from a multi-line map (blank lines and surrounding spaces are dropped)."""
         rows = tuple(line.strip() for line in text.strip().splitlines() if line.strip())
         return cls(name=name, rows=rows, initial_state=initial_state)
+
+    @classmethod
+    def from_file(cls, path: str | Path, initial_state: GridState) -> GridLayout:
+        """A layout from a text file drawn like :meth:`from_text`; its name is the file's stem.
+
+        Raises:
+            ParameterError: The file cannot be read, or its map is invalid (the message names it).
+        """
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ParameterError(f"cannot read the map file {path}: {exc}") from None
+        return cls.from_text(path.stem, text, initial_state)
 
     @classmethod
     def from_rects(cls, name: str, width: int, height: int,
