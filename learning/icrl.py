@@ -811,7 +811,7 @@ class ICRLRun:
             cert = certify(self.hlm, {}, cfg.confidence, cfg.bound, exact=est)  # type: ignore[arg-type]
             return {"value": cert.value, "confidence": cert.confidence, "statement": cert.statement,
                     "holds": cert.holds(cfg.threshold), "route": list(cert.route),
-                    "lower": {b.name: b.lower for b in cert.subsystems}, "look": None}
+                    "lower": {b.name: b.lower for b in cert.subsystems}, "look": None, "kind": "exact"}
         look = 1 + sum(1 for r in self.records if (r.get("certificate") or {}).get("look"))
         level = look_confidence(cfg.confidence, look)
         guide = certify(self.hlm, self._fresh_counts(_CERT, iteration), level, cfg.bound)  # type: ignore[arg-type]
@@ -820,7 +820,7 @@ class ICRLRun:
             "route": list(guide.route), "lower": {b.name: b.lower for b in guide.subsystems},
             "statement": f"not certified: bounds at the next look's level {level:.6g} give "
                          f"P(task) >= {guide.value:.6g} < {cfg.threshold:g}",
-            "look": None}
+            "look": None, "kind": "rollouts"}
         used = guide
         if guide.holds(cfg.threshold):
             cert = certify(self.hlm, self._fresh_counts(_LOOK, iteration), level, cfg.bound)  # type: ignore[arg-type]

@@ -53,9 +53,14 @@ def plot_task_success(records: Sequence[dict[str, Any]], path: Path, threshold: 
     top.step(steps, [r["predicted"] for r in records], where="post", color="tab:blue", lw=2,
              label="predicted (HLM)")
     certs = [(r["total_steps"], r["certificate"]["value"]) for r in records if r.get("certificate")]
-    if certs:
-        top.step(*zip(*certs, strict=True), where="post", color="tab:green", ls="--",
-                 label="certified lower bound")
+    if certs:  # with rollouts, a bound between looks guides the synthesis and certifies nothing
+        rollouts = any(r["certificate"].get("kind") == "rollouts" for r in records if r.get("certificate"))
+        label = "lower bound (certified at looks, o)" if rollouts else "certified lower bound"
+        top.step(*zip(*certs, strict=True), where="post", color="tab:green", ls="--", label=label)
+        looks = [(r["total_steps"], r["certificate"]["value"]) for r in records
+                 if r.get("certificate") and r["certificate"].get("look")]
+        if looks:
+            top.plot(*zip(*looks, strict=True), "o", color="tab:green", mfc="none", ms=7)
     if threshold is not None:
         top.axhline(threshold, color="black", ls=":", lw=1, label=f"threshold {threshold:g}")
     routes = [r["synthesis"]["route"] if r.get("synthesis") else None for r in records]

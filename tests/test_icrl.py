@@ -373,6 +373,11 @@ def test_rollout_certificates_look_with_spent_confidence_and_bound_the_true_valu
     assert last["value"] <= math.prod(true.values())
     for n in last["route"]:
         assert last["lower"][n] <= true[n]
+    assert all(c["kind"] == "rollouts" for c in certs)
+    from learning.plots import plot_run
+
+    assert all(p.stat().st_size > 1000 for p in plot_run(run.out, out=tmp_path / "plots")
+               if p.suffix == ".png")
 
 
 def test_caps_that_meet_the_task_without_a_certificate_end_the_run(tmp_path: Path) -> None:
