@@ -32,7 +32,8 @@ from typing import Any, NoReturn
 
 from hlm.cli import UsageError, confidence_arg, probability_arg
 from hlm.errors import HLMError
-from learning.icrl import ICRLConfig, World
+from learning.icrl import ICRLConfig
+from learning.worlds import World
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 PAPER_THRESHOLD = 0.95

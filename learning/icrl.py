@@ -42,9 +42,10 @@ derived from ``(seed, iteration, purpose)`` and every trainer is reloaded
 from its zip before it trains, so a resumed run repeats the iterations an
 uninterrupted run would have done, record for record (wall times aside).
 
-Environments are :class:`World` adapters: the 20 x 20 labyrinth
-(:func:`labyrinth_world`) and gridworlds of any layout
-(:func:`layout_world`, e.g. the 10 x 10 fast scenario).
+Environments are :class:`~learning.worlds.World` adapters
+(:mod:`learning.worlds`: the 20 x 20 labyrinth, gridworlds of any layout or
+map file); estimates and the composed system's measurement are in
+:mod:`learning.evaluation`.
 """
 
 from __future__ import annotations
@@ -54,28 +55,43 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
-from functools import cache
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from hlm.build import HighLevelModel, build_hlm
-from hlm.errors import HLMError, ParameterError, did_you_mean
+from hlm.build import build_hlm
+from hlm.errors import HLMError, ParameterError
 from hlm.io import load_model
-from hlm.model import ModelSpec, RolloutCounts, State
-from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, optimal_values
-from learning.envs.labyrinth import N_ACTIONS, SLIP_PROB, TransitionTable
-from learning.estimate import SubsystemSpec, TabularPolicy, exact_values, rollout_counts
+from hlm.model import RolloutCounts
+from learning.envs.gridworld import optimal_values
+from learning.estimate import TabularPolicy
+from learning.evaluation import CompositeCounts, Estimator, Evaluation, composite_rollouts, evaluate
 from learning.train import PPOConfig, SB3PPOTrainer
-from verification.certify import certify, look_confidence, lower_bound, upper_bound
+from learning.worlds import (
+    WORLDS,
+    World,
+    check_world,
+    get_world,
+    labyrinth_world,
+    layout_world,
+    map_world,
+    model_subsystems,
+    without_success_figures,
+)
+from verification.certify import certify, look_confidence
 from verification.reachability import max_reach_graph
 from verification.synthesis import SynthesisProblem, synthesize
-from verification.whitebox import ExplicitMDP
 
-Estimator = Literal["exact", "rollouts"]
+__all__ = [  # the worlds and evaluations live in learning.worlds and learning.evaluation
+    "WORLDS", "CompositeCounts", "Estimator", "Evaluation", "ICRLConfig", "ICRLRun", "Reporter",
+    "RunError", "Status", "SubsystemState", "World", "check_world", "composite_rollouts",
+    "derive_seed", "evaluate", "get_world", "labyrinth_world", "layout_world", "map_world",
+    "model_subsystems", "read_log", "without_success_figures",
+]
+
 Status = Literal["running", "met", "infeasible", "budget", "stopped"]
 STATE_FILE = "state.json"
 LOG_FILE = "log.jsonl"
@@ -86,306 +102,6 @@ FORMAT_VERSION = 1
 
 class RunError(HLMError):
     """Raised when a run folder cannot be started or resumed (missing, foreign or corrupt)."""
-
-
-# ---------------------------------------------------------------------------
-# Worlds: what ICRL needs from an environment
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class World:
-    """An environment with a known transition table, as ICRL uses it.
-
-    Attributes:
-        name: The ``--env`` name.
-        table: Successor of every state index under every executed action.
-        state_index: The index of a state.
-        index_state: The state of an index.
-        live_states: Walkable states outside lava, where a policy acts.
-        slip_prob: Probability that the chosen action is replaced by a uniform one.
-        make_env: A new Gymnasium environment with the given observation encoding.
-        observer: The observation function of an encoding, for the trainer.
-        mdp: The explicit MDP, for exact values (computed once).
-        rollout_env: None: rollouts run on the labyrinth's table
-            (:func:`learning.estimate.rollout_counts`' fast path); otherwise
-            through :class:`learning.subtask.SubtaskEnv` on ``make_env("raw")``.
-        train_horizon: The default training episode length (None: each
-            subsystem's horizon).
-        map_text: For a gridworld drawn in a map file (``--env FILE``), the
-            map; a run keeps a copy so that it resumes without the original.
-    """
-
-    name: str
-    table: TransitionTable = field(repr=False)
-    state_index: Callable[[Any], int] = field(repr=False)
-    index_state: Callable[[int], Any] = field(repr=False)
-    live_states: tuple[State, ...] = field(repr=False)
-    slip_prob: float
-    make_env: Callable[[str], Any] = field(repr=False)
-    observer: Callable[[str], Callable[[Sequence[State]], np.ndarray]] = field(repr=False)
-    mdp: Callable[[], ExplicitMDP] = field(repr=False)
-    rollout_env: bool = False
-    train_horizon: int | None = 1600
-    map_text: str | None = field(default=None, repr=False)
-
-
-@cache
-def labyrinth_world() -> World:
-    """The 20 x 20 cross-labyrinth (``learning.envs.labyrinth``, table implementation)."""
-    from learning.envs.labyrinth import (
-        FastLabyrinthEnv,
-        index_state,
-        labyrinth_mdp,
-        state_index,
-        transition_table,
-    )
-    from learning.train import labyrinth_observer
-
-    table = transition_table()
-    live = tuple(index_state(s) for s in np.flatnonzero(table.walkable & ~table.failure).tolist())
-    return World(name="labyrinth", table=table, state_index=state_index, index_state=index_state,
-                 live_states=live, slip_prob=SLIP_PROB,
-                 make_env=lambda obs: FastLabyrinthEnv(observation=obs),  # type: ignore[arg-type]
-                 observer=labyrinth_observer, mdp=cache(labyrinth_mdp), rollout_env=False,
-                 train_horizon=1600)
-
-
-def layout_world(layout: GridLayout, name: str | None = None, train_horizon: int | None = None) -> World:
-    """A gridworld of ``layout`` (:mod:`learning.envs.gridworld`)."""
-    from learning.envs.gridworld import GridWorldEnv
-
-    return World(name=name or layout.name, table=layout.table, state_index=layout.state_index,
-                 index_state=layout.index_state, live_states=layout.live_states, slip_prob=SLIP_PROB,
-                 make_env=lambda obs: GridWorldEnv(layout, observation=obs, max_steps=10_000),
-                 observer=layout.observer, mdp=cache(layout.mdp), rollout_env=True,
-                 train_horizon=train_horizon)
-
-
-def map_world(path: str | Path, initial_state: object) -> World:
-    """A gridworld drawn in a text file (``#`` wall, ``.`` floor, ``L`` lava, ``G`` goal; one row per
-    line, top first), with the labyrinth's dynamics; episodes start at ``initial_state`` (x, y, dir).
-
-    Raises:
-        ParameterError: The file cannot be read, its map is invalid, or the initial state is not
-            an (x, y, dir) floor state of it.
-    """
-    if not (isinstance(initial_state, tuple) and len(initial_state) == 3
-            and all(isinstance(v, int) for v in initial_state)):
-        raise ParameterError(f"a map file's world needs an initial state (x, y, dir), found "
-                             f"{initial_state!r}")
-    layout = GridLayout.from_file(path, initial_state)
-    world = layout_world(layout, name=f"map:{layout.name}", train_horizon=None)
-    return replace(world, map_text="\n".join(layout.rows) + "\n")
-
-
-WORLDS: Mapping[str, Callable[[], World]] = {
-    "labyrinth": labyrinth_world,
-    "small": cache(lambda: layout_world(SMALL_LAYOUT, "small")),
-}
-"""The ``--env`` choices."""
-
-
-def get_world(name: str, initial_state: State | None = None) -> World:
-    """The world called ``name``, or the gridworld drawn in the map file ``name``
-    (:func:`map_world`, starting at ``initial_state``: the model file's initial state).
-
-    Raises:
-        ParameterError: An unknown name that is no file either (with a suggestion), or a bad map.
-    """
-    if name in WORLDS:
-        return WORLDS[name]()
-    if Path(name).is_file():
-        return map_world(name, initial_state)
-    raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(WORLDS)}, or a "
-                         f"map file){did_you_mean(name, tuple(WORLDS))}")
-
-
-def model_subsystems(spec: ModelSpec) -> tuple[SubsystemSpec, ...]:
-    """Each subsystem's entry states (union of its entry conditions), exit states and horizon."""
-    out = []
-    for sub in spec.subsystems:
-        entry = tuple(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
-        out.append(SubsystemSpec(sub.name, entry, spec.conditions[sub.exit].states, sub.horizon))
-    return tuple(out)
-
-
-def without_success_figures(spec: ModelSpec) -> ModelSpec:
-    """The model with every success_prob, rollouts and max_success_prob removed (ICRL measures its own)."""
-    subs = tuple(replace(s, success_prob=None, rollouts=(), max_success_prob=None) for s in spec.subsystems)
-    return replace(spec, subsystems=subs)
-
-
-def check_world(world: World, subsystems: Sequence[SubsystemSpec]) -> None:
-    """Every entry and exit state of the model must be a live state of the world.
-
-    Raises:
-        ParameterError: Every unknown, wall or lava state, together.
-    """
-    live = set(world.live_states)
-    problems = [f"subsystem '{s.name}': {what} state {x!r} is not a walkable, lava-free state of "
-                f"'{world.name}'"
-                for s in subsystems for what, xs in (("entry", s.entry_states), ("exit", s.exit_states))
-                for x in xs if x not in live]
-    if problems:
-        shown = problems[:8] + ([f"... and {len(problems) - 8} more"] if len(problems) > 8 else [])
-        raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(shown))
-
-
-# ---------------------------------------------------------------------------
-# Evaluation: a subsystem's estimate, the composed system's measurement
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """A subsystem policy's success estimate.
-
-    Attributes:
-        value: The minimum over entry states (Theorem 1's p_c).
-        entry_values: Per entry state, its value (exact or the success rate).
-        counts: The rollout counts per entry state (empty for exact values).
-    """
-
-    value: float
-    entry_values: tuple[tuple[State, float], ...]
-    counts: tuple[RolloutCounts, ...] = ()
-
-
-def evaluate(world: World, policy: TabularPolicy, subsystem: SubsystemSpec, estimator: Estimator,
-             n_rollouts: int, seed: int, deterministic: bool = True) -> Evaluation:
-    """Estimate a subsystem policy: exact values on the world's MDP, or rollouts from each entry state."""
-    if estimator == "exact":
-        v = exact_values(policy, subsystem, world.mdp(), deterministic=deterministic)
-        return Evaluation(v.value, v.entry_values)
-    if estimator != "rollouts":
-        raise ParameterError(f"estimator must be 'exact' or 'rollouts', found {estimator!r}")
-    factory = (lambda: world.make_env("raw")) if world.rollout_env else None
-    counts = rollout_counts(policy, subsystem, n_rollouts, seed, deterministic=deterministic,
-                            env_factory=factory)
-    rates: tuple[tuple[State, float], ...] = tuple((c.state, c.success_rate) for c in counts)  # type: ignore[misc]
-    return Evaluation(min(r for _, r in rates), rates, counts)
-
-
-@dataclass(frozen=True)
-class CompositeCounts:
-    """Outcomes of meta-policy rollouts of the composed system.
-
-    Attributes:
-        successes: Rollouts that reached the target.
-        trials: Rollouts run.
-        steps: Environment steps taken, over all rollouts.
-        route: The subsystems the meta-policy runs from the initial state.
-    """
-
-    successes: int
-    trials: int
-    steps: int
-    route: tuple[str, ...]
-
-    @property
-    def rate(self) -> float:
-        """successes / trials (0.0 without trials)."""
-        return self.successes / self.trials if self.trials else 0.0
-
-    def interval(self, confidence: float = 0.99) -> tuple[float, float]:
-        """Two-sided Clopper-Pearson interval at ``confidence`` (each side (1 - confidence) / 2)."""
-        side = 1.0 - (1.0 - confidence) / 2.0
-        k, n = self.successes, self.trials
-        return (lower_bound(k, n, side), upper_bound(k, n, side))
-
-
-def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[int | None],
-                       policies: Mapping[str, TabularPolicy], n_rollouts: int, seed: int, *,
-                       deterministic: bool = True, max_steps: int | None = None) -> CompositeCounts:
-    """Run the composed system: the meta-policy picks a subsystem, whose policy runs to its exit, and so on.
-
-    From the model's initial state, the meta-policy's subsystem for the
-    current HLM state runs until it reaches its exit set (then the next HLM
-    state is succ(c): the target ends the rollout as a success), lava or its
-    horizon (failures). A rollout also fails where the meta-policy has no
-    subsystem, after more subsystem runs than the HLM has states (a cycle),
-    or after ``max_steps`` environment steps in all (None: no limit beyond the
-    horizons). All rollouts advance together on the world's table; each step
-    draws one uniform number per active rollout for the slip (and one more
-    before it for a sampled action when ``deterministic`` is False), so with
-    one rollout the draws are those of the environment's ``np_random`` seeded
-    with ``seed`` (the tests hold the two to the same trajectories).
-
-    Complexity: O(total steps) vectorised, plus one table look-up per
-    subsystem policy.
-    """
-    subs = model_subsystems(hlm.spec)
-    index = world.state_index
-    n_states = world.table.next_state.shape[0]
-    n_sub = len(subs)
-    act = np.zeros((n_sub, n_states), dtype=np.int64)
-    cum = np.zeros((n_sub, n_states, N_ACTIONS))
-    cum[:, :, :] = 1.0
-    exit_mask = np.zeros((n_sub, n_states), dtype=bool)
-    live_idx = np.array([index(x) for x in world.live_states], dtype=np.int64)
-    for k, sub in enumerate(subs):
-        exit_mask[k, [index(x) for x in sub.exit_states]] = True
-        policy = policies.get(sub.name)
-        if policy is not None:
-            act[k, live_idx] = policy.actions(world.live_states)
-            cum[k, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)
-    horizon = np.array([s.horizon for s in subs], dtype=np.int64)
-    succ = np.array(hlm.succ, dtype=np.int64)
-    meta = np.array([-1 if c is None else c for c in meta_policy], dtype=np.int64)
-    meta[[hlm.goal, hlm.fail]] = -1
-    route = tuple(hlm.subsystems[c] for c in hlm.route(meta_policy))
-    rng = np.random.default_rng(seed)
-    slip = world.slip_prob
-    n = int(n_rollouts)
-    pos = np.full(n, index(hlm.spec.initial), dtype=np.int64)
-    cur = np.full(n, meta[hlm.initial], dtype=np.int64)
-    t = np.zeros(n, dtype=np.int64)
-    runs = np.ones(n, dtype=np.int64)
-    success = np.zeros(n, dtype=bool)
-    has_policy = np.array([s.name in policies for s in subs], dtype=bool)
-    cur[~has_policy[np.maximum(cur, 0)]] = -1  # a subsystem without a policy cannot run
-    active = np.flatnonzero(cur >= 0)
-    steps_taken = 0
-    total_steps = 0
-    while active.size:
-        s, c = pos[active], cur[active]
-        if deterministic:
-            a = act[c, s]
-        else:
-            a = np.minimum((rng.random(active.size)[:, None] >= cum[c, s]).sum(axis=1), N_ACTIONS - 1)
-        u = rng.random(active.size)
-        if slip > 0:
-            a = np.where(u < slip, np.minimum((u * N_ACTIONS / slip).astype(np.int64), N_ACTIONS - 1), a)
-        nxt = world.table.next_state[s, a]
-        pos[active] = nxt
-        t[active] += 1
-        total_steps += active.size
-        steps_taken += 1
-        done = np.zeros(active.size, dtype=bool)
-        exited = exit_mask[c, nxt]
-        if exited.any():
-            rows = np.flatnonzero(exited)
-            hs = succ[c[rows]]
-            goal = hs == hlm.goal
-            success[active[rows[goal]]] = True
-            done[rows[goal]] = True
-            go_on = rows[~goal]
-            nxt_sub = np.where(hs[~goal] == hlm.fail, -1, meta[hs[~goal]])
-            if go_on.size:
-                idx = active[go_on]
-                runs[idx] += 1
-                ok = (nxt_sub >= 0) & (runs[idx] <= hlm.n_states) & has_policy[np.maximum(nxt_sub, 0)]
-                cur[idx] = np.where(ok, nxt_sub, -1)
-                t[idx] = 0
-                done[go_on[~ok]] = True
-        dead = world.table.failure[nxt] & ~exited
-        timeout = ~exited & (t[active] >= horizon[c])
-        done |= dead | timeout
-        if max_steps is not None and steps_taken >= max_steps:
-            done[:] = True
-        active = active[~done]
-    return CompositeCounts(successes=int(success.sum()), trials=n, steps=int(total_steps), route=route)
 
 
 # ---------------------------------------------------------------------------

@@ -239,7 +239,8 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
     with pytest.raises(ParameterError, match=re.escape("unknown ICRL settings: colour")):
         ICRLConfig.from_dict({"colour": 1})
     with pytest.raises(ParameterError, match=re.escape(
-            "unknown environment 'labyrinht' (expected one of labyrinth, small, or a map file); did you mean 'labyrinth'?")):
+            "unknown environment 'labyrinht' (expected one of labyrinth, small, or a map file); "
+            "did you mean 'labyrinth'?")):
         get_world("labyrinht")
 
 

@@ -1,0 +1,170 @@
+"""Evaluation for ICRL: a subsystem policy's estimate, and the composed system's measurement."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from hlm.build import HighLevelModel
+from hlm.errors import ParameterError
+from hlm.model import RolloutCounts, State
+from learning.envs.labyrinth import N_ACTIONS
+from learning.estimate import SubsystemSpec, TabularPolicy, exact_values, rollout_counts
+from learning.worlds import World, model_subsystems
+from verification.certify import lower_bound, upper_bound
+
+Estimator = Literal["exact", "rollouts"]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A subsystem policy's success estimate.
+
+    Attributes:
+        value: The minimum over entry states (Theorem 1's p_c).
+        entry_values: Per entry state, its value (exact or the success rate).
+        counts: The rollout counts per entry state (empty for exact values).
+    """
+
+    value: float
+    entry_values: tuple[tuple[State, float], ...]
+    counts: tuple[RolloutCounts, ...] = ()
+
+
+def evaluate(world: World, policy: TabularPolicy, subsystem: SubsystemSpec, estimator: Estimator,
+             n_rollouts: int, seed: int, deterministic: bool = True) -> Evaluation:
+    """Estimate a subsystem policy: exact values on the world's MDP, or rollouts from each entry state."""
+    if estimator == "exact":
+        v = exact_values(policy, subsystem, world.mdp(), deterministic=deterministic)
+        return Evaluation(v.value, v.entry_values)
+    if estimator != "rollouts":
+        raise ParameterError(f"estimator must be 'exact' or 'rollouts', found {estimator!r}")
+    factory = (lambda: world.make_env("raw")) if world.rollout_env else None
+    counts = rollout_counts(policy, subsystem, n_rollouts, seed, deterministic=deterministic,
+                            env_factory=factory)
+    rates: tuple[tuple[State, float], ...] = tuple((c.state, c.success_rate) for c in counts)  # type: ignore[misc]
+    return Evaluation(min(r for _, r in rates), rates, counts)
+
+
+@dataclass(frozen=True)
+class CompositeCounts:
+    """Outcomes of meta-policy rollouts of the composed system.
+
+    Attributes:
+        successes: Rollouts that reached the target.
+        trials: Rollouts run.
+        steps: Environment steps taken, over all rollouts.
+        route: The subsystems the meta-policy runs from the initial state.
+    """
+
+    successes: int
+    trials: int
+    steps: int
+    route: tuple[str, ...]
+
+    @property
+    def rate(self) -> float:
+        """successes / trials (0.0 without trials)."""
+        return self.successes / self.trials if self.trials else 0.0
+
+    def interval(self, confidence: float = 0.99) -> tuple[float, float]:
+        """Two-sided Clopper-Pearson interval at ``confidence`` (each side (1 - confidence) / 2)."""
+        side = 1.0 - (1.0 - confidence) / 2.0
+        k, n = self.successes, self.trials
+        return (lower_bound(k, n, side), upper_bound(k, n, side))
+
+
+def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[int | None],
+                       policies: Mapping[str, TabularPolicy], n_rollouts: int, seed: int, *,
+                       deterministic: bool = True, max_steps: int | None = None) -> CompositeCounts:
+    """Run the composed system: the meta-policy picks a subsystem, whose policy runs to its exit, and so on.
+
+    From the model's initial state, the meta-policy's subsystem for the
+    current HLM state runs until it reaches its exit set (then the next HLM
+    state is succ(c): the target ends the rollout as a success), lava or its
+    horizon (failures). A rollout also fails where the meta-policy has no
+    subsystem, after more subsystem runs than the HLM has states (a cycle),
+    or after ``max_steps`` environment steps in all (None: no limit beyond the
+    horizons). All rollouts advance together on the world's table; each step
+    draws one uniform number per active rollout for the slip (and one more
+    before it for a sampled action when ``deterministic`` is False), so with
+    one rollout the draws are those of the environment's ``np_random`` seeded
+    with ``seed`` (the tests hold the two to the same trajectories).
+
+    Complexity: O(total steps) vectorised, plus one table look-up per
+    subsystem policy.
+    """
+    subs = model_subsystems(hlm.spec)
+    index = world.state_index
+    n_states = world.table.next_state.shape[0]
+    n_sub = len(subs)
+    act = np.zeros((n_sub, n_states), dtype=np.int64)
+    cum = np.zeros((n_sub, n_states, N_ACTIONS))
+    cum[:, :, :] = 1.0
+    exit_mask = np.zeros((n_sub, n_states), dtype=bool)
+    live_idx = np.array([index(x) for x in world.live_states], dtype=np.int64)
+    for k, sub in enumerate(subs):
+        exit_mask[k, [index(x) for x in sub.exit_states]] = True
+        policy = policies.get(sub.name)
+        if policy is not None:
+            act[k, live_idx] = policy.actions(world.live_states)
+            cum[k, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)
+    horizon = np.array([s.horizon for s in subs], dtype=np.int64)
+    succ = np.array(hlm.succ, dtype=np.int64)
+    meta = np.array([-1 if c is None else c for c in meta_policy], dtype=np.int64)
+    meta[[hlm.goal, hlm.fail]] = -1
+    route = tuple(hlm.subsystems[c] for c in hlm.route(meta_policy))
+    rng = np.random.default_rng(seed)
+    slip = world.slip_prob
+    n = int(n_rollouts)
+    pos = np.full(n, index(hlm.spec.initial), dtype=np.int64)
+    cur = np.full(n, meta[hlm.initial], dtype=np.int64)
+    t = np.zeros(n, dtype=np.int64)
+    runs = np.ones(n, dtype=np.int64)
+    success = np.zeros(n, dtype=bool)
+    has_policy = np.array([s.name in policies for s in subs], dtype=bool)
+    cur[~has_policy[np.maximum(cur, 0)]] = -1  # a subsystem without a policy cannot run
+    active = np.flatnonzero(cur >= 0)
+    steps_taken = 0
+    total_steps = 0
+    while active.size:
+        s, c = pos[active], cur[active]
+        if deterministic:
+            a = act[c, s]
+        else:
+            a = np.minimum((rng.random(active.size)[:, None] >= cum[c, s]).sum(axis=1), N_ACTIONS - 1)
+        u = rng.random(active.size)
+        if slip > 0:
+            a = np.where(u < slip, np.minimum((u * N_ACTIONS / slip).astype(np.int64), N_ACTIONS - 1), a)
+        nxt = world.table.next_state[s, a]
+        pos[active] = nxt
+        t[active] += 1
+        total_steps += active.size
+        steps_taken += 1
+        done = np.zeros(active.size, dtype=bool)
+        exited = exit_mask[c, nxt]
+        if exited.any():
+            rows = np.flatnonzero(exited)
+            hs = succ[c[rows]]
+            goal = hs == hlm.goal
+            success[active[rows[goal]]] = True
+            done[rows[goal]] = True
+            go_on = rows[~goal]
+            nxt_sub = np.where(hs[~goal] == hlm.fail, -1, meta[hs[~goal]])
+            if go_on.size:
+                idx = active[go_on]
+                runs[idx] += 1
+                ok = (nxt_sub >= 0) & (runs[idx] <= hlm.n_states) & has_policy[np.maximum(nxt_sub, 0)]
+                cur[idx] = np.where(ok, nxt_sub, -1)
+                t[idx] = 0
+                done[go_on[~ok]] = True
+        dead = world.table.failure[nxt] & ~exited
+        timeout = ~exited & (t[active] >= horizon[c])
+        done |= dead | timeout
+        if max_steps is not None and steps_taken >= max_steps:
+            done[:] = True
+        active = active[~done]
+    return CompositeCounts(successes=int(success.sum()), trials=n, steps=int(total_steps), route=route)
