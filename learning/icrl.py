@@ -491,7 +491,6 @@ class ICRLRun:
                     st.estimate = float(fs.estimate)
                 if fs.max_success_prob is not None:
                     st.cap, st.cap_reason = float(fs.max_success_prob), "file"
-        self._update_lower(0)
 
     @staticmethod
     def _set_estimate(st: SubsystemState, ev: Evaluation) -> None:
