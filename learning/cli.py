@@ -37,6 +37,8 @@ from learning.worlds import World
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 PAPER_THRESHOLD = 0.95
+PAPER_COMPOSITE_STEPS = 200
+"""The paper measured the composed system with rollouts of at most 200 steps (shared/labyrinth.md)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -72,6 +74,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="rollouts per entry state for rollout estimates and certificates (default 300)")
     g.add_argument("--composite-rollouts", type=_positive, default=None, metavar="N",
                    help="meta-policy rollouts of the composed system per iteration (default: --rollouts)")
+    g.add_argument("--composite-steps", type=_positive, default=None, metavar="N",
+                   help="step limit of one composed rollout in all (default: none, each subsystem runs "
+                        "to its horizon; --paper: 200, as the paper measured)")
     g.add_argument("--confidence", type=confidence_arg, metavar="C",
                    help="certify the task at confidence C; stop only when the certified bound meets "
                    "it (with rollout estimates C holds for the run: look k gets (1 - C) / (k (k + 1)))")
@@ -102,7 +107,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop once the subsystems together have trained N steps")
     g.add_argument("--paper", action="store_true",
                    help="the paper's settings: raw observations, rollout estimates, last policy, one "
-                        "environment (other flags still override)")
+                        "environment, 200-step composed rollouts (other flags still override)")
     t = p.add_argument_group("PPO")
     t.add_argument("--observation", choices=("raw", "onehot", "multidiscrete"), default=None,
                    help="observation encoding (default onehot; --paper: raw)")
@@ -129,6 +134,7 @@ def config_from_args(args: argparse.Namespace, world: World, file_threshold: flo
     return ICRLConfig(
         threshold=threshold, n_train=args.n_train, n_max=args.n_max, n_rollouts=args.rollouts,
         composite_rollouts=args.composite_rollouts or args.rollouts,
+        composite_max_steps=args.composite_steps or (PAPER_COMPOSITE_STEPS if paper else None),
         estimator=args.estimator or ("rollouts" if paper else "exact"),
         confidence=args.confidence, bound=args.bound,
         keep_best=(not paper) if args.keep_best is None else args.keep_best,

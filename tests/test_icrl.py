@@ -216,6 +216,47 @@ def test_composite_success_is_the_product_of_the_exact_values() -> None:
     assert 0.8 < predicted < 0.8914  # the optimum of a2 (a1 is safe)
 
 
+def test_a_step_limit_truncates_the_same_composed_rollouts() -> None:
+    """Same seed, same trajectories: a limit of m steps only turns successes after step m into
+    failures, so successes grow with m up to the unlimited count; steps taken never exceed m."""
+    world = get_world("small")
+    spec = load_model(SMALL)
+    hlm = build_hlm(spec)
+    subs = {s.name: s for s in model_subsystems(spec)}
+    policies = {n: greedy_policy(world, s.exit_states, s.horizon) for n, s in subs.items()}
+    meta = max_reach_graph(hlm, {n: 1.0 if n.startswith("a") else 0.0 for n in subs}).policy
+
+    def run(m: int | None) -> CompositeCounts:
+        return composite_rollouts(world, hlm, meta, policies, 2000, seed=3, max_steps=m)
+
+    free = run(None)
+    assert free.route == ("a1", "a2") and free.successes > 1600  # a2's exact value: 0.874
+    assert run(10**6) == free
+    assert run(1).successes == 0 and run(1).steps == 2000
+    limits = (16, 20, 26, 30, 40, 60)  # no rollout finishes the route within 16 steps
+    limited = [run(m) for m in limits]
+    counts = [c.successes for c in limited]
+    assert counts[0] == 0 and 0 < counts[1] < counts[2] < counts[3] < free.successes
+    assert counts == sorted(counts) and limited[-1] == free
+    assert all(c.steps <= 2000 * m for c, m in zip(limited, limits, strict=True))
+
+
+def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
+    from learning.cli import build_parser, config_from_args
+
+    world = get_world("labyrinth")
+    ours = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x"]), world)
+    assert (ours.estimator, ours.keep_best, ours.composite_max_steps) == ("exact", True, None)
+    assert (ours.ppo.observation, ours.ppo.n_envs, ours.ppo.train_horizon) == ("onehot", 4, 1600)
+    assert (ours.n_train, ours.n_max, ours.n_rollouts, ours.threshold) == (50_000, 500_000, 300, 0.95)
+    paper = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x", "--paper"]), world)
+    assert (paper.estimator, paper.keep_best, paper.composite_max_steps) == ("rollouts", False, 200)
+    assert (paper.ppo.observation, paper.ppo.n_envs) == ("raw", 1)
+    mixed = config_from_args(build_parser().parse_args(
+        [LABYRINTH, "--out", "x", "--paper", "--composite-steps", "500", "--estimator", "exact"]), world)
+    assert (mixed.estimator, mixed.composite_max_steps, mixed.ppo.observation) == ("exact", 500, "raw")
+
+
 def test_rollout_estimates_agree_with_exact_values() -> None:
     world = get_world("small")
     sub = next(s for s in model_subsystems(load_model(SMALL)) if s.name == "a2")
