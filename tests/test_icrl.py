@@ -505,8 +505,10 @@ def test_cli_runs_stops_resumes_and_plots(tmp_path: Path, capsys: pytest.Capture
 def test_a_map_file_of_your_own_trains_like_the_built_in_world(tmp_path: Path) -> None:
     """--env MAP: the small scenario's map drawn in a file gives the run --env small gives, record for
     record; the run keeps a copy of the map and resumes without the original."""
+    bundled = MODELS / "small_labyrinth_map.txt"
+    assert GridLayout.from_file(bundled, SMALL_LAYOUT.initial_state).rows == SMALL_LAYOUT.rows
     drawn = tmp_path / "my_map.txt"
-    drawn.write_text("\n".join(SMALL_LAYOUT.rows) + "\n")
+    drawn.write_text(bundled.read_text())
     args = ["--n-train", "512", "--n-max", "1024", "--rollouts", "20", "--seed", "5", "--quiet"]
     assert main([SMALL, "--env", "small", "--out", str(tmp_path / "builtin"), *args,
                  "--max-iterations", "2"]) == 1
