@@ -81,7 +81,7 @@ from learning.worlds import (
     model_subsystems,
     without_success_figures,
 )
-from verification.certify import certify, look_confidence
+from verification.certify import Certificate, certify, look_confidence
 from verification.reachability import max_reach_graph
 from verification.synthesis import SynthesisProblem, synthesize
 
@@ -277,6 +277,12 @@ def _tupled(x: Any) -> Any:
     if isinstance(x, list):
         return tuple(_tupled(v) for v in x)
     return x
+
+
+def _cert_fields(cert: Certificate) -> dict[str, Any]:
+    """A certificate's value, route and per-subsystem lower bounds, for a record."""
+    return {"value": cert.value, "route": list(cert.route),
+            "lower": {b.name: b.lower for b in cert.subsystems}}
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -524,15 +530,13 @@ class ICRLRun:
             return None
         if cfg.estimator == "exact":
             cert = certify(self.hlm, {}, cfg.confidence, cfg.bound, exact=est)  # type: ignore[arg-type]
-            return {"value": cert.value, "confidence": cert.confidence, "statement": cert.statement,
-                    "holds": cert.holds(cfg.threshold), "route": list(cert.route),
-                    "lower": {b.name: b.lower for b in cert.subsystems}, "look": None, "kind": "exact"}
+            return {**_cert_fields(cert), "confidence": cert.confidence, "statement": cert.statement,
+                    "holds": cert.holds(cfg.threshold), "look": None, "kind": "exact"}
         look = 1 + sum(1 for r in self.records if (r.get("certificate") or {}).get("look"))
         level = look_confidence(cfg.confidence, look)
         guide = certify(self.hlm, self._fresh_counts(_CERT, iteration), level, cfg.bound)  # type: ignore[arg-type]
         record: dict[str, Any] = {
-            "value": guide.value, "confidence": cfg.confidence, "holds": False,
-            "route": list(guide.route), "lower": {b.name: b.lower for b in guide.subsystems},
+            **_cert_fields(guide), "confidence": cfg.confidence, "holds": False,
             "statement": f"not certified: bounds at the next look's level {level:.6g} give "
                          f"P(task) >= {guide.value:.6g} < {cfg.threshold:g}",
             "look": None, "kind": "rollouts"}
@@ -541,8 +545,7 @@ class ICRLRun:
             cert = certify(self.hlm, self._fresh_counts(_LOOK, iteration), level, cfg.bound)  # type: ignore[arg-type]
             holds = cert.holds(cfg.threshold)
             record.update({
-                "value": cert.value, "holds": holds, "route": list(cert.route),
-                "lower": {b.name: b.lower for b in cert.subsystems},
+                **_cert_fields(cert), "holds": holds,
                 "look": {"index": look, "confidence": level, "guide_value": guide.value},
                 "statement": (f"P(task) >= {cert.value:.6g} with confidence >= {cfg.confidence:.6g} "
                               f"(look {look} of the run, at {level:.6g})" if holds else

@@ -75,6 +75,15 @@ def greedy_policy(world: Any, exit_states: Any, horizon: int) -> TabularPolicy:
     return TabularPolicy.from_actions(actions, lab.N_ACTIONS)
 
 
+def small_with_greedy_policies() -> tuple[Any, Any, dict[str, Any], dict[str, TabularPolicy]]:
+    """The small scenario's world, HLM, subsystems by name and a greedy policy for each."""
+    world = get_world("small")
+    spec = load_model(SMALL)
+    subs = {s.name: s for s in model_subsystems(spec)}
+    policies = {n: greedy_policy(world, s.exit_states, s.horizon) for n, s in subs.items()}
+    return world, build_hlm(spec), subs, policies
+
+
 def reference_composite(world: Any, hlm: Any, meta: Any, policies: Any, seed: int) -> tuple[bool, int]:
     """The composed system stepped one action at a time through the world's Gymnasium environment."""
     subs = model_subsystems(hlm.spec)
@@ -201,11 +210,7 @@ def test_composite_rollouts_are_the_environment_stepped_by_hand(env_name: str) -
 
 
 def test_composite_success_is_the_product_of_the_exact_values() -> None:
-    world = get_world("small")
-    spec = load_model(SMALL)
-    hlm = build_hlm(spec)
-    subs = {s.name: s for s in model_subsystems(spec)}
-    policies = {n: greedy_policy(world, s.exit_states, s.horizon) for n, s in subs.items()}
+    world, hlm, subs, policies = small_with_greedy_policies()
     values = {n: exact_values(policies[n], s, world.mdp()).value for n, s in subs.items()}
     meta = max_reach_graph(hlm, {**values, "b1": 0.0}).policy  # force route A through the nook
     predicted = values["a1"] * values["a2"]
@@ -219,11 +224,7 @@ def test_composite_success_is_the_product_of_the_exact_values() -> None:
 def test_a_step_limit_truncates_the_same_composed_rollouts() -> None:
     """Same seed, same trajectories: a limit of m steps only turns successes after step m into
     failures, so successes grow with m up to the unlimited count; steps taken never exceed m."""
-    world = get_world("small")
-    spec = load_model(SMALL)
-    hlm = build_hlm(spec)
-    subs = {s.name: s for s in model_subsystems(spec)}
-    policies = {n: greedy_policy(world, s.exit_states, s.horizon) for n, s in subs.items()}
+    world, hlm, subs, policies = small_with_greedy_policies()
     meta = max_reach_graph(hlm, {n: 1.0 if n.startswith("a") else 0.0 for n in subs}).policy
 
     def run(m: int | None) -> CompositeCounts:
