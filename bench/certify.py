@@ -7,14 +7,14 @@ For every true success probability p it compares, at equal confidence
   sample-size rules:
 
   - *plug-in*: the n at which the bound would clear the spec if the observed
-    rate came out exactly p (:func:`verification.certify.rollouts_needed`
+    rate came out exactly p (:func:`verification.bounds.rollouts_needed`
     with margin p - spec; for Hoeffding this is the paper's rule,
     n = ln(1/alpha) / (2 (p - spec)^2)). Against the true p such a design
     certifies only about half the time (p < 1);
   - *power*: the smallest n whose test certifies with probability >=
     ``--power`` at the true p, computed exactly from the binomial law;
 
-* the **sequential tests** of :class:`verification.certify.SequentialTest`:
+* the **sequential tests** of :class:`verification.sequential.SequentialTest`:
   the mixture test martingale (checked after every rollout) and
   Clopper-Pearson at geometrically spaced checkpoints; they need no planning
   value of p and stop on their own (budget ``--max-rollouts``).
@@ -49,7 +49,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import special, stats
 
-from verification.certify import Bound, SequentialTest, rollouts_needed
+from verification.bounds import Bound, rollouts_needed
+from verification.sequential import SequentialTest
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from typing import Any, NoReturn, TextIO
 from hlm.build import HighLevelModel, build_hlm
 from hlm.errors import HLMError, ModelValidationError, ParameterError, did_you_mean
 from hlm.io import format_state, load_model
+from verification.rounding import lower_fixed, lower_sig, upper_fixed
 
 AGREEMENT_TOL = 1e-9
 EXIT_HOLDS, EXIT_FAILS, EXIT_ERROR = 0, 1, 2
@@ -96,8 +97,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "confidence bounds (union bound over the subsystems a route could use) and "
                         "the HLM evaluated at them; exit 0 only if the certified bound meets the "
                         "threshold")
-    p.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default="clopper-pearson",
-                   help="--confidence's one-sided bound (default clopper-pearson)")
+    p.add_argument("--bound", choices=("clopper-pearson", "hoeffding", "anytime"),
+                   default="clopper-pearson",
+                   help="--confidence's one-sided bound: clopper-pearson (default) or hoeffding for a "
+                        "number of rollouts fixed in advance; anytime (mixture e-values) for counts "
+                        "gathered however you decided when to stop")
+    p.add_argument("--accept-pooled", action="store_true",
+                   help="let pooled counts over several entry states bound their subsystem by the "
+                        "success rate averaged over the rollouts' entry distribution (a weaker "
+                        "statement, and the output says so); default: such counts give lower bound 0")
     p.add_argument("--storm", action="store_true",
                    help="recompute the result with Storm and fail (exit 2) if it differs by more "
                         f"than {AGREEMENT_TOL:g}")
@@ -141,7 +149,7 @@ def _check(args: argparse.Namespace, hlm: HighLevelModel, values: dict[str, floa
         "method": "exact graph method",
         "route": list(result.route),
         "policy": result.policy_names,
-        "holds": None if threshold is None else result.value >= threshold,
+        "holds": None if threshold is None else result.meets(threshold),
         "storm": None,
     }
     if args.storm:
@@ -192,7 +200,7 @@ def _certificate(args: argparse.Namespace, hlm: HighLevelModel, threshold: float
     """--confidence: per-subsystem confidence bounds and the certified task bound (Theorem 1)."""
     from verification.certify import certify_hlm, successes_needed
 
-    cert = certify_hlm(hlm, args.confidence, args.bound)
+    cert = certify_hlm(hlm, args.confidence, args.bound, accept_pooled=args.accept_pooled)
     rows = [{"name": b.name, "scope": b.scope, "successes": b.successes, "trials": b.trials,
              "alpha": b.alpha, "lower": b.lower, "upper": b.upper,
              "worst_state": None if b.worst_state is None else format_state(b.worst_state),
@@ -200,7 +208,8 @@ def _certificate(args: argparse.Namespace, hlm: HighLevelModel, threshold: float
     doc: dict[str, Any] = {
         "value": cert.value, "confidence": cert.confidence, "bound": cert.bound, "split": cert.split,
         "alpha_share": cert.alpha_share, "covered": list(cert.covered), "route": list(cert.route),
-        "statement": cert.statement, "notes": list(cert.notes), "subsystems": rows,
+        "statement": cert.statement, "kind": cert.kind, "notes": list(cert.notes), "subsystems": rows,
+        "pooled": list(cert.pooled), "value_with_pooled": cert.value_with_pooled,
         "certified": None if threshold is None else cert.holds(threshold),
         "successes_needed": None,
     }
@@ -311,6 +320,8 @@ def _print_text(doc: dict[str, Any], out: TextIO) -> None:
         w("no threshold given (use --threshold P): nothing to decide\n")
     elif check is not None:
         verdict = "holds" if check["holds"] else "does not hold"
+        if not check["holds"] and check["max_probability"] >= doc["threshold"]:
+            verdict += " (the float value rounds up to the threshold; in exact arithmetic it is below)"
         w(f"specification P(reach {target}) >= {doc['threshold']:g} with these estimates: {verdict}\n")
     if synthesis is not None:
         _print_synthesis(doc, synthesis, w)
@@ -328,20 +339,30 @@ def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> Non
     for r in rows:
         counts = f"{r['successes']}/{r['trials']}" if r["trials"] else "-"
         used = "used" if r["used"] else ""
-        w(f"{r['name']:<{nw}}  {r['scope']:<9}  {counts:>11}  {r['lower']:>8.4f}  {r['upper']:>8.4f}  "
-          f"{used}".rstrip() + "\n")
-    notes = [f"{r['name']}: {r['note']}" for r in rows if r["note"]] + cert["notes"]
+        w(f"{r['name']:<{nw}}  {r['scope']:<9}  {counts:>11}  {lower_fixed(r['lower']):>8}  "
+          f"{upper_fixed(r['upper']):>8}  {used}".rstrip() + "\n")
+    rejected = cert["value_with_pooled"] is not None
+    notes = [f"{r['name']}: {r['note']}" for r in rows
+             if r["note"] and not (rejected and r["scope"] == "pooled")] + cert["notes"]
     for note in notes:
         w(f"  note: {note}\n")
     route = " -> ".join(cert["route"]) if cert["value"] > 0 else "none"
-    w(f"\ncertified: {cert['statement'].replace('P(task)', 'P(reach ' + doc['target'] + ')')} "
+    target = f"P(reach {doc['target']})"
+    w(f"\ncertified: {cert['statement'].replace('P(task)', target)} "
       f"(meta-policy optimal for the lower bounds, route: {route})\n")
+    if rejected:
+        names = ", ".join(cert["pooled"])
+        w(f"pooled counts ({names}) certify nothing: they bound a success rate averaged over the "
+          "distribution the rollouts' entry states were drawn from, not the minimum over entry states "
+          "that Theorem 1 needs (lower bound 0); per-state counts certify the minimum, and "
+          f"--accept-pooled would state {target} >= {lower_sig(cert['value_with_pooled'])} for entry "
+          "with that distribution only\n")
     if cert["certified"] is not None:
         verdict = "certified" if cert["certified"] else "not certified"
         w(f"specification P(reach {doc['target']}) >= {doc['threshold']:g}: {verdict}\n")
     if cert["successes_needed"]:
-        w("\nmore consecutive successful rollouts to certify each used subsystem's specification "
-          "(anytime-valid):\n")
+        w("\nmore consecutive successful rollouts to certify each used subsystem's specification, "
+          "then certify all the counts with --bound anytime (valid however you decided to go on):\n")
         for name, need in cert["successes_needed"].items():
             parts = [("" if st["state"] is None else f"from {st['state']}: ")
                      + ("impossible" if st["more"] is None else str(st["more"])) for st in need["states"]]

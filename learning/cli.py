@@ -34,6 +34,7 @@ from hlm.cli import UsageError, confidence_arg, probability_arg
 from hlm.errors import HLMError
 from learning.icrl import ICRLConfig
 from learning.worlds import World
+from verification.rounding import lower_fixed, upper_fixed
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 PAPER_THRESHOLD = 0.95
@@ -239,6 +240,20 @@ def format_record(record: Mapping[str, Any]) -> str:
     return line
 
 
+def horizon_note(record: Mapping[str, Any]) -> str:
+    """Which task each number of a record is about: the measured rollouts' step limit vs the horizons."""
+    m = record["measured"]
+    cap = m.get("max_steps")
+    horizon = m.get("route_horizon")
+    each = "each subsystem runs to its exit or its horizon"
+    if horizon:
+        each += f" (at most {horizon:,} steps on this route)"
+    if cap is None:
+        return f"task: {each}, for the prediction, the measurement and the certificate alike"
+    return (f"task: the measured rollouts stop after {cap:,} steps in all; the prediction and the "
+            f"certificate are about the task where {each}")
+
+
 def _train(argv: Sequence[str]) -> int:
     import torch
 
@@ -261,10 +276,13 @@ def _train(argv: Sequence[str]) -> int:
     lo, hi = m["ci99"]
     print(f"{status}: after {last['iteration']} iterations and {last['total_steps']:,} training steps "
           f"({last['wall_time']:.0f} s): predicted {last['predicted']:.4f}, measured "
-          f"{m['rate']:.4f} (99% interval [{lo:.4f}, {hi:.4f}], {m['successes']}/{m['trials']}), "
-          f"threshold {run.config.threshold:g}; route {' -> '.join(last['route'])}")
+          f"{m['rate']:.4f} (99% interval [{lower_fixed(lo)}, {upper_fixed(hi)}], "
+          f"{m['successes']}/{m['trials']}), threshold {run.config.threshold:g}; "
+          f"route {' -> '.join(last['route'])}")
+    print(horizon_note(last))
     if last.get("certificate"):
-        print(f"certificate: {last['certificate']['statement']}")
+        cert = last["certificate"]
+        print(f"certificate: {cert['statement']}; route {' -> '.join(cert['route']) or 'none'}")
     if status == "infeasible":
         print(f"infeasible: {last.get('message', '')}")
     elif status == "stopped":

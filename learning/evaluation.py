@@ -14,7 +14,7 @@ from hlm.model import RolloutCounts, State
 from learning.envs.labyrinth import N_ACTIONS
 from learning.estimate import SubsystemSpec, TabularPolicy, exact_values, rollout_counts
 from learning.worlds import World, model_subsystems
-from verification.certify import lower_bound, upper_bound
+from verification.bounds import lower_bound, upper_bound
 
 Estimator = Literal["exact", "rollouts"]
 

@@ -82,7 +82,8 @@ from learning.worlds import (
     without_success_figures,
 )
 from verification.certify import Certificate, certify, look_confidence
-from verification.reachability import max_reach_graph
+from verification.reachability import max_reach_graph, policy_value
+from verification.rounding import lower_sig
 from verification.synthesis import SynthesisProblem, synthesize
 
 __all__ = [  # the worlds and evaluations live in learning.worlds and learning.evaluation
@@ -232,7 +233,11 @@ class SubsystemState:
     Attributes:
         name: The subsystem.
         steps: Training steps spent on it.
-        estimate: Its current estimate (of the policy in use).
+        estimate: Its current estimate (of the policy in use): what the run
+            measured, or the model file's guess with ``start_from_file`` until
+            the run has measured something better.
+        measured: The value the run itself measured for the policy in use (exact
+            or a rollout rate); certificates use only such values.
         entry_values: Per entry state, the estimate's value there.
         counts: Rollout counts behind the estimate (rollout estimator).
         best: The best value evaluated so far.
@@ -249,6 +254,7 @@ class SubsystemState:
     name: str
     steps: int = 0
     estimate: float = 0.0
+    measured: float | None = None
     entry_values: list[tuple[Any, float]] = field(default_factory=list)
     counts: list[tuple[int, int]] = field(default_factory=list)
     best: float | None = None
@@ -280,8 +286,8 @@ def _tupled(x: Any) -> Any:
 
 
 def _cert_fields(cert: Certificate) -> dict[str, Any]:
-    """A certificate's value, route and per-subsystem lower bounds, for a record."""
-    return {"value": cert.value, "route": list(cert.route),
+    """A certificate's value, meta-policy, route and per-subsystem lower bounds, for a record."""
+    return {"value": cert.value, "route": list(cert.route), "policy": list(cert.policy),
             "lower": {b.name: b.lower for b in cert.subsystems}}
 
 
@@ -403,6 +409,9 @@ class ICRLRun:
             world = replace(world, name=data["world"])
         run = cls(out, str(out / MODEL_FILE), world or get_world(data["world"]), config)
         for name, s in data["subsystems"].items():
+            if "measured" not in s:  # checkpoints before the field: the estimate is what was measured,
+                # except where it came from the model file
+                s = {**s, "measured": None if config.start_from_file else s["estimate"]}
             st = SubsystemState(**{**s, "entry_values": [(_tupled(x), v) for x, v in s["entry_values"]],
                                    "counts": [tuple(c) for c in s["counts"]]})
             run.state[name] = st
@@ -501,6 +510,7 @@ class ICRLRun:
     @staticmethod
     def _set_estimate(st: SubsystemState, ev: Evaluation) -> None:
         st.estimate = ev.value
+        st.measured = ev.value
         st.entry_values = [(x, v) for x, v in ev.entry_values]
         st.counts = [(k.successes, k.trials) for k in ev.counts]
 
@@ -529,7 +539,10 @@ class ICRLRun:
         if cfg.confidence is None:
             return None
         if cfg.estimator == "exact":
-            cert = certify(self.hlm, {}, cfg.confidence, cfg.bound, exact=est)  # type: ignore[arg-type]
+            # Theorem 1 at the exact values the run measured for the policies in use; never the
+            # model file's guesses (start_from_file), which no policy was measured to attain.
+            measured = {n: 0.0 if s.measured is None else s.measured for n, s in self.state.items()}
+            cert = certify(self.hlm, {}, cfg.confidence, cfg.bound, exact=measured)  # type: ignore[arg-type]
             return {**_cert_fields(cert), "confidence": cert.confidence, "statement": cert.statement,
                     "holds": cert.holds(cfg.threshold), "look": None, "kind": "exact"}
         look = 1 + sum(1 for r in self.records if (r.get("certificate") or {}).get("look"))
@@ -538,7 +551,7 @@ class ICRLRun:
         record: dict[str, Any] = {
             **_cert_fields(guide), "confidence": cfg.confidence, "holds": False,
             "statement": f"not certified: bounds at the next look's level {level:.6g} give "
-                         f"P(task) >= {guide.value:.6g} < {cfg.threshold:g}",
+                         f"P(task) >= {lower_sig(guide.value)} < {cfg.threshold:g}",
             "look": None, "kind": "rollouts"}
         used = guide
         if guide.holds(cfg.threshold):
@@ -547,10 +560,10 @@ class ICRLRun:
             record.update({
                 **_cert_fields(cert), "holds": holds,
                 "look": {"index": look, "confidence": level, "guide_value": guide.value},
-                "statement": (f"P(task) >= {cert.value:.6g} with confidence >= {cfg.confidence:.6g} "
-                              f"(look {look} of the run, at {level:.6g})" if holds else
+                "statement": (f"P(task) >= {lower_sig(cert.value)} with confidence >= "
+                              f"{cfg.confidence:.6g} (look {look} of the run, at {level:.6g})" if holds else
                               f"not certified: look {look} at {level:.6g} gave P(task) >= "
-                              f"{cert.value:.6g} < {cfg.threshold:g}")})
+                              f"{lower_sig(cert.value)} < {cfg.threshold:g}")})
             used = cert
         for b in used.subsystems:
             cap = self.state[b.name].cap
@@ -571,23 +584,29 @@ class ICRLRun:
         """Training steps of all subsystems together."""
         return sum(s.steps for s in self.state.values())
 
-    def _plan(self) -> tuple[float, tuple[int | None, ...], tuple[str, ...]]:
-        r = max_reach_graph(self.hlm, self._estimates())
-        return r.value, r.policy, r.route
-
     def _record(self, iteration: int, trained: str | None, synthesis: Any, timings: dict[str, float],
                 t0: float) -> dict[str, Any]:
         cfg = self.config
         cert = self._update_lower(iteration)
-        predicted, policy, route = self._plan()
+        plan = max_reach_graph(self.hlm, self._estimates())
+        # The composed system measured (and its prediction) is the certified meta-policy when a
+        # certificate is asked for and has a route; else the plan at the estimates, or the
+        # specification's route while the estimates reach nothing.
+        meta: tuple[int | None, ...]
+        if cert is not None and cert["route"]:
+            meta, which = tuple(cert["policy"]), "certificate"
+            predicted = policy_value(self.hlm, meta, self._estimates())
+        elif plan.route or synthesis is None or synthesis.spec is None:
+            meta, which, predicted = plan.policy, "estimates", plan.value
+        else:
+            meta, which, predicted = synthesis.policy, "specification", plan.value
         t1 = time.perf_counter()
-        meta = policy if route or synthesis is None or synthesis.spec is None else synthesis.policy
         comp = composite_rollouts(self.world, self.hlm, meta, self.policies, cfg.composite_rollouts,
                                   derive_seed(cfg.seed, _COMPOSITE, iteration),
                                   deterministic=cfg.deterministic, max_steps=cfg.composite_max_steps)
         timings = {**timings, "composite": time.perf_counter() - t1}
         lo, hi = comp.interval(0.99)
-        met = (cert["holds"] if cert is not None else predicted >= cfg.threshold)
+        met = cert["holds"] if cert is not None else plan.meets(cfg.threshold)
         if met:
             self.status = "met"
         elif cfg.max_total_steps is not None and self.total_steps() >= cfg.max_total_steps:
@@ -608,9 +627,12 @@ class ICRLRun:
             "synthesis": None if synthesis is None else {
                 "status": synthesis.status, "spec": spec, "route": list(synthesis.route),
                 "predicted_at_spec": synthesis.predicted},
-            "route": list(comp.route), "predicted": predicted,
+            "route": list(comp.route), "predicted": predicted, "measured_policy": which,
+            "plan": {"route": list(plan.route), "predicted": plan.value},
             "measured": {"successes": comp.successes, "trials": comp.trials, "rate": comp.rate,
-                         "ci99": [lo, hi], "steps": comp.steps},
+                         "ci99": [lo, hi], "steps": comp.steps, "max_steps": cfg.composite_max_steps,
+                         "route_horizon": sum(self.subsystems[self.hlm.index[n]].horizon
+                                              for n in comp.route)},
             "certificate": cert, "status": self.status, "timings": timings,
             "wall_time": self.elapsed,
         })
@@ -719,7 +741,7 @@ class ICRLRun:
         """Whether some meta-policy could meet T with ``name`` capped at ``cap`` (others: cap or 1)."""
         upper = {n: 1.0 if s.cap is None else s.cap for n, s in self.state.items()}
         upper[name] = cap
-        return max_reach_graph(self.hlm, upper).value >= self.config.threshold
+        return max_reach_graph(self.hlm, upper).meets(self.config.threshold)
 
     def run(self, reporter: Reporter | None = None, max_iterations: int | None = None) -> Status:
         """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``)."""

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from learning.icrl import read_log
+from verification.rounding import lower_fixed, upper_fixed
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
            "tab:gray", "tab:olive", "tab:cyan", "navy", "darkgoldenrod")
@@ -112,7 +113,7 @@ def plot_schedule(records: Sequence[dict[str, Any]], path: Path) -> Path:
         label = f"{last['steps'][name]:,}"
         cap = last.get("caps", {}).get(name)
         if cap is not None:
-            label += f" (capped {cap['cap']:.3f}, {cap['reason']})"
+            label += f" (capped {upper_fixed(cap['cap'], 3)}, {cap['reason']})"
         ax.annotate(label, (last["total_steps"], i), xytext=(4, 0), textcoords="offset points",
                     fontsize=7, va="center")
     ax.set_yticks(range(len(names)), names)
@@ -171,7 +172,7 @@ def _table_rows(records: Sequence[dict[str, Any]], points: Sequence[dict[str, An
             # the estimate the synthesis started from: the previous record's lower bound
             prev = records[records.index(r) - 1] if records.index(r) > 0 else r
             cap = " cap" if name in prev.get("caps", {}) else ""
-            row.append(f"{spec:.3f} (est {prev['lower'][name]:.3f}{cap})")
+            row.append(f"{upper_fixed(spec, 3)} (est {lower_fixed(prev['lower'][name], 3)}{cap})")
             b.append(used)
         rows.append(row)
         bold.append(b)

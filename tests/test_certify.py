@@ -16,21 +16,24 @@ from hlm import build_hlm, load_model, parse_model
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts
 from tests.conftest import MODELS
-from verification.certify import (
-    SequentialTest,
+from verification.bounds import (
     _cp_width,
     _cp_worst_width,
-    certify,
-    certify_hlm,
     consecutive_successes_needed,
-    look_confidence,
     lower_bound,
-    relevant_subsystems,
     rollouts_needed,
-    subsystem_bound,
-    successes_needed,
     upper_bound,
 )
+from verification.certify import (
+    certify,
+    certify_hlm,
+    look_confidence,
+    relevant_subsystems,
+    successes_needed,
+)
+from verification.rounding import lower_sig
+from verification.sequential import SequentialTest
+from verification.subsystem_bounds import subsystem_bound
 from verification.whitebox import exact_subsystem_value, explicit_mdp, simulate_rollouts
 
 BOUNDS = ("clopper-pearson", "hoeffding")
@@ -224,9 +227,16 @@ def test_infimum_over_entry_states_is_not_certified_where_the_pooled_estimate_pa
     assert cert.value == pytest.approx(cross.lower) and cert.route == ("cross",)
     # The pooled estimate (about 0.92) and its bound pass 0.9, but only for the average.
     assert cross_pooled.estimate == pytest.approx(0.92, abs=0.01)
-    assert cross_pooled.scope == "pooled" and naive.holds(0.9)
-    assert "not on the infimum" in cross_pooled.note
-    assert any("pooled counts on the route" in n for n in naive.notes)
+    # Issue 12 item 3: by default pooled counts certify nothing (lower bound 0); the bound on
+    # the average is reported as what the opt-in would give, and the opt-in says what it assumes.
+    assert cross_pooled.scope == "pooled" and cross_pooled.lower == 0.0 and not naive.holds(0.9)
+    assert "not the minimum over entry states that Theorem 1 needs" in cross_pooled.note
+    assert naive.value_with_pooled is not None and naive.value_with_pooled >= 0.9
+    opted = certify_hlm(build_hlm(parse_model(TWO_ENTRY.format(rollouts=pooled))), 0.99,
+                        accept_pooled=True)
+    assert opted.holds(0.9) and opted.kind == "pooled"
+    assert opted.value == pytest.approx(naive.value_with_pooled)
+    assert "if the task enters cross with the entry-state distribution" in opted.statement
     # Knowing the MDP: the exact value, no confidence spent on it.
     hlm = build_hlm(parse_model(TWO_ENTRY.format(rollouts=per_state)))
     exact_cert = certify(hlm, {"walk": hlm.spec.subsystem("walk").rollouts}, 0.99, exact={"cross": exact})
@@ -281,7 +291,9 @@ def test_labyrinth_certificate_by_hand() -> None:
     lo99 = stats.beta.ppf(share, 990, 11)
     assert cert.route == ("c1", "c3", "c8", "c10", "c11")
     assert cert.value == pytest.approx(lo99**5, rel=1e-12)
-    assert cert.statement == f"P(task) >= {lo99**5:.6g} with confidence >= 0.99"
+    # Issue 12 item 5: the bound is printed rounded down (0.8865588... -> 0.886558, not 0.886559).
+    assert lower_sig(lo99**5) == "0.886558" and f"{lo99**5:.6g}" == "0.886559"
+    assert cert.statement == "P(task) >= 0.886558 with confidence >= 0.99"
     assert cert.bound_of("c5").lower == pytest.approx(share ** (1 / 1000), rel=1e-12)
     for name in ("c2", "c6", "c7"):
         assert cert.bound_of(name).lower == 0.0

@@ -40,14 +40,15 @@ def test_hoeffding_does_not_certify(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([ROLL, "--confidence", "0.99", "--bound", "hoeffding"]) == 1
     out = capsys.readouterr().out
     assert "specification P(reach goal) >= 0.95: not certified" in out
-    assert "certified: P(reach goal) >= 0.80507 with confidence >= 0.99" in out
+    # printed rounded down (issue 12 item 5): the bound is 0.80506..., not 0.80507
+    assert "certified: P(reach goal) >= 0.805069 with confidence >= 0.99" in out
 
 
 def test_no_rollouts_means_no_certificate(capsys: pytest.CaptureFixture[str]) -> None:
     # labyrinth.yaml has point estimates only: every lower bound is 0.
     assert main([str(MODELS / "labyrinth.yaml"), "--threshold", "0.95", "--confidence", "0.99"]) == 1
     out = capsys.readouterr().out
-    assert "certified: P(reach goal) >= 0 with confidence >= 0.99" in out
+    assert "certified: P(reach goal) >= 0 (no rollout counts on any route to the target)" in out
 
 
 def test_synthesize_reports_successes_needed(capsys: pytest.CaptureFixture[str]) -> None:
@@ -95,9 +96,20 @@ subsystems:
     horizon: 10
     rollouts: [{state: a, successes: 999, trials: 1000}, {state: b, successes: 850, trials: 1000}]
 """, ""))
-    assert main([str(pooled), "--confidence", "0.95"]) == 0
+    # Issue 12 item 3: pooled counts certify nothing by default (exit 1, one line saying why and
+    # what the opt-in would state); --accept-pooled states the weaker bound, naming the distribution.
+    assert main([str(pooled), "--confidence", "0.95"]) == 1
     out = capsys.readouterr().out
-    assert "pooled" in out and "average" in out
+    assert "specification P(reach g) >= 0.9: not certified" in out
+    why = [line for line in out.splitlines() if "pooled counts (t) certify nothing" in line]
+    assert len(why) == 1 and "--accept-pooled would state P(reach g) >= 0.9" in why[0]
+    assert out.count("averaged over") == 1
+    assert main([str(pooled), "--confidence", "0.95", "--json"]) == 1
+    doc = json.loads(capsys.readouterr().out)["certificate"]
+    assert doc["certified"] is False and doc["value"] == 0.0 and doc["value_with_pooled"] >= 0.9
+    assert main([str(pooled), "--confidence", "0.95", "--accept-pooled"]) == 0
+    out = capsys.readouterr().out
+    assert "if the task enters t with the entry-state distribution(s) their rollouts were drawn from" in out
 
 
 def test_confidence_must_be_inside_unit_interval(capsys: pytest.CaptureFixture[str]) -> None:

@@ -42,8 +42,9 @@ from learning.estimate import (
     exact_values,
     rollout_counts,
 )
-from verification.certify import certify, subsystem_bound
+from verification.certify import certify
 from verification.reachability import max_reach_probability
+from verification.subsystem_bounds import subsystem_bound
 
 P_CHOSEN = 1 - SLIP_PROB + SLIP_PROB / N_ACTIONS
 """Probability that the chosen action is the executed one."""

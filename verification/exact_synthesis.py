@@ -102,6 +102,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
+from verification.decide import product_at_least
 from verification.synthesis import (
     SynthesisProblem,
     SynthesisResult,
@@ -122,14 +123,16 @@ def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
 
     Returns:
         (lam, p) with the smallest such lam, or None if even ``upper`` falls short.
-        The product of p, multiplied in path order from the last subsystem as
-        the reachability module does, is >= threshold in floating point.
+        The exact (rational) product of p is >= threshold
+        (:func:`verification.decide.product_at_least`), and so is its product
+        multiplied in path order from the last subsystem, as the
+        reachability module computes it.
     """
     if threshold <= 0.0:
         return 0.0, lower.copy()
-    if _product(upper) < threshold:
+    if not product_at_least(upper, threshold):
         return None
-    if _product(lower) >= threshold:
+    if product_at_least(lower, threshold):
         return 0.0, lower.copy()
     log_t = math.log(threshold)
     # Water-filling: increase lam through the breakpoints lower_i (become free) and
@@ -149,9 +152,10 @@ def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
         lam = min(max(lam, float(lo)), float(hi))
         break
     p = np.clip(lam, lower, upper)
-    # Floating point: raise lam by ulps until the product, as reachability computes it, suffices.
+    # Raise lam by ulps until the exact product suffices, and the floating-point product the
+    # reachability module reports does too (so the printed prediction is never below T).
     for _ in range(1000):
-        if _product(p) >= threshold:
+        if product_at_least(p, threshold) and _product(p) >= threshold:
             return lam, p
         lam = float(np.nextafter(lam, 2.0))
         p = np.clip(lam, lower, upper)

@@ -21,7 +21,9 @@ Two independent methods (they must agree; the tests hold them to 1e-9):
 from __future__ import annotations
 
 import heapq
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Literal
 
 import numpy as np
@@ -29,6 +31,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from hlm.build import HighLevelModel, ParamValues
+from verification.decide import at_least
 from verification.mdp import SparseMDP, max_reach_interval_iteration
 
 Method = Literal["graph", "graph-python", "value-iteration"]
@@ -73,6 +76,18 @@ class ReachabilityResult:
     def route(self) -> tuple[str, ...]:
         """Subsystems the meta-policy runs from the initial state, in order."""
         return tuple(self.hlm.subsystems[c] for c in self.hlm.route(self.policy))
+
+    def meets(self, threshold: float) -> bool:
+        """Whether the maximum probability from the initial state is >= ``threshold``, decided exactly.
+
+        Within :data:`verification.decide.NEAR` of the threshold the maximum is
+        recomputed in rational arithmetic (:func:`exact_max_value`), so a float
+        product that rounds up to T does not pass for one that reaches it.
+        For value iteration the certified lower bound must meet T.
+        """
+        if self.method == "value-iteration":
+            return float(self.lower[self.hlm.initial]) >= threshold
+        return at_least(self.value, threshold, lambda: exact_max_value(self.hlm, self.params))
 
     @property
     def policy_names(self) -> dict[str, str]:
@@ -173,6 +188,54 @@ def max_reach_graph_python(hlm: HighLevelModel, params: ParamValues) -> Reachabi
                 policy[s] = c
                 heapq.heappush(heap, (-cand, s))
     return _result(hlm, p, values, policy, "graph-python")
+
+
+def policy_value(hlm: HighLevelModel, policy: Sequence[int | None], params: ParamValues) -> float:
+    """Probability that a deterministic meta-policy reaches the goal: the product of p_c along its route.
+
+    0 if the route stops (or would cycle) before the goal. Complexity: O(route length).
+    """
+    p = hlm.params(params)
+    s = hlm.initial
+    value = 1.0
+    for c in hlm.route(policy):
+        value *= float(p[c])
+        s = hlm.succ[c]
+    return value if s == hlm.goal else 0.0
+
+
+def exact_max_value(hlm: HighLevelModel, params: ParamValues, start: int | None = None) -> Fraction:
+    """The exact maximum probability of reaching the goal from ``start`` (default: the initial state).
+
+    Max-product Dijkstra as :func:`max_reach_graph_python`, in rational
+    arithmetic (every float p_c is an exact rational): the value is the
+    largest exact product of p_c along a path to the goal. Used to decide
+    verdicts at the threshold's edge (:meth:`ReachabilityResult.meets`).
+    Complexity: O((S + C) log S) comparisons of rationals whose size grows
+    with the path length.
+    """
+    p = hlm.params(params)
+    target = hlm.initial if start is None else start
+    src, dst, sub = _edges(hlm, p)
+    incoming: list[list[tuple[int, Fraction]]] = [[] for _ in range(hlm.n_states)]
+    for s, t, c in zip(src.tolist(), dst.tolist(), sub.tolist(), strict=True):
+        incoming[t].append((s, Fraction(float(p[c]))))
+    best: dict[int, Fraction] = {hlm.goal: Fraction(1)}
+    done: set[int] = set()
+    heap: list[tuple[Fraction, int]] = [(Fraction(-1), hlm.goal)]
+    while heap:
+        neg, t = heapq.heappop(heap)
+        if t in done:
+            continue
+        if t == target:
+            return -neg
+        done.add(t)
+        for s, q in incoming[t]:
+            cand = q * best[t]
+            if s not in done and cand > best.get(s, Fraction(0)):
+                best[s] = cand
+                heapq.heappush(heap, (-cand, s))
+    return Fraction(0)
 
 
 def hlm_mdp(hlm: HighLevelModel, params: ParamValues) -> tuple[SparseMDP, np.ndarray]:

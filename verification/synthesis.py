@@ -212,7 +212,7 @@ def verify_spec(problem: SynthesisProblem, spec: np.ndarray) -> ReachabilityResu
     if np.any(spec < problem.lower) or np.any(spec > problem.upper):
         raise ParameterError("specification outside the bounds")
     r = max_reach_graph(problem.hlm, spec)
-    if r.value < problem.threshold:
+    if not r.meets(problem.threshold):
         raise ParameterError(
             f"specification reaches the goal with probability {r.value!r} < {problem.threshold!r}")
     return r
@@ -224,7 +224,7 @@ def infeasible_result(problem: SynthesisProblem, solver: str, seconds: float, it
     from verification.reachability import max_reach_graph
 
     best = max_reach_graph(problem.hlm, problem.upper)
-    if best.value >= problem.threshold:
+    if best.meets(problem.threshold):
         return None
     hlm = problem.hlm
     binding = tuple(hlm.subsystems[c] for c in hlm.route(best.policy) if problem.capped[c])
@@ -239,7 +239,7 @@ def trivial_result(problem: SynthesisProblem, solver: str, seconds: float) -> Sy
     from verification.reachability import max_reach_graph
 
     at_lower = max_reach_graph(problem.hlm, problem.lower)
-    if at_lower.value < problem.threshold:
+    if not at_lower.meets(problem.threshold):
         return None
     return SynthesisResult(problem=problem, status="optimal", spec=problem.lower, objective=0.0,
                            bound=0.0, policy=at_lower.policy, predicted=at_lower.value, solver=solver,
