@@ -28,7 +28,7 @@ from typing import Any
 
 import torch
 
-from learning.cli import add_config_arguments, config_from_args, format_record
+from hlm_cli.train import add_config_arguments, config_from_args, format_record
 from learning.icrl import ICRLRun, get_world
 
 PAPER_MEDIAN_STEPS = 1_400_000

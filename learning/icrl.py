@@ -112,7 +112,7 @@ class RunError(HLMError):
 
 @dataclass(frozen=True)
 class ICRLConfig:
-    """Settings of an ICRL run (one dataclass; :mod:`learning.cli` turns it into flags)."""
+    """Settings of an ICRL run (one dataclass; :mod:`hlm_cli.train` turns it into flags)."""
 
     threshold: float = 0.95
     """Required probability T of reaching the target."""

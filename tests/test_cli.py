@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hlm.cli import main
+from hlm_cli.check import main
 from tests.conftest import MODELS, ROOT, requires_storm
 
 LAB = str(MODELS / "labyrinth.yaml")
@@ -145,7 +145,7 @@ def test_works_without_learning_extra() -> None:
                 return None
         sys.meta_path.insert(0, Block())
         import hlm
-        from hlm.cli import main
+        from hlm_cli.check import main
         code = main([{LAB!r}, '--threshold', '0.95'])
         heavy = [m for m in ('torch', 'gymnasium', 'stable_baselines3', 'pyomo') if m in sys.modules]
         assert not heavy, heavy

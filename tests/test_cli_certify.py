@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from scipy import stats
 
-from hlm.cli import main
+from hlm_cli.check import main
 from tests.conftest import MODELS
 
 ROLL = str(MODELS / "labyrinth_rollouts.yaml")

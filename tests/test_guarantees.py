@@ -52,7 +52,7 @@ subsystems:
 
 
 def _hlm_check(args: list[str]) -> int:
-    from hlm.cli import main
+    from hlm_cli.check import main
 
     return main(args)
 
@@ -132,7 +132,7 @@ def test_item3_pooled_counts_are_not_certified_without_the_opt_in(tmp_path: Path
     assert doc["certified"] is False and doc["value"] == 0.0 and doc["kind"] == "rollouts"
     assert _hlm_check([str(path), "--confidence", "0.95"]) == 1
     out = capsys.readouterr().out
-    assert sum("pooled" in line for line in out.splitlines() if not line.startswith("t ")) == 1
+    assert sum("averaged over" in line for line in out.splitlines()) == 1
     assert _hlm_check([str(path), "--confidence", "0.95", "--accept-pooled"]) == 0
     out = capsys.readouterr().out
     assert "if the task enters t with the entry-state distribution(s) their rollouts were drawn from" in out
@@ -156,8 +156,8 @@ def test_item5_lower_bounds_are_printed_rounded_down(tmp_path: Path,
     out = capsys.readouterr().out
     assert "certified: P(reach g) >= 0.949999 with confidence >= 0.99" in out
     assert "specification P(reach g) >= 0.95: not certified" in out
-    row = next(line for line in out.splitlines() if line.startswith("s "))
-    assert row.split()[3:5] == ["0.9499", "0.9661"] and "0.9500" not in out
+    row = next(line for line in out.splitlines() if line.startswith("s ") and "per-state" in line)
+    assert row.split()[3:5] == ["0.9499", "0.9655"] and "0.9500" not in out
 
 
 # -- item 6 -----------------------------------------------------------------------------------------
@@ -169,7 +169,7 @@ def test_item6_the_anytime_count_is_certified_by_the_anytime_bound(tmp_path: Pat
     """Issue 12 item 6: `--synthesize --confidence` promised anytime-valid counts that no command
     certified. `--bound anytime` is that certificate: after the m more successes it names, the
     anytime bound of all the counts meets the spec (and after m - 1 it does not)."""
-    for k, n, spec, level in [(291, 300, 0.95, 0.99), (50, 50, 0.9, 0.95), (970, 1000, 0.96, 0.995)]:
+    for k, n, spec, level in [(291, 300, 0.97, 0.99), (45, 50, 0.9, 0.95), (970, 1000, 0.975, 0.995)]:
         m = consecutive_successes_needed(k, n, spec, level, anytime=True)
         assert m is not None and m > 0
         assert lower_bound(k + m, n + m, level, "anytime") >= spec
@@ -180,8 +180,10 @@ def test_item6_the_anytime_count_is_certified_by_the_anytime_bound(tmp_path: Pat
     assert _hlm_check([str(path), "--confidence", "0.99", "--threshold", "0.95", "--synthesize"]) == 1
     out = capsys.readouterr().out
     assert "then certify all the counts with --bound anytime" in out
-    assert "s (p >= 0.9500): 159" in out
-    path.write_text(ONE.format(rollouts="[{state: a, successes: 450, trials: 459}]"))
+    # the specification is the estimate 291/300 = 0.97 (above T): 469 more successes, anytime-valid
+    assert "s (p >= 0.9700): from a: 469" in out
+    assert consecutive_successes_needed(291, 300, 0.97, 0.99, anytime=True) == 469
+    path.write_text(ONE.format(rollouts="[{state: a, successes: 450, trials: 459}]"))  # 291 + 159
     assert _hlm_check([str(path), "--confidence", "0.99", "--threshold", "0.95", "--bound", "anytime"]) == 0
 
 
@@ -209,7 +211,7 @@ def test_item7_each_number_says_which_task_it_is_about() -> None:
     """Issue 12 item 7: with --composite-steps the measured rollouts stop after N steps in all while
     the certificate allows each subsystem its horizon; the summary says so."""
     pytest.importorskip("tqdm")
-    from learning.cli import horizon_note
+    from hlm_cli.train import horizon_note
 
     capped = horizon_note({"measured": {"max_steps": 200, "route_horizon": 500}})
     assert "the measured rollouts stop after 200 steps in all" in capped

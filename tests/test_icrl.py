@@ -1,4 +1,4 @@
-"""learning.icrl, learning.envs.gridworld, learning.cli (hlm-train) and learning.plots.
+"""learning.icrl, learning.envs.gridworld, hlm_cli.train (hlm-train) and learning.plots.
 
 Reference facts: the labyrinth rebuilt as a generic gridworld is the labyrinth's table;
 the finite-horizon optimum of a one-step corridor in closed form; the table simulation of the
@@ -31,7 +31,7 @@ import torch
 from hlm.build import build_hlm
 from hlm.errors import ParameterError
 from hlm.io import load_model
-from learning.cli import main
+from hlm_cli.train import main
 from learning.envs import labyrinth as lab
 from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, GridWorldEnv, optimal_values
 from learning.estimate import TabularPolicy, exact_values
@@ -243,7 +243,7 @@ def test_a_step_limit_truncates_the_same_composed_rollouts() -> None:
 
 
 def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
-    from learning.cli import build_parser, config_from_args
+    from hlm_cli.train import build_parser, config_from_args
 
     world = get_world("labyrinth")
     ours = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x"]), world)

@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 
 from hlm import build_hlm, load_model, parse_model
-from hlm.cli import main
 from hlm.errors import (
     AssumptionError,
     ModelFileError,
@@ -19,6 +18,7 @@ from hlm.errors import (
     NotComposableError,
     UnknownNameError,
 )
+from hlm_cli.check import main
 
 BASE = """\
 version: 1

@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hlm import build_hlm, load_hlm
-from hlm.cli import main
 from hlm.model import ModelSpec
+from hlm_cli.check import main
 from tests.conftest import MODELS, requires_synthesis
 from tests.strategies import random_specs
 from verification.exact_synthesis import _Graph, path_specification, solve_exact

@@ -15,7 +15,7 @@ The second writes PNGs beside the run's log (:mod:`learning.plots`).
 Defaults are this project's choices (one-hot observations, exact estimates on
 the known MDP, each subsystem's best snapshot); ``--paper`` selects the
 paper's (raw observations, 300-rollout estimates, the last policy, one
-environment per PPO update). Entry point: ``learning.cli:main``.
+environment per PPO update). Entry point: ``hlm_cli.train:main``.
 
 Exit status: 0 the threshold was met (with ``--confidence``: certified),
 1 it was not (infeasible, budget spent, or stopped by ``--max-iterations``:
@@ -28,10 +28,10 @@ import argparse
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
-from typing import Any, NoReturn
+from typing import Any
 
-from hlm.cli import UsageError, confidence_arg, probability_arg
 from hlm.errors import HLMError
+from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
 from learning.icrl import ICRLConfig
 from learning.worlds import World
 from verification.rounding import lower_fixed, upper_fixed
@@ -39,12 +39,8 @@ from verification.rounding import lower_fixed, upper_fixed
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 PAPER_THRESHOLD = 0.95
 PAPER_COMPOSITE_STEPS = 200
-"""The paper measured the composed system with rollouts of at most 200 steps (shared/labyrinth.md)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{message} (see hlm-train --help)")
+"""The paper measured the composed system with rollouts of at most 200 steps (docs/labyrinth.md,
+"Composed-system measurement")."""
 
 
 def _positive(text: str) -> int:
@@ -147,7 +143,7 @@ def config_from_args(args: argparse.Namespace, world: World, file_threshold: flo
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``hlm-train MODEL ...``."""
-    p = _Parser(
+    p = Parser(
         prog="hlm-train",
         description="Train the subsystems of a model with ICRL (Algorithm 1 of Neary et al., ICAPS "
                     "2022): synthesize subtask specifications, train the subsystem with the largest "
@@ -172,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def build_plot_parser() -> argparse.ArgumentParser:
     """The argument parser of ``hlm-train plot RUN``."""
-    p = _Parser(prog="hlm-train plot", description="Write a run's figures as PNGs into the run folder.")
+    p = Parser(prog="hlm-train plot", description="Write a run's figures as PNGs into the run folder.")
     p.add_argument("run", metavar="RUN", help="run folder")
     p.add_argument("--at", default=None, metavar="STEPS,...",
                    help="total steps at which to show the specification table (default: the first "

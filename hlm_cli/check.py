@@ -16,43 +16,16 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any, NoReturn, TextIO
+from typing import Any, TextIO
 
 from hlm.build import HighLevelModel, build_hlm
 from hlm.errors import HLMError, ModelValidationError, ParameterError, did_you_mean
 from hlm.io import format_state, load_model
+from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
 from verification.rounding import lower_fixed, lower_sig, upper_fixed
 
 AGREEMENT_TOL = 1e-9
 EXIT_HOLDS, EXIT_FAILS, EXIT_ERROR = 0, 1, 2
-
-
-class UsageError(HLMError):
-    """Raised when the command line is malformed."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{message} (see hlm-check --help)")
-
-
-def probability_arg(text: str) -> float:
-    """argparse type: a probability in [0, 1]."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found '{text}'") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found {text}")
-    return value
-
-
-def confidence_arg(text: str) -> float:
-    """argparse type: a confidence level in (0, 1)."""
-    value = probability_arg(text)
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a confidence level in (0, 1), found {text}")
-    return value
 
 
 def _overrides(text: str) -> dict[str, float]:
@@ -67,7 +40,7 @@ def _overrides(text: str) -> dict[str, float]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``hlm-check``."""
-    p = _Parser(
+    p = Parser(
         prog="hlm-check",
         description="Check whether a collection of RL subsystems can be composed to reach the "
                     "target with the required probability: builds the high-level model (HLM), "
