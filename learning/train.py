@@ -48,7 +48,7 @@ _META_KEY = "hlm_trainer"
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO settings for one subsystem; the defaults are the paper's (``shared/labyrinth.md``)."""
+    """PPO settings for one subsystem; the defaults are the paper's (``docs/labyrinth.md``, "Training")."""
 
     learning_rate: float = 2.5e-4
     """Adam step size (constant)."""

@@ -116,7 +116,7 @@ class GridLayout:
                    initial_state: GridState) -> GridLayout:
         """A layout from wall rectangles (walls on their borders), doors, lava and goal cells.
 
-        This is how ``shared/labyrinth.md`` gives the labyrinth.
+        This is how ``docs/labyrinth.md`` ("Discrete labyrinth") gives the labyrinth.
         """
         grid = [["."] * width for _ in range(height)]
         for x0, y0, w, h in wall_rects:

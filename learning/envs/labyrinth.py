@@ -9,7 +9,7 @@ One MDP, two implementations with the same Gymnasium API:
   in a :class:`TransitionTable` precomputed with numpy over the 1,600 states
   and 3 executed actions.
 
-The facts (``shared/labyrinth.md``): 20 x 20 cells, state (x, y, dir) with
+The facts (``docs/labyrinth.md``, "Discrete labyrinth"): 20 x 20 cells, state (x, y, dir) with
 dir 0 = east, 1 = south, 2 = west, 3 = north; actions 0 turn left, 1 turn
 right, 2 forward (into the cell in front unless it is a wall). With
 probability ``slip_prob`` (0.1) the chosen action is replaced by one drawn
