@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("exact", "minlp"), default="exact",
                    help="--synthesize's solver: exact (structural, default) or minlp (McCormick "
                         "branch-and-bound with HiGHS)")
+    p.add_argument("--seed-minlp", action="store_true",
+                   help="start --solver minlp from the exact solver's solution (faster; the answer is "
+                        "then not independent of the exact solver, and the output says so)")
     p.add_argument("--confidence", type=confidence_arg, metavar="C",
                    help="certify the task from the file's rollout counts: per-subsystem lower "
                         "confidence bounds (union bound over the subsystems a route could use) and "
@@ -144,7 +147,10 @@ def _synthesis(args: argparse.Namespace, hlm: HighLevelModel, overrides: dict[st
     from verification.synthesis import SynthesisProblem, synthesize
 
     problem = SynthesisProblem.from_model(hlm, threshold, estimates=overrides)
-    result = synthesize(hlm, threshold, solver=args.solver, problem=problem)
+    if args.seed_minlp and args.solver != "minlp":
+        raise UsageError("--seed-minlp applies to --solver minlp only")
+    options = {"seed_incumbent": True} if args.seed_minlp else {}
+    result = synthesize(hlm, threshold, solver=args.solver, problem=problem, **options)
     position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))} if result.feasible else {}
     rows = []
     for c, name in enumerate(hlm.subsystems):

@@ -12,6 +12,7 @@ import itertools
 import math
 import time
 from collections.abc import Iterator
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -20,9 +21,10 @@ import verification.exact_synthesis as es
 from hlm import build_hlm
 from hlm.build import HighLevelModel
 from hlm.model import Condition, ModelSpec, Subsystem
-from verification.exact_synthesis import _Graph, path_specification, solve_exact
-from verification.reachability import max_reach_graph
+from verification.exact_synthesis import _Graph, solve_exact
+from verification.reachability import exact_max_value, max_reach_graph
 from verification.synthesis import SynthesisProblem, SynthesisResult
+from verification.synthesis_problem import path_specification
 
 
 def grid_hlm(width: int, height: int) -> HighLevelModel:
@@ -65,7 +67,13 @@ def random_problem(hlm: HighLevelModel, rng: np.random.Generator, mode: int, fra
         lower = np.where(rng.random(k) < 0.7, rng.uniform(0.5, 0.99, k), 0.0)
         upper = np.where(rng.random(k) < 0.5, rng.uniform(lower, 1.0), 1.0)
     best = max_reach_graph(hlm, upper).value
-    return SynthesisProblem(hlm=hlm, threshold=frac * best, lower=lower, upper=upper,
+    threshold = frac * best
+    if frac == 1.0:  # the best under the caps, as a float not above its exact value (verdicts are exact)
+        exact = exact_max_value(hlm, upper)
+        threshold = float(exact)
+        if Fraction(threshold) > exact:
+            threshold = math.nextafter(threshold, 0.0)
+    return SynthesisProblem(hlm=hlm, threshold=threshold, lower=lower, upper=upper,
                             capped=upper < 1.0, estimated=lower > 0.0)
 
 

@@ -4,6 +4,7 @@ and Storm, and invariants on random composable models."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -203,3 +204,10 @@ def test_bundled_models_agree_with_storm(name: str, exact: bool) -> None:
     route = hlm.route([None if storm.policy.get(s) is None else hlm.index[storm.policy[s]]  # type: ignore[index]
                        for s in range(hlm.n_states)])
     assert tuple(hlm.subsystems[c] for c in route) == ours.route
+
+
+def test_unknown_methods_are_rejected_with_the_choices() -> None:
+    hlm = load_hlm(str(MODELS / "labyrinth.yaml"))
+    with pytest.raises(ParameterError, match=re.escape(
+            "unknown method 'vi'; expected one of graph, graph-python, value-iteration")):
+        max_reach_probability(hlm, method="vi")  # type: ignore[arg-type]

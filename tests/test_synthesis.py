@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,13 +14,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hlm import build_hlm, load_hlm
+from hlm.errors import ParameterError
 from hlm.model import ModelSpec
 from hlm_cli.check import main
 from tests.conftest import MODELS, requires_synthesis
 from tests.strategies import random_specs
-from verification.exact_synthesis import _Graph, path_specification, solve_exact
+from verification.exact_synthesis import _Graph, solve_exact
 from verification.reachability import max_reach_graph
 from verification.synthesis import SynthesisProblem, synthesis_model, synthesize
+from verification.synthesis_problem import path_specification
 
 SQRT_95 = math.sqrt(0.95)
 FIFTH_ROOT_95 = 0.95 ** (1 / 5)
@@ -255,3 +258,23 @@ def test_cli_synthesize_without_estimates(tmp_path: Path, capsys: pytest.Capture
     out = capsys.readouterr().out
     assert "not checked: no success estimate for a_goal" in out
     assert "route: " in out
+
+
+def test_unknown_solver_names_are_rejected_with_the_choices() -> None:
+    hlm = load_hlm(str(MODELS / "labyrinth_1e6_steps.yaml"))
+    expected = "unknown solver 'mccormick'; expected one of exact, minlp"
+    with pytest.raises(ParameterError, match=re.escape(expected)):
+        synthesize(hlm, 0.95, solver="mccormick")  # type: ignore[arg-type]
+    with pytest.raises(ParameterError, match=re.escape("unknown solver 'exakt'; did you mean 'exact'?")):
+        synthesize(hlm, 0.95, solver="exakt")  # type: ignore[arg-type]
+
+
+def test_minlp_is_independent_unless_seeded(capsys: pytest.CaptureFixture[str]) -> None:
+    """--solver minlp no longer starts from the exact solver's answer unless --seed-minlp says so."""
+    pytest.importorskip("highspy")
+    model = str(MODELS / "labyrinth_6e5_steps.yaml")
+    assert main([model, "--threshold", "0.95", "--synthesize", "--solver", "minlp"]) == 0
+    assert "(minlp solver," in capsys.readouterr().out
+    assert main([model, "--threshold", "0.95", "--synthesize", "--solver", "minlp", "--seed-minlp"]) == 0
+    assert "(minlp (seeded by exact) solver," in capsys.readouterr().out
+    assert main([model, "--threshold", "0.95", "--synthesize", "--seed-minlp"]) == 2

@@ -94,7 +94,6 @@ label costs O(K) to make and O(K) per label it is compared with.
 from __future__ import annotations
 
 import heapq
-import itertools
 import math
 import time
 
@@ -102,72 +101,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from verification.decide import product_at_least
-from verification.synthesis import (
+from verification.synthesis_problem import (
     SynthesisProblem,
     SynthesisResult,
     infeasible_result,
+    path_specification,
     trivial_result,
     verify_spec,
 )
-
-
-def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
-                       ) -> tuple[float, np.ndarray] | None:
-    """The cheapest p on a fixed path: clip(lam, lower, upper) with prod p >= threshold.
-
-    Args:
-        lower: Lower bounds of the path's subsystems.
-        upper: Upper bounds of the path's subsystems.
-        threshold: Required product.
-
-    Returns:
-        (lam, p) with the smallest such lam, or None if even ``upper`` falls short.
-        The exact (rational) product of p is >= threshold
-        (:func:`verification.decide.product_at_least`), and so is its product
-        multiplied in path order from the last subsystem, as the
-        reachability module computes it.
-    """
-    if threshold <= 0.0:
-        return 0.0, lower.copy()
-    if not product_at_least(upper, threshold):
-        return None
-    if product_at_least(lower, threshold):
-        return 0.0, lower.copy()
-    log_t = math.log(threshold)
-    # Water-filling: increase lam through the breakpoints lower_i (become free) and
-    # upper_i (become fixed); between breakpoints sum log clip = fixed + n_free * log lam.
-    points = np.unique(np.concatenate([lower, upper]))
-    lam = float(points[-1])
-    for lo, hi in itertools.pairwise(points.tolist()):
-        if hi <= 0.0:
-            continue
-        p_hi = np.clip(hi, lower, upper)
-        if np.sum(np.log(p_hi)) < log_t:
-            continue
-        free = (lower <= lo) & (upper >= hi)
-        fixed = np.sum(np.log(np.clip(hi, lower, upper)[~free]))
-        n_free = int(free.sum())
-        lam = float(math.exp((log_t - fixed) / n_free)) if n_free else float(hi)
-        lam = min(max(lam, float(lo)), float(hi))
-        break
-    p = np.clip(lam, lower, upper)
-    # Raise lam by ulps until the exact product suffices, and the floating-point product the
-    # reachability module reports does too (so the printed prediction is never below T).
-    for _ in range(1000):
-        if product_at_least(p, threshold) and _product(p) >= threshold:
-            return lam, p
-        lam = float(np.nextafter(lam, 2.0))
-        p = np.clip(lam, lower, upper)
-    return None  # pragma: no cover - only if upper's product is threshold to within ulps
-
-
-def _product(p: np.ndarray) -> float:
-    """prod p multiplied from the last element backwards, as the graph method does."""
-    v = 1.0
-    for q in p[::-1].tolist():
-        v = q * v
-    return v
 
 
 class _Graph:

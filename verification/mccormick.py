@@ -37,10 +37,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from hlm.errors import MissingDependencyError
-from verification.synthesis import (
+from verification.exact_synthesis import solve_exact
+from verification.reachability import max_reach_graph
+from verification.synthesis_problem import (
     SynthesisProblem,
     SynthesisResult,
     infeasible_result,
+    path_specification,
     synthesis_model,
     trivial_result,
     verify_spec,
@@ -290,7 +293,7 @@ class _LP:
 
 def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
                            time_limit: float | None = 60.0, node_limit: int = 100_000,
-                           seed_incumbent: bool = True, branch_x: bool = True) -> SynthesisResult:
+                           seed_incumbent: bool = False, branch_x: bool = True) -> SynthesisResult:
     """Global optimum of the decomposition problem by McCormick spatial branch-and-bound.
 
     Args:
@@ -298,10 +301,10 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
         rel_gap: Stop when (incumbent - bound) / max(1, |incumbent|) <= rel_gap.
         time_limit: Seconds before stopping with status ``limit`` (None: no limit).
         node_limit: Nodes before stopping with status ``limit``.
-        seed_incumbent: Start from the structural exact solver's solution.
+        seed_incumbent: Start from the structural exact solver's solution (off by default, so
+            that the answer is independent of that solver; the result's ``solver`` then
+            reads ``minlp (seeded by exact)``).
     """
-    from verification.exact_synthesis import path_specification, solve_exact
-    from verification.reachability import max_reach_graph
 
     t0 = time.perf_counter()
     infeasible = infeasible_result(problem, "minlp", 0.0, 0)
@@ -407,5 +410,6 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
     check = verify_spec(problem, spec)
     return SynthesisResult(problem=problem, status=status, spec=spec,  # type: ignore[arg-type]
                            objective=problem.objective(spec), bound=float(bound),
-                           policy=check.policy, predicted=check.value, solver="minlp",
+                           policy=check.policy, predicted=check.value,
+                           solver="minlp (seeded by exact)" if seed_incumbent else "minlp",
                            seconds=time.perf_counter() - t0, iterations=nodes)

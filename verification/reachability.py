@@ -31,10 +31,12 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from hlm.build import HighLevelModel, ParamValues
+from hlm.errors import ParameterError, did_you_mean
 from verification.decide import at_least
 from verification.mdp import SparseMDP, max_reach_interval_iteration
 
 Method = Literal["graph", "graph-python", "value-iteration"]
+METHODS: tuple[Method, ...] = ("graph", "graph-python", "value-iteration")
 
 
 @dataclass(frozen=True)
@@ -295,4 +297,7 @@ def max_reach_probability(hlm: HighLevelModel, params: ParamValues | None = None
         return max_reach_graph(hlm, values)
     if method == "graph-python":
         return max_reach_graph_python(hlm, values)
-    return max_reach_value_iteration(hlm, values)
+    if method == "value-iteration":
+        return max_reach_value_iteration(hlm, values)
+    raise ParameterError(f"unknown method '{method}'{did_you_mean(str(method), METHODS)}; "
+                         f"expected one of {', '.join(METHODS)}")

@@ -1,0 +1,347 @@
+"""Decomposition of the task specification into subtask specifications (the paper's Sec. 5).
+
+Given the HLM and the task "reach the goal with probability >= T" (T = 1 - delta),
+find success probabilities p_c, the smallest that still admit a meta-policy
+meeting the task. Equations (1)-(5) of the paper:
+
+    min  sum_c p_c
+    s.t. sum_c x(s,c) - sum_{(s',c'): succ(c') = s} p_c' x(s',c') = [s = s_init]
+                                           for every non-terminal HLM state s   (flow)
+         sum_{(s,c): succ(c) = goal} p_c x(s,c) >= T                             (task)
+         x(s,c) >= 0,  0 <= p_c <= 1
+
+where x(s,c) is the expected number of times subsystem c is run from HLM
+state s. The refinement variant (6)-(8) minimises sum_c (p_c - est_c) with
+p_c >= est_c for subsystems with an estimate and p_c <= cap_c for subsystems
+whose training budget is spent. Both are one problem here: bounds
+``lower <= p <= upper`` (lower = estimates or 0, upper = caps or 1) and the
+objective sum_c (p_c - lower_c), which differs from sum_c p_c by a constant.
+
+The products p_c x(s,c) make it a nonconvex bilinear program. This module
+states it: :class:`SynthesisProblem` (the data), :class:`SynthesisResult`
+(what every solver returns), :func:`synthesis_model` (the program as a
+Pyomo model), and what every solver needs from the problem
+(:func:`path_specification`, the closed-form optimum on a fixed path;
+:func:`verify_spec`, :func:`infeasible_result`, :func:`trivial_result`).
+The solvers are :mod:`verification.exact_synthesis` (structural and exact,
+the default) and :mod:`verification.mccormick` (McCormick relaxations with
+HiGHS inside a spatial branch-and-bound); :func:`verification.synthesis.synthesize`
+dispatches between them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from hlm.build import HighLevelModel
+from hlm.errors import MissingDependencyError, ParameterError, did_you_mean
+from verification.decide import product_at_least
+from verification.reachability import ReachabilityResult, max_reach_graph
+
+Status = Literal["optimal", "infeasible", "limit"]
+
+
+@dataclass(frozen=True)
+class SynthesisProblem:
+    """A decomposition problem: the HLM, the task threshold and bounds on every p_c.
+
+    Attributes:
+        hlm: The HLM.
+        threshold: Required probability T of reaching the goal.
+        lower: Lower bound per subsystem (its estimate, else 0).
+        upper: Upper bound per subsystem (its cap, else 1).
+        capped: Which subsystems have a cap (budget exhausted).
+        estimated: Which subsystems have an estimate.
+    """
+
+    hlm: HighLevelModel = field(repr=False)
+    threshold: float
+    lower: np.ndarray = field(repr=False)
+    upper: np.ndarray = field(repr=False)
+    capped: np.ndarray = field(repr=False)
+    estimated: np.ndarray = field(repr=False)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.threshold <= 1.0:
+            raise ParameterError(f"threshold must lie in [0, 1], found {self.threshold}")
+        bad = np.flatnonzero(self.lower > self.upper)
+        if bad.size:
+            c = int(bad[0])
+            raise ParameterError(
+                f"subsystem '{self.hlm.subsystems[c]}': its estimate {self.lower[c]} exceeds its cap "
+                f"{self.upper[c]}")
+        for a in (self.lower, self.upper, self.capped, self.estimated):
+            a.setflags(write=False)
+
+    @classmethod
+    def from_model(cls, hlm: HighLevelModel, threshold: float, *,
+                   estimates: Mapping[str, float] | None = None,
+                   caps: Mapping[str, float] | None = None) -> SynthesisProblem:
+        """The refinement problem of a model file: its estimates as lower bounds, its caps as upper.
+
+        Args:
+            hlm: The HLM (its spec supplies success_prob / rollouts and max_success_prob).
+            threshold: The task's required probability.
+            estimates: Estimates by subsystem name that replace or add to the file's.
+            caps: Caps by subsystem name that replace or add to the file's.
+
+        Raises:
+            ParameterError: An unknown subsystem name or a value outside [0, 1].
+        """
+        values: dict[str, float | None] = {s.name: s.estimate for s in hlm.spec.subsystems}
+        cap_values: dict[str, float | None] = {s.name: s.max_success_prob for s in hlm.spec.subsystems}
+        for given, into in ((estimates, values), (caps, cap_values)):
+            for name, v in (given or {}).items():
+                if name not in hlm.index:
+                    raise ParameterError(f"unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
+                if not 0.0 <= float(v) <= 1.0:
+                    raise ParameterError(f"'{name}': expected a probability in [0, 1], found {v}")
+                into[name] = float(v)
+        order = hlm.subsystems
+        estimated = np.array([values[n] is not None for n in order])
+        lower = np.array([values[n] or 0.0 for n in order], dtype=np.float64)
+        capped = np.array([cap_values[n] is not None for n in order])
+        upper = np.array([1.0 if cap_values[n] is None else cap_values[n] for n in order],
+                         dtype=np.float64)
+        return cls(hlm=hlm, threshold=float(threshold), lower=lower, upper=upper, capped=capped,
+                   estimated=estimated)
+
+    @classmethod
+    def unrefined(cls, hlm: HighLevelModel, threshold: float) -> SynthesisProblem:
+        """Equations (1)-(5): no estimates, no caps (0 <= p_c <= 1)."""
+        n = len(hlm.subsystems)
+        return cls(hlm=hlm, threshold=float(threshold), lower=np.zeros(n), upper=np.ones(n),
+                   capped=np.zeros(n, dtype=bool), estimated=np.zeros(n, dtype=bool))
+
+    def objective(self, spec: np.ndarray) -> float:
+        """sum_c (p_c - lower_c)."""
+        return float(np.sum(spec - self.lower))
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """Subtask specifications and how sure we are that they are optimal.
+
+    Attributes:
+        problem: The problem solved.
+        status: ``optimal`` (gap within tolerance), ``infeasible`` (no
+            specification within the caps meets the threshold) or ``limit``
+            (stopped by a time or node limit: not proven optimal).
+        spec: Required p_c per subsystem (None when infeasible).
+        objective: sum_c (spec_c - lower_c) (inf when infeasible).
+        bound: Certified lower bound on the optimal objective.
+        policy: A meta-policy (subsystem index per HLM state) that meets the
+            threshold under ``spec``; under the caps when infeasible.
+        predicted: Maximum probability of reaching the goal under ``spec``,
+            recomputed by :mod:`verification.reachability`; when infeasible,
+            the best achievable under the caps.
+        binding_caps: When infeasible, the capped subsystems on the best
+            route under the caps.
+        solver: Which solver produced it.
+        seconds: Wall time.
+        iterations: Shortest-path calls (exact) or nodes (branch-and-bound).
+    """
+
+    problem: SynthesisProblem = field(repr=False)
+    status: Status
+    spec: np.ndarray | None = field(repr=False)
+    objective: float
+    bound: float
+    policy: tuple[int | None, ...] = field(repr=False)
+    predicted: float
+    binding_caps: tuple[str, ...] = ()
+    solver: str = ""
+    seconds: float = 0.0
+    iterations: int = 0
+
+    @property
+    def feasible(self) -> bool:
+        """Whether a specification meeting the threshold was found."""
+        return self.spec is not None
+
+    @property
+    def gap(self) -> float:
+        """objective - bound (0 when proven optimal to the last digit)."""
+        return self.objective - self.bound if self.feasible else 0.0
+
+    @property
+    def relative_gap(self) -> float:
+        """gap / max(1, |objective|), as MIP solvers report it."""
+        return self.gap / max(1.0, abs(self.objective)) if self.feasible else 0.0
+
+    @property
+    def route(self) -> tuple[str, ...]:
+        """Subsystems the meta-policy runs from the initial state."""
+        hlm = self.problem.hlm
+        return tuple(hlm.subsystems[c] for c in hlm.route(self.policy))
+
+    def spec_of(self, name: str) -> float:
+        """The required success probability of one subsystem."""
+        if self.spec is None:
+            raise ParameterError("the problem is infeasible: there is no specification")
+        return float(self.spec[self.problem.hlm.index[name]])
+
+    def largest_gap(self) -> tuple[str, float] | None:
+        """The paper's selection rule: the subsystem with the largest p_c - est_c, and that gap.
+
+        None when infeasible or when every gap is 0 (the estimates already suffice).
+        """
+        if self.spec is None:
+            return None
+        gaps = self.spec - self.problem.lower
+        c = int(np.argmax(gaps))
+        return (self.problem.hlm.subsystems[c], float(gaps[c])) if gaps[c] > 0 else None
+
+    def describe(self) -> str:
+        """One line: status, objective and gap."""
+        if self.status == "infeasible":
+            caps = ", ".join(self.binding_caps) or "none"
+            return (f"infeasible: the best achievable probability under the caps is "
+                    f"{self.predicted:.10g} < {self.problem.threshold:g} (binding caps: {caps})")
+        if self.status == "limit":
+            return (f"not proven optimal, gap {self.gap:.3g} (relative {self.relative_gap:.3g}); "
+                    f"objective {self.objective:.10g}, bound {self.bound:.10g}")
+        return f"optimal: objective {self.objective:.10g}, gap {self.gap:.2g}"
+
+
+def verify_spec(problem: SynthesisProblem, spec: np.ndarray) -> ReachabilityResult:
+    """Re-verify a specification with the reachability module; raises if it misses the task."""
+    if np.any(spec < problem.lower) or np.any(spec > problem.upper):
+        raise ParameterError("specification outside the bounds")
+    r = max_reach_graph(problem.hlm, spec)
+    if not r.meets(problem.threshold):
+        raise ParameterError(
+            f"specification reaches the goal with probability {r.value!r} < {problem.threshold!r}")
+    return r
+
+
+def infeasible_result(problem: SynthesisProblem, solver: str, seconds: float, iterations: int
+                      ) -> SynthesisResult | None:
+    """The infeasible result if even the caps cannot meet the threshold, else None."""
+    best = max_reach_graph(problem.hlm, problem.upper)
+    if best.meets(problem.threshold):
+        return None
+    hlm = problem.hlm
+    binding = tuple(hlm.subsystems[c] for c in hlm.route(best.policy) if problem.capped[c])
+    return SynthesisResult(problem=problem, status="infeasible", spec=None, objective=float("inf"),
+                           bound=float("inf"), policy=best.policy, predicted=best.value,
+                           binding_caps=binding, solver=solver, seconds=seconds,
+                           iterations=iterations)
+
+
+def trivial_result(problem: SynthesisProblem, solver: str, seconds: float) -> SynthesisResult | None:
+    """spec = lower, optimal with objective 0, when the estimates already meet the threshold."""
+    at_lower = max_reach_graph(problem.hlm, problem.lower)
+    if not at_lower.meets(problem.threshold):
+        return None
+    return SynthesisResult(problem=problem, status="optimal", spec=problem.lower, objective=0.0,
+                           bound=0.0, policy=at_lower.policy, predicted=at_lower.value, solver=solver,
+                           seconds=seconds, iterations=0)
+
+
+def synthesis_model(problem: SynthesisProblem) -> Any:
+    """Equations (1)-(5) / (6)-(8) as a Pyomo ConcreteModel.
+
+    Components: ``P[c]`` (success probabilities, bounded by the problem),
+    ``X[k]`` for every (state, subsystem) choice k of a non-terminal state
+    (bounded by 1: for T > 0 some optimum follows a simple path, each choice
+    run at most once; for T = 0 the bound can cut off every flow, for example
+    when the initial state's only subsystem loops back with p >= 1/2, but
+    then p = lower is optimal and the solvers return it without the program),
+    ``flow[s]``, ``task`` and the objective ``spec_size`` = sum (P - lower).
+    Choice k is ``(problem.hlm.choice_state[k], problem.hlm.choice_subsystem[k])``.
+    """
+    try:
+        import pyomo.environ as pyo
+    except ImportError:
+        raise MissingDependencyError("pyomo", "synthesis") from None
+    hlm = problem.hlm
+    cs = hlm.choice_state.tolist()
+    cc = hlm.choice_subsystem.tolist()
+    succ = hlm.succ
+    m = pyo.ConcreteModel(name=f"decomposition of {hlm.spec.name}")
+    m.C = pyo.RangeSet(0, len(hlm.subsystems) - 1)
+    m.K = pyo.RangeSet(0, len(cs) - 1)
+    m.S = pyo.Set(initialize=[s.index for s in hlm.states if s.kind == "inner"])
+    m.P = pyo.Var(m.C, bounds=lambda _, c: (float(problem.lower[c]), float(problem.upper[c])))
+    m.X = pyo.Var(m.K, bounds=(0.0, 1.0))
+    into: dict[int, list[int]] = {}
+    out_of: dict[int, list[int]] = {}
+    for k, (s, c) in enumerate(zip(cs, cc, strict=True)):
+        out_of.setdefault(s, []).append(k)
+        into.setdefault(succ[c], []).append(k)
+
+    def flow(model: Any, s: int) -> Any:
+        inflow = sum(model.P[cc[k]] * model.X[k] for k in into.get(s, []))
+        return sum(model.X[k] for k in out_of.get(s, [])) - inflow == (1.0 if s == hlm.initial else 0.0)
+
+    m.flow = pyo.Constraint(m.S, rule=flow)
+    m.task = pyo.Constraint(expr=sum(m.P[cc[k]] * m.X[k] for k in into.get(hlm.goal, []))
+                            >= problem.threshold)
+    m.spec_size = pyo.Objective(expr=sum(m.P[c] - float(problem.lower[c]) for c in m.C),
+                                sense=pyo.minimize)
+    return m
+
+
+def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
+                       ) -> tuple[float, np.ndarray] | None:
+    """The cheapest p on a fixed path: clip(lam, lower, upper) with prod p >= threshold.
+
+    Args:
+        lower: Lower bounds of the path's subsystems.
+        upper: Upper bounds of the path's subsystems.
+        threshold: Required product.
+
+    Returns:
+        (lam, p) with the smallest such lam, or None if even ``upper`` falls short.
+        The exact (rational) product of p is >= threshold
+        (:func:`verification.decide.product_at_least`), and so is its product
+        multiplied in path order from the last subsystem, as the
+        reachability module computes it.
+    """
+    if threshold <= 0.0:
+        return 0.0, lower.copy()
+    if not product_at_least(upper, threshold):
+        return None
+    if product_at_least(lower, threshold):
+        return 0.0, lower.copy()
+    log_t = math.log(threshold)
+    # Water-filling: increase lam through the breakpoints lower_i (become free) and
+    # upper_i (become fixed); between breakpoints sum log clip = fixed + n_free * log lam.
+    points = np.unique(np.concatenate([lower, upper]))
+    lam = float(points[-1])
+    for lo, hi in itertools.pairwise(points.tolist()):
+        if hi <= 0.0:
+            continue
+        p_hi = np.clip(hi, lower, upper)
+        if np.sum(np.log(p_hi)) < log_t:
+            continue
+        free = (lower <= lo) & (upper >= hi)
+        fixed = np.sum(np.log(np.clip(hi, lower, upper)[~free]))
+        n_free = int(free.sum())
+        lam = float(math.exp((log_t - fixed) / n_free)) if n_free else float(hi)
+        lam = min(max(lam, float(lo)), float(hi))
+        break
+    p = np.clip(lam, lower, upper)
+    # Raise lam by ulps until the exact product suffices, and the floating-point product the
+    # reachability module reports does too (so the printed prediction is never below T).
+    for _ in range(1000):
+        if product_at_least(p, threshold) and _product(p) >= threshold:
+            return lam, p
+        lam = float(np.nextafter(lam, 2.0))
+        p = np.clip(lam, lower, upper)
+    return None  # pragma: no cover - only if upper's product is threshold to within ulps
+
+
+def _product(p: np.ndarray) -> float:
+    """prod p multiplied from the last element backwards, as the graph method does."""
+    v = 1.0
+    for q in p[::-1].tolist():
+        v = q * v
+    return v
