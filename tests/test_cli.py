@@ -120,6 +120,7 @@ def test_storm_disagreement_exits_2(monkeypatch: pytest.MonkeyPatch, capsys: pyt
                                     ) -> None:
     import dataclasses
 
+    import hlm_cli.check as command
     import verification.storm as storm
 
     real = storm.check_hlm
@@ -128,7 +129,7 @@ def test_storm_disagreement_exits_2(monkeypatch: pytest.MonkeyPatch, capsys: pyt
         r = real(*args, **kwargs)
         return dataclasses.replace(r, value=r.value + 1e-6, values={k: v + 1e-6 for k, v in r.values.items()})
 
-    monkeypatch.setattr(storm, "check_hlm", off_by_a_little)
+    monkeypatch.setattr(command, "check_hlm", off_by_a_little)
     assert main([LAB, "--threshold", "0.95", "--storm"]) == 2
     err = capsys.readouterr().err
     assert "Storm disagrees: ours 0.9509900498999999, Storm 0.9509910498999999" in err

@@ -1,0 +1,209 @@
+"""``hlm-check``'s output: the JSON view of a :class:`~hlm_cli.check_report.CheckReport` and its text.
+
+The JSON view is built from the report's result objects; the text is rendered from the JSON view, so
+the two always say the same. Lower bounds print rounded down and upper bounds up
+(:mod:`verification.rounding`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, TextIO
+
+from hlm.io import format_state
+from hlm_cli.check_report import CheckReport
+from verification.rounding import lower_fixed, lower_sig, upper_fixed
+
+
+def _check_json(report: CheckReport) -> dict[str, Any] | None:
+    result, hlm = report.reachability, report.hlm
+    if result is None:
+        return None
+    position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))}
+    rows = [{"name": sub.name, "entry": list(sub.entry), "exit": sub.exit, "horizon": sub.horizon,
+             "p": float(result.params[c]), "used": c in position, "route_step": position.get(c)}
+            for c, sub in enumerate(hlm.spec.subsystems)]
+    storm = None
+    if report.storm is not None:
+        s = report.storm.result
+        storm = {"max_probability": s.value, "max_difference": report.storm.max_difference,
+                 "agrees": report.storm.agrees,
+                 "arithmetic": "exact" if s.exact else "sound floating point",
+                 "policy": {hlm.states[k].label: c for k, c in s.policy.items() if c is not None},
+                 "holds": s.holds, "states_built": s.n_states}
+    return {"subsystems": rows, "max_probability": result.value, "method": "exact graph method",
+            "route": list(result.route), "policy": result.policy_names, "holds": report.holds,
+            "storm": storm}
+
+
+def _synthesis_json(report: CheckReport) -> dict[str, Any] | None:
+    result, problem, hlm = report.synthesis, report.problem, report.hlm
+    if result is None or problem is None:
+        return None
+    position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))} if result.feasible else {}
+    rows = [{"name": name,
+             "estimate": float(problem.lower[c]) if problem.estimated[c] else None,
+             "cap": float(problem.upper[c]) if problem.capped[c] else None,
+             "required": None if result.spec is None else float(result.spec[c]),
+             "used": c in position, "route_step": position.get(c)}
+            for c, name in enumerate(hlm.subsystems)]
+    return {
+        "status": result.status, "solver": result.solver, "message": result.describe(),
+        "objective": result.objective if result.feasible else None,
+        "bound": result.bound if result.feasible else None,
+        "gap": result.gap if result.feasible else None,
+        "route": list(result.route) if result.feasible else [],
+        "predicted_probability": result.predicted if result.feasible else None,
+        "best_achievable": None if result.feasible else result.predicted,
+        "binding_caps": list(result.binding_caps),
+        "seconds": result.seconds,
+        "subsystems": rows,
+    }
+
+
+def _certificate_json(report: CheckReport) -> dict[str, Any] | None:
+    cert = report.certificate
+    if cert is None:
+        return None
+    rows = [{"name": b.name, "scope": b.scope, "successes": b.successes, "trials": b.trials,
+             "alpha": b.alpha, "lower": b.lower, "upper": b.upper,
+             "worst_state": None if b.worst_state is None else format_state(b.worst_state),
+             "used": b.name in cert.route, "note": b.note} for b in cert.subsystems]
+    needed = None
+    if report.successes_needed is not None:
+        needed = {name: {"spec": spec,
+                         "states": [{"state": None if x is None else format_state(x), "more": m}
+                                    for x, m in per_state]}
+                  for name, (spec, per_state) in report.successes_needed.items()}
+    return {
+        "value": cert.value, "confidence": cert.confidence, "bound": cert.bound, "split": cert.split,
+        "alpha_share": cert.alpha_share, "covered": list(cert.covered), "route": list(cert.route),
+        "statement": cert.statement, "kind": cert.kind, "notes": list(cert.notes), "subsystems": rows,
+        "pooled": list(cert.pooled), "value_with_pooled": cert.value_with_pooled,
+        "certified": report.certified, "successes_needed": needed,
+    }
+
+
+def report_json(report: CheckReport) -> dict[str, Any]:
+    """The report as one JSON-ready object (``hlm-check --json``)."""
+    hlm, spec = report.hlm, report.hlm.spec
+    inner = sum(1 for s in hlm.states if s.kind == "inner")
+    return {
+        "model": spec.name, "file": spec.source,
+        "hlm": {"states": hlm.n_states, "inner_states": inner, "subsystems": len(hlm.subsystems),
+                "initial": hlm.states[hlm.initial].label},
+        "target": spec.target,
+        "threshold": report.threshold,
+        "check": _check_json(report),
+        "not_checked": list(report.missing),
+        "synthesis": _synthesis_json(report),
+        "export": None if report.export is None else {"model": str(report.export[0]),
+                                                     "properties": str(report.export[1])},
+        "certificate": _certificate_json(report),
+    }
+
+
+def _fmt(x: float | None, width: int = 8) -> str:
+    return f"{'-':>{width}}" if x is None else f"{x:>{width}.4f}"
+
+
+def print_text(doc: dict[str, Any], out: TextIO) -> None:
+    """The report's JSON view as text (``hlm-check`` without ``--json``)."""
+    h = doc["hlm"]
+    w = out.write
+    w(f"model {doc['model']} ({doc['file']}): {h['subsystems']} subsystems, HLM of {h['states']} states "
+      f"({h['inner_states']} inner, goal, fail)\n\n")
+    check, synthesis, target = doc["check"], doc["synthesis"], doc["target"]
+    if check is not None:
+        rows = check["subsystems"]
+        cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
+        nw = max(9, *(len(r["name"]) for r in rows))
+        cw = max(12, *(len(c) for c in cond))
+        w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
+        for r, c in zip(rows, cond, strict=True):
+            used = f"used (step {r['route_step']})" if r["used"] else ""
+            w(f"{r['name']:<{nw}}  {c:<{cw}}  {r['p']:>8.4f}  {used}".rstrip() + "\n")
+        w(f"\nmaximum probability of reaching '{target}': {check['max_probability']:.10g} "
+          f"({check['method']})\n")
+        route = " -> ".join(check["route"]) if check["max_probability"] > 0 else \
+            "none (no composition reaches the target)"
+        w(f"route: {route}\n")
+        s = check["storm"]
+        if s is not None:
+            verdict = "agrees" if s["agrees"] else "DISAGREES"
+            w(f"storm ({s['arithmetic']}): {s['max_probability']:.10g}, largest difference over "
+              f"{s['states_built']} states {s['max_difference']:.2g}: {verdict}\n")
+    else:
+        w(f"not checked: no success estimate for {', '.join(doc['not_checked'])}\n")
+    if doc["export"] is not None:
+        w(f"wrote {doc['export']['model']} and {doc['export']['properties']}\n")
+    if doc["threshold"] is None:
+        w("no threshold given (use --threshold P): nothing to decide\n")
+    elif check is not None:
+        verdict = "holds" if check["holds"] else "does not hold"
+        if not check["holds"] and check["max_probability"] >= doc["threshold"]:
+            verdict += " (the float value rounds up to the threshold; in exact arithmetic it is below)"
+        w(f"specification P(reach {target}) >= {doc['threshold']:g} with these estimates: {verdict}\n")
+    if synthesis is not None:
+        _print_synthesis(doc, synthesis, w)
+    if doc["certificate"] is not None:
+        _print_certificate(doc, doc["certificate"], w)
+
+
+def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> None:
+    rows = cert["subsystems"]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    w(f"\ncertificate from rollout counts ({cert['bound']} bounds, confidence {cert['confidence']:g}; "
+      f"alpha split ({cert['split']}) over {len(cert['covered'])} subsystems with counts that a route "
+      f"could use, {cert['alpha_share']:.3g} each):\n\n")
+    w(f"{'subsystem':<{nw}}  {'scope':<9}  {'counts':>11}  {'lower':>8}  {'upper':>8}  meta-policy\n")
+    for r in rows:
+        counts = f"{r['successes']}/{r['trials']}" if r["trials"] else "-"
+        used = "used" if r["used"] else ""
+        w(f"{r['name']:<{nw}}  {r['scope']:<9}  {counts:>11}  {lower_fixed(r['lower']):>8}  "
+          f"{upper_fixed(r['upper']):>8}  {used}".rstrip() + "\n")
+    rejected = cert["value_with_pooled"] is not None
+    notes = [f"{r['name']}: {r['note']}" for r in rows
+             if r["note"] and not (rejected and r["scope"] == "pooled")] + cert["notes"]
+    for note in notes:
+        w(f"  note: {note}\n")
+    route = " -> ".join(cert["route"]) if cert["value"] > 0 else "none"
+    target = f"P(reach {doc['target']})"
+    w(f"\ncertified: {cert['statement'].replace('P(task)', target)} "
+      f"(meta-policy optimal for the lower bounds, route: {route})\n")
+    if rejected:
+        names = ", ".join(cert["pooled"])
+        w(f"pooled counts ({names}) certify nothing: they bound a success rate averaged over the "
+          "distribution the rollouts' entry states were drawn from, not the minimum over entry states "
+          "that Theorem 1 needs (lower bound 0); per-state counts certify the minimum, and "
+          f"--accept-pooled would state {target} >= {lower_sig(cert['value_with_pooled'])} for entry "
+          "with that distribution only\n")
+    if cert["certified"] is not None:
+        verdict = "certified" if cert["certified"] else "not certified"
+        w(f"specification P(reach {doc['target']}) >= {doc['threshold']:g}: {verdict}\n")
+    if cert["successes_needed"]:
+        w("\nmore consecutive successful rollouts to certify each used subsystem's specification, "
+          "then certify all the counts with --bound anytime (valid however you decided to go on):\n")
+        for name, need in cert["successes_needed"].items():
+            parts = [("" if st["state"] is None else f"from {st['state']}: ")
+                     + ("impossible" if st["more"] is None else str(st["more"])) for st in need["states"]]
+            w(f"  {name} (p >= {need['spec']:.4f}): {'; '.join(parts)}\n")
+
+
+def _print_synthesis(doc: dict[str, Any], syn: dict[str, Any], w: Any) -> None:
+    rows = syn["subsystems"]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    w(f"\nsubtask specifications for P(reach {doc['target']}) >= {doc['threshold']:g} "
+      f"({syn['solver']} solver, {syn['seconds'] * 1000:.1f} ms): {syn['message']}\n\n")
+    w(f"{'subsystem':<{nw}}  {'estimate':>8}  {'cap':>8}  {'required':>8}  meta-policy\n")
+    for r in rows:
+        used = f"used (step {r['route_step']})" if r["used"] else ""
+        w(f"{r['name']:<{nw}}  {_fmt(r['estimate'])}  {_fmt(r['cap'])}  {_fmt(r['required'])}  "
+          f"{used}".rstrip() + "\n")
+    if syn["status"] == "infeasible":
+        caps = ", ".join(syn["binding_caps"]) or "none"
+        w(f"\nno specification meets {doc['threshold']:g}: the best achievable probability under the "
+          f"caps is {syn['best_achievable']:.10g} (binding caps: {caps})\n")
+    else:
+        w(f"\nroute: {' -> '.join(syn['route'])}\n")
+        w(f"predicted probability of reaching '{doc['target']}' with the specifications met: "
+          f"{syn['predicted_probability']:.10g}\n")
