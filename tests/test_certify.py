@@ -1,5 +1,5 @@
-"""Certification from rollout counts: bounds against closed forms, per-state subsystem bounds,
-the union-bound certificate, and the sequential tests' error rates."""
+"""verification.certify: the union-bound certificate (Theorem 1 at the lower bounds), coverage of
+a data-chosen meta-policy, successes needed, and the look policy's error spending."""
 
 from __future__ import annotations
 
@@ -8,8 +8,6 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from scipy import stats
 
 from hlm import build_hlm, load_model, parse_model
@@ -17,12 +15,8 @@ from hlm.errors import ParameterError
 from hlm.model import RolloutCounts
 from tests.conftest import MODELS
 from verification.bounds import (
-    _cp_width,
-    _cp_worst_width,
     consecutive_successes_needed,
     lower_bound,
-    rollouts_needed,
-    upper_bound,
 )
 from verification.certify import (
     certify,
@@ -32,157 +26,10 @@ from verification.certify import (
     successes_needed,
 )
 from verification.rounding import lower_sig
-from verification.sequential import SequentialTest
-from verification.subsystem_bounds import subsystem_bound
 from verification.whitebox import exact_subsystem_value, explicit_mdp, simulate_rollouts
 
-BOUNDS = ("clopper-pearson", "hoeffding")
-
-
-@st.composite
-def counts(draw: st.DrawFn, max_trials: int = 5000) -> tuple[int, int]:
-    n = draw(st.integers(0, max_trials))
-    return draw(st.integers(0, n)), n
-
-
-confidences = st.floats(0.5, 0.9999)
-
-
 # -- bounds: closed forms -----------------------------------------------------
-
-
-@pytest.mark.parametrize("n", [1, 2, 10, 300, 10_000])
-@pytest.mark.parametrize("alpha", [0.05, 0.01, 1e-4])
-def test_clopper_pearson_zero_failures_is_alpha_root(n: int, alpha: float) -> None:
-    assert lower_bound(n, n, 1 - alpha) == pytest.approx(alpha ** (1 / n), rel=1e-12)
-    assert upper_bound(0, n, 1 - alpha) == pytest.approx(1 - alpha ** (1 / n), rel=1e-12, abs=1e-15)
-
-
-def test_hoeffding_closed_form_and_the_issue_figure() -> None:
-    # 0.97 - sqrt(ln(100) / 600)
-    assert lower_bound(291, 300, 0.99, "hoeffding") == pytest.approx(0.97 - math.sqrt(math.log(100) / 600),
-                                                                     abs=1e-15)
-    # The issue's labyrinth figure: 292/300 = 0.973 gives a Hoeffding lower bound of 0.903 at 95%.
-    assert round(lower_bound(292, 300, 0.95, "hoeffding"), 3) == 0.903
-    assert upper_bound(150, 300, 0.99, "hoeffding") == pytest.approx(0.5 + math.sqrt(math.log(100) / 600),
-                                                                      abs=1e-15)
-    assert upper_bound(291, 300, 0.99, "hoeffding") == 1.0  # clipped
-    assert lower_bound(0, 0, 0.99) == 0.0 and upper_bound(0, 0, 0.99, "hoeffding") == 1.0
-
-
-@settings(max_examples=200, deadline=None)
-@given(counts(), confidences)
-def test_clopper_pearson_solves_its_defining_equation(kn: tuple[int, int], confidence: float) -> None:
-    """L is the p with P_p(K >= k) = delta; U the p with P_p(K <= k) = delta."""
-    k, n = kn
-    delta = 1 - confidence
-    if k > 0:
-        assert stats.binom.sf(k - 1, n, lower_bound(k, n, confidence)) == pytest.approx(delta, rel=1e-6)
-    if k < n:
-        assert stats.binom.cdf(k, n, upper_bound(k, n, confidence)) == pytest.approx(delta, rel=1e-6)
-
-
-@settings(max_examples=300, deadline=None)
-@given(counts(), confidences, st.sampled_from(BOUNDS))
-def test_bounds_are_monotone(kn: tuple[int, int], confidence: float, bound: str) -> None:
-    k, n = kn
-    lo, up = lower_bound(k, n, confidence, bound), upper_bound(k, n, confidence, bound)  # type: ignore[arg-type]
-    assert 0.0 <= lo <= k / max(n, 1) <= 1.0 or n == 0
-    assert lo <= up
-    # One more success raises both bounds; one more failure lowers both.
-    assert lower_bound(k + 1, n + 1, confidence, bound) >= lo  # type: ignore[arg-type]
-    assert upper_bound(k + 1, n + 1, confidence, bound) >= up - 1e-15  # type: ignore[arg-type]
-    assert lower_bound(k, n + 1, confidence, bound) <= lo + 1e-15  # type: ignore[arg-type]
-    assert upper_bound(k, n + 1, confidence, bound) <= up + 1e-15  # type: ignore[arg-type]
-    if k < n:
-        assert lower_bound(k + 1, n, confidence, bound) >= lo  # type: ignore[arg-type]
-    # More confidence, wider bounds.
-    tighter = 1 - (1 - confidence) / 2
-    assert lower_bound(k, n, tighter, bound) <= lo + 1e-15  # type: ignore[arg-type]
-    assert upper_bound(k, n, tighter, bound) >= up - 1e-15  # type: ignore[arg-type]
-
-
-@settings(max_examples=200, deadline=None)
-@given(counts(), confidences)
-def test_clopper_pearson_never_looser_than_hoeffding(kn: tuple[int, int], confidence: float) -> None:
-    k, n = kn
-    assert lower_bound(k, n, confidence, "hoeffding") <= lower_bound(k, n, confidence) + 1e-12
-    assert upper_bound(k, n, confidence) <= upper_bound(k, n, confidence, "hoeffding") + 1e-12
-
-
-def test_bound_errors_name_the_problem() -> None:
-    with pytest.raises(ParameterError,
-                       match=re.escape("successes must be an integer in [0, trials=10], found 12")):
-        lower_bound(12, 10, 0.99)
-    with pytest.raises(ParameterError,
-                       match=re.escape("confidence must lie strictly between 0 and 1, found 1.0")):
-        upper_bound(1, 10, 1.0)
-    with pytest.raises(ParameterError, match="unknown bound 'wilson'"):
-        lower_bound(1, 10, 0.9, "wilson")  # type: ignore[arg-type]
-
-
-# -- sample sizes ---------------------------------------------------------------
-
-
-def test_rollouts_needed_hoeffding_formula() -> None:
-    # ceil(ln(100) / (2 * 0.01^2)) = ceil(23025.85)
-    assert rollouts_needed(0.01, 0.99, "hoeffding") == 23026
-    assert rollouts_needed(0.05, 0.95, "hoeffding") == math.ceil(math.log(20) / (2 * 0.05**2))
-
-
-def test_rollouts_needed_clopper_pearson_is_minimal() -> None:
-    for margin, conf in [(0.1, 0.9), (0.05, 0.99), (0.2, 0.999)]:
-        n = rollouts_needed(margin, conf)
-        delta = 1 - conf
-        widths = [max(_cp_width(k, m, delta) for k in range(m + 1)) for m in (n - 1, n)]
-        assert widths[1] <= margin < widths[0]
-        assert n <= rollouts_needed(margin, conf, "hoeffding")
-    # All successes: delta^(1/n) >= 1 - margin, i.e. n = ceil(ln delta / ln(1 - margin)) = 459.
-    assert rollouts_needed(0.01, 0.99, success_rate=1.0) == math.ceil(math.log(0.01) / math.log(0.99))
-
-
-def test_worst_width_search_matches_exhaustive() -> None:
-    for n in range(1, 160):
-        exhaustive = max(_cp_width(k, n, 0.01) for k in range(n + 1))
-        assert _cp_worst_width(n, 0.01) == exhaustive
-
-
-def test_consecutive_successes_from_scratch_closed_form() -> None:
-    for spec, conf in [(0.99, 0.99), (0.9, 0.95), (0.95, 1 - 0.01 / 9)]:
-        m = consecutive_successes_needed(0, 0, spec, conf)
-        assert m == math.ceil(math.log(1 - conf) / math.log(spec))
-
-
-@settings(max_examples=150, deadline=None)
-@given(counts(2000), st.floats(0.5, 0.995), confidences, st.sampled_from(BOUNDS))
-def test_consecutive_successes_is_minimal(kn: tuple[int, int], spec: float, conf: float, bound: str) -> None:
-    k, n = kn
-    m = consecutive_successes_needed(k, n, spec, conf, bound)  # type: ignore[arg-type]
-    assert m is not None
-    assert lower_bound(k + m, n + m, conf, bound) >= spec  # type: ignore[arg-type]
-    if m > 0:
-        assert lower_bound(k + m - 1, n + m - 1, conf, bound) < spec  # type: ignore[arg-type]
-
-
-def test_anytime_consecutive_successes_reach_the_mixture_threshold() -> None:
-    m = consecutive_successes_needed(291, 300, 0.95, 0.99, anytime=True)
-    assert m is not None and m > consecutive_successes_needed(291, 300, 0.95, 0.99)  # type: ignore[operator]
-    test = SequentialTest(0.95, 0.01, max_rollouts=10**6)
-    assert test.decide(291 + m, 300 + m) == "certified"
-    assert test.decide(291 + m - 1, 300 + m - 1) == "continue"
-    assert consecutive_successes_needed(291, 300, 0.95, 0.99, anytime=True, max_rollouts=m - 1) is None
-
-
-def test_consecutive_successes_impossible() -> None:
-    assert consecutive_successes_needed(10, 10, 1.0, 0.99) is None
-    assert consecutive_successes_needed(10, 10, 0.9, 0.99, "hoeffding", cap=0.88) is None
-    assert consecutive_successes_needed(0, 0, 0.99, 0.99, max_rollouts=100) is None
-    assert consecutive_successes_needed(0, 0, 0.99, 0.99, max_rollouts=459) == 459
-    assert consecutive_successes_needed(291, 300, 0.5, 0.99) == 0
-
-
-# -- a subsystem's bound ----------------------------------------------------------------
-
+# -- per-state bounds in a certificate ---------------------------------------
 
 def _two_state_subsystem(rng: np.random.Generator) -> tuple[RolloutCounts, RolloutCounts, float]:
     """1,000 simulated rollouts from each entry state of a white-box subsystem (0.999 and 0.85)."""
@@ -242,36 +89,6 @@ def test_infimum_over_entry_states_is_not_certified_where_the_pooled_estimate_pa
     exact_cert = certify(hlm, {"walk": hlm.spec.subsystem("walk").rollouts}, 0.99, exact={"cross": exact})
     assert exact_cert.value == pytest.approx(0.85) and exact_cert.covered == ("walk",)
 
-
-def test_per_state_bounds_split_only_the_upper_bound() -> None:
-    rs = (RolloutCounts(95, 100, "a"), RolloutCounts(80, 100, "b"), RolloutCounts(99, 100, "c"))
-    b = subsystem_bound("s", rs, 0.03, entry_states="abc")
-    assert b.lower == pytest.approx(lower_bound(80, 100, 0.97))
-    assert b.upper == pytest.approx(min(upper_bound(k, 100, 0.99) for k in (95, 80, 99)))
-    assert b.successes == 274 and b.trials == 300 and b.confidence == pytest.approx(0.97)
-
-
-def test_missing_entry_state_forces_lower_bound_zero() -> None:
-    rs = (RolloutCounts(100, 100, "a"),)
-    b = subsystem_bound("s", rs, 0.01, entry_states="ab")
-    assert b.lower == 0.0 and b.missing == ("b",)
-    assert "no rollouts from entry state(s) b: lower bound 0" in b.note
-    # A state the task never starts the subsystem in needs no counts.
-    ok = subsystem_bound("s", rs, 0.01, entry_states="ab", start_states="a")
-    assert ok.lower == pytest.approx(0.01 ** (1 / 100))
-
-
-def test_pooled_counts_of_a_single_entry_state_are_per_state() -> None:
-    b = subsystem_bound("s", (RolloutCounts(97, 100),), 0.01, entry_states=["a"])
-    assert b.scope == "per-state" and b.worst_state == "a" and b.note == ""
-
-
-def test_mixed_counts_are_rejected() -> None:
-    with pytest.raises(ParameterError, match="'s': rollout counts mix pooled and per-state records"):
-        subsystem_bound("s", (RolloutCounts(1, 2), RolloutCounts(1, 2, "a")), 0.01)
-
-
-# -- the certificate ------------------------------------------------------------------
 
 
 def _labyrinth_with_counts(trials: int = 1000) -> str:
@@ -408,84 +225,7 @@ def test_splitting_alpha_over_the_chosen_route_only_is_not_valid() -> None:
 
 
 # -- sequential certification ------------------------------------------------------------
-
-
-def test_mixture_thresholds_closed_form_without_failures() -> None:
-    """With f = 0, E+ = (1 - s^(n+1)) / ((n + 1)(1 - s) s^n)."""
-    test = SequentialTest(0.99, 0.01)
-    n = int(test.certify_trials(np.array([0]))[0])
-
-    def e_plus(m: int) -> float:
-        return (1 - 0.99 ** (m + 1)) / ((m + 1) * 0.01 * 0.99**m)
-
-    assert e_plus(n) >= 100 > e_plus(n - 1)
-    assert float(np.exp(test.log_evidence(n, 0)[0])) == pytest.approx(e_plus(n), rel=1e-9)
-
-
-@pytest.mark.parametrize("method", ["mixture", "checkpoints"])
-def test_simulation_matches_step_by_step_runs(method: str) -> None:
-    test = SequentialTest(0.95, 0.05, method=method, max_rollouts=4000)  # type: ignore[arg-type]
-    for seed in range(8):
-        p = (0.9, 0.95, 0.97, 1.0)[seed % 4]
-        sim = test.simulate(p, 1, np.random.default_rng(seed))
-        rng = np.random.default_rng(seed)
-        if method == "mixture":
-            fails = np.cumsum(rng.geometric(1 - p, 256 * 4)) if p < 1 else np.array([], dtype=np.int64)
-            outcomes = np.ones(test.max_rollouts, dtype=bool)
-            outcomes[fails[fails <= test.max_rollouts] - 1] = False
-        else:
-            steps = np.diff(np.concatenate([[0], test.checkpoints]))
-            ks = rng.binomial(steps[None, :], p, size=(1, steps.size))[0]
-            outcomes = np.concatenate([np.r_[np.ones(k, bool), np.zeros(m - k, bool)]
-                                       for k, m in zip(ks, steps, strict=True)])
-        run = test.run(outcomes)
-        code = {"certified": 1, "refuted": -1, "undecided": 0}[run.decision]
-        assert (run.rollouts, code) == (int(sim.rollouts[0]), int(sim.decisions[0]))
-
-
-@pytest.mark.parametrize("method", ["mixture", "checkpoints"])
-@pytest.mark.parametrize(("p", "wrong"), [(0.899, "certified"), (0.9, "refuted")])
-def test_sequential_error_rate_at_most_alpha(method: str, p: float, wrong: str) -> None:
-    """At the boundary the test's errors are the rarest events it may commit: <= alpha."""
-    test = SequentialTest(0.9, 0.05, method=method, max_rollouts=20_000)  # type: ignore[arg-type]
-    sim = test.simulate(p, 2000, np.random.default_rng(11))
-    assert sim.rate(wrong) == sim.error_rate <= 0.05  # type: ignore[arg-type]
-
-
-def test_sequential_needs_a_fraction_of_hoeffding() -> None:
-    """The bench's claim at spec 0.99, alpha 0.01: at most 1/3 of Hoeffding's rollouts."""
-    for method in ("mixture", "checkpoints"):
-        test = SequentialTest(0.99, 0.01, method=method)  # type: ignore[arg-type]
-        for p in (0.995, 0.999, 1.0):
-            sim = test.simulate(p, 1000, np.random.default_rng(5))
-            hoeffding = rollouts_needed(p - 0.99, 0.99, "hoeffding")
-            assert sim.rate("certified") >= 0.99
-            assert sim.mean_rollouts <= hoeffding / 3
-
-
-def test_checkpoints_split_alpha() -> None:
-    test = SequentialTest(0.9, 0.05, method="checkpoints", max_rollouts=1000, first_checkpoint=10, growth=2)
-    assert test.checkpoints == (10, 20, 40, 80, 160, 320, 640, 1000)
-    assert test.checkpoint_alpha == pytest.approx(0.05 / 8)
-    cert, refute = test.checkpoint_thresholds()
-    for n, kc, kr in zip(test.checkpoints, cert.tolist(), refute.tolist(), strict=True):
-        level = 1 - 0.05 / 8
-        if kc <= n:
-            assert lower_bound(kc, n, level) >= 0.9 > lower_bound(kc - 1, n, level)
-            assert test.decide(kc, n) == "certified" and test.decide(kc - 1, n) != "certified"
-        else:  # even n successes out of n do not certify
-            assert kc == n + 1 and lower_bound(n, n, level) < 0.9
-        assert kr < 0 or upper_bound(kr, n, level) < 0.9 <= upper_bound(kr + 1, n, level)
-
-
-def test_sequential_validation() -> None:
-    with pytest.raises(ParameterError, match=re.escape("spec must lie strictly between 0 and 1, found 1.0")):
-        SequentialTest(1.0, 0.01)
-    with pytest.raises(ParameterError, match="the rollouts ran out after 3 before the test decided"):
-        SequentialTest(0.9, 0.01).run([True, True, True])
-
-
-# -- repeated looks --------------------------------------------------------------------------------
+# -- repeated looks ------------------------------------------------------------------------
 
 
 def test_look_confidence_spends_at_most_alpha_over_any_number_of_looks() -> None:
@@ -523,3 +263,4 @@ def test_stopping_at_the_first_look_that_holds_is_false_at_most_alpha_of_the_tim
     se = math.sqrt(alpha * (1 - alpha) / runs)
     assert false_spent <= alpha + 3 * se, false_spent
     assert false_fixed > 3 * alpha, false_fixed
+
