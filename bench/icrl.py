@@ -22,14 +22,16 @@ import json
 import statistics
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from hlm_cli.train import add_config_arguments, config_from_args, format_record
-from learning.icrl import ICRLRun, get_world
+from learning.icrl import ICRLRun
+from learning.records import IterationRecord
+from learning.worlds import get_world
 
 PAPER_MEDIAN_STEPS = 1_400_000
 """The paper's ICRL runs met 0.95 in 1.05 M to 1.6 M steps (median about 1.4 M) over 10 seeds."""
@@ -41,9 +43,9 @@ class _Lines:
     def training(self, iteration: int, name: str, done: int, target: int) -> None:
         """Nothing during training."""
 
-    def iteration(self, record: Mapping[str, Any]) -> None:
+    def iteration(self, record: IterationRecord) -> None:
         """The iteration's line."""
-        print("  " + format_record(record), flush=True)
+        print("  " + format_record(record.to_json()), flush=True)
 
 
 def summarise(records: Sequence[dict[str, Any]], status: str) -> dict[str, Any]:

@@ -28,16 +28,22 @@ import argparse
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hlm.errors import HLMError
 from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
-from learning.icrl import ICRLConfig
-from learning.worlds import World
+from learning.config import OBSERVATIONS, ICRLConfig
 from verification.rounding import lower_fixed, upper_fixed
 
+if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
+    from learning.records import IterationRecord
+    from learning.worlds import World
+
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
-PAPER_THRESHOLD = 0.95
+DEFAULTS = ICRLConfig()
+"""The settings a flag left out gets (this project's choices; ``--paper`` changes some)."""
+OUR_OBSERVATION = "onehot"
+"""This project's observation encoding (PPOConfig's default, raw, is the paper's: ``--paper``)."""
 PAPER_COMPOSITE_STEPS = 200
 """The paper measured the composed system with rollouts of at most 200 steps (docs/labyrinth.md,
 "Composed-system measurement")."""
@@ -60,56 +66,64 @@ def _horizon(text: str) -> int:
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """The ICRL settings as flags (shared with ``bench/icrl.py``)."""
     g = p.add_argument_group("ICRL")
+    d = DEFAULTS
     g.add_argument("--threshold", type=probability_arg, metavar="P",
-                   help="required task success probability (default: the model file's, else 0.95)")
-    g.add_argument("--seed", type=int, default=0, metavar="S", help="seeds everything (default 0)")
-    g.add_argument("--n-train", type=_positive, default=50_000, metavar="N",
-                   help="training steps per iteration (default 50000)")
-    g.add_argument("--n-max", type=_positive, default=500_000, metavar="N",
-                   help="training budget per subsystem; spent: the subsystem is capped (default 500000)")
-    g.add_argument("--rollouts", type=_positive, default=300, metavar="N",
-                   help="rollouts per entry state for rollout estimates and certificates (default 300)")
+                   help=f"required task success probability (default: the model file's, else "
+                        f"{d.threshold:g})")
+    g.add_argument("--seed", type=int, default=d.seed, metavar="S",
+                   help=f"seeds everything (default {d.seed})")
+    g.add_argument("--n-train", type=_positive, default=d.n_train, metavar="N",
+                   help=f"training steps per iteration (default {d.n_train})")
+    g.add_argument("--n-max", type=_positive, default=d.n_max, metavar="N",
+                   help=f"training budget per subsystem; spent: the subsystem is capped (default {d.n_max})")
+    g.add_argument("--rollouts", type=_positive, default=d.n_rollouts, metavar="N",
+                   help=f"rollouts per entry state for rollout estimates and certificates (default "
+                        f"{d.n_rollouts})")
     g.add_argument("--composite-rollouts", type=_positive, default=None, metavar="N",
                    help="meta-policy rollouts of the composed system per iteration (default: --rollouts)")
-    g.add_argument("--composite-steps", type=_positive, default=None, metavar="N",
+    g.add_argument("--composite-steps", type=_positive, default=d.composite_max_steps, metavar="N",
                    help="step limit of one composed rollout in all (default: none, each subsystem runs "
-                        "to its horizon; --paper: 200, as the paper measured)")
-    g.add_argument("--confidence", type=confidence_arg, metavar="C",
+                        f"to its horizon; --paper: {PAPER_COMPOSITE_STEPS}, as the paper measured)")
+    g.add_argument("--confidence", type=confidence_arg, default=d.confidence, metavar="C",
                    help="certify the task at confidence C; stop only when the certified bound meets "
                    "it (with rollout estimates C holds for the run: look k gets (1 - C) / (k (k + 1)))")
-    g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default="clopper-pearson",
-                   help="the certificate's bound (default clopper-pearson)")
+    g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default=d.bound,
+                   help=f"the certificate's bound (default {d.bound})")
     g.add_argument("--estimator", choices=("exact", "rollouts"), default=None,
-                   help="subsystem estimates: exact values on the known MDP (default) or rollouts")
+                   help=f"subsystem estimates: exact values on the known MDP or rollouts (default "
+                        f"{d.estimator}; --paper: rollouts)")
     g.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
-                   help="use each subsystem's best-evaluated snapshot (default on)")
-    g.add_argument("--plateau", type=_positive, default=None, metavar="K",
+                   help="use each subsystem's best-evaluated snapshot (default "
+                        f"{'on' if d.keep_best else 'off'}; --paper: off)")
+    g.add_argument("--plateau", type=_positive, default=d.plateau_patience, metavar="K",
                    help="cap a subsystem once its estimate gained at most --plateau-tol over K trainings, "
                         "if the task stays feasible without more from it")
-    g.add_argument("--plateau-tol", type=float, default=0.01, metavar="D",
-                   help="progress that resets --plateau (default 0.01)")
-    g.add_argument("--plateau-min", type=probability_arg, default=0.5, metavar="P",
-                   help="below this best value a subsystem has not learned (for --restart; default 0.5)")
-    g.add_argument("--restart", type=_positive, default=None, metavar="K",
+    g.add_argument("--plateau-tol", type=float, default=d.plateau_tol, metavar="D",
+                   help=f"progress that resets --plateau (default {d.plateau_tol:g})")
+    g.add_argument("--plateau-min", type=probability_arg, default=d.plateau_min, metavar="P",
+                   help=f"below this best value a subsystem has not learned (for --restart; default "
+                        f"{d.plateau_min:g})")
+    g.add_argument("--restart", type=_positive, default=d.restart_patience, metavar="K",
                    help="restart a subsystem's PPO from a fresh network after K trainings that left its "
                         "best value below --plateau-min")
-    g.add_argument("--optimal-caps", action="store_true",
+    g.add_argument("--optimal-caps", action="store_true", default=d.optimal_caps,
                    help="cap every subsystem at the best value any policy attains on the known MDP")
-    g.add_argument("--stochastic", action="store_true",
+    g.add_argument("--stochastic", action="store_true", default=not d.deterministic,
                    help="evaluate and run sampled actions instead of the policies' modes")
-    g.add_argument("--start-from-file", action="store_true",
+    g.add_argument("--start-from-file", action="store_true", default=d.start_from_file,
                    help="start from the model file's success figures instead of measuring the untrained "
                         "policies")
-    g.add_argument("--max-steps", type=_positive, default=None, metavar="N",
+    g.add_argument("--max-steps", type=_positive, default=d.max_total_steps, metavar="N",
                    help="stop once the subsystems together have trained N steps")
     g.add_argument("--paper", action="store_true",
                    help="the paper's settings: raw observations, rollout estimates, last policy, one "
-                        "environment, 200-step composed rollouts (other flags still override)")
+                        f"environment, {PAPER_COMPOSITE_STEPS}-step composed rollouts (other flags still "
+                        "override)")
     t = p.add_argument_group("PPO")
-    t.add_argument("--observation", choices=("raw", "onehot", "multidiscrete"), default=None,
-                   help="observation encoding (default onehot; --paper: raw)")
+    t.add_argument("--observation", choices=OBSERVATIONS, default=None,
+                   help=f"observation encoding (default {OUR_OBSERVATION}; --paper: {d.ppo.observation})")
     t.add_argument("--n-envs", type=_positive, default=None, metavar="N",
-                   help="vectorised environments per trainer (default 4; --paper: 1)")
+                   help=f"vectorised environments per trainer (default {d.ppo.n_envs}; --paper: 1)")
     t.add_argument("--train-horizon", type=_horizon, default=None, metavar="N|horizon",
                    help="steps per training episode (default: 1600 on the labyrinth, as the paper; the "
                         "subsystem's horizon on the small scenario)")
@@ -119,22 +133,22 @@ def config_from_args(args: argparse.Namespace, world: World, file_threshold: flo
                      ) -> ICRLConfig:
     """The :class:`ICRLConfig` of parsed flags."""
     paper = bool(args.paper)
-    ppo = ICRLConfig().ppo
+    ppo = DEFAULTS.ppo
     horizon = args.train_horizon
     ppo = replace(
         ppo,
-        observation=args.observation or ("raw" if paper else "onehot"),
+        observation=args.observation or (ppo.observation if paper else OUR_OBSERVATION),
         n_envs=args.n_envs or (1 if paper else ppo.n_envs),
         train_horizon=world.train_horizon if horizon is None else (None if horizon == 0 else horizon))
     threshold = args.threshold if args.threshold is not None else (
-        file_threshold if file_threshold is not None else PAPER_THRESHOLD)
+        file_threshold if file_threshold is not None else DEFAULTS.threshold)
     return ICRLConfig(
         threshold=threshold, n_train=args.n_train, n_max=args.n_max, n_rollouts=args.rollouts,
         composite_rollouts=args.composite_rollouts or args.rollouts,
         composite_max_steps=args.composite_steps or (PAPER_COMPOSITE_STEPS if paper else None),
-        estimator=args.estimator or ("rollouts" if paper else "exact"),
+        estimator=args.estimator or ("rollouts" if paper else DEFAULTS.estimator),
         confidence=args.confidence, bound=args.bound,
-        keep_best=(not paper) if args.keep_best is None else args.keep_best,
+        keep_best=(False if paper else DEFAULTS.keep_best) if args.keep_best is None else args.keep_best,
         plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
         restart_patience=args.restart, optimal_caps=args.optimal_caps,
         deterministic=not args.stochastic, start_from_file=args.start_from_file,
@@ -200,13 +214,13 @@ class LiveDisplay:
                                   dynamic_ncols=True, postfix=post)
         self.bar.update(done - self.bar.n)
 
-    def iteration(self, record: Mapping[str, Any]) -> None:
+    def iteration(self, record: IterationRecord) -> None:
         """Close the bar and print the iteration's line."""
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-        self.last = record
-        self._tqdm.write(format_record(record), file=self.stream)
+        self.last = record.to_json()
+        self._tqdm.write(format_record(self.last), file=self.stream)
 
 
 def format_record(record: Mapping[str, Any]) -> str:
@@ -254,7 +268,8 @@ def _train(argv: Sequence[str]) -> int:
     import torch
 
     from hlm.io import load_model
-    from learning.icrl import ICRLRun, get_world
+    from learning.icrl import ICRLRun
+    from learning.worlds import get_world
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(argv)
@@ -267,7 +282,7 @@ def _train(argv: Sequence[str]) -> int:
         config = config_from_args(args, world, spec.threshold)
         run = ICRLRun.start(args.out, args.model, world, config, reporter=display)
     status = run.run(display, max_iterations=args.max_iterations)
-    last = run.records[-1]
+    last = run.history[-1].to_json()
     m = last["measured"]
     lo, hi = m["ci99"]
     print(f"{status}: after {last['iteration']} iterations and {last['total_steps']:,} training steps "

@@ -29,7 +29,7 @@ state before the first step. Any other environment runs through
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Protocol, runtime_checkable
@@ -38,6 +38,7 @@ import numpy as np
 
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
+from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP, WhiteBoxValue, exact_subsystem_value
 
 EnvFactory = Callable[[], Any]
@@ -62,39 +63,6 @@ class StatePolicy(Protocol):
 
     def actions(self, states: Sequence[State]) -> np.ndarray:
         """(len(states),) int64 actions of the deterministic policy."""
-
-
-class SubsystemLike(Protocol):
-    """A record with a subsystem's entry states, exit states and horizon."""
-
-    @property
-    def entry_states(self) -> tuple[Hashable, ...]:
-        """Where the subsystem starts."""
-
-    @property
-    def exit_states(self) -> tuple[Hashable, ...]:
-        """Where it should end."""
-
-    @property
-    def horizon(self) -> int:
-        """Steps it may take."""
-
-
-@dataclass(frozen=True)
-class SubsystemSpec:
-    """A subsystem's entry and exit states and horizon (any environment's states).
-
-    Attributes:
-        name: The subsystem's name.
-        entry_states: Where it starts.
-        exit_states: Where it should end.
-        horizon: Steps it may take.
-    """
-
-    name: str
-    entry_states: tuple[State, ...]
-    exit_states: tuple[State, ...]
-    horizon: int
 
 
 @dataclass(frozen=True)
@@ -194,7 +162,7 @@ class TabularPolicy:
         return out
 
 
-def _entry_exit(subsystem: SubsystemLike, horizon: int | None
+def _entry_exit(subsystem: SubsystemTask, horizon: int | None
                 ) -> tuple[tuple[State, ...], tuple[State, ...], int]:
     """The subsystem's entry states, exit states and horizon, validated (every problem together)."""
     entry = tuple(dict.fromkeys(_as_state(x) for x in subsystem.entry_states))
@@ -229,7 +197,7 @@ def _check_count(n: int, what: str) -> int:
     return int(n)
 
 
-def rollout_counts(policy: StatePolicy, subsystem: SubsystemLike, n_rollouts: int, seed: int, *,
+def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: int, seed: int, *,
                    deterministic: bool = True, horizon: int | None = None,
                    env_factory: EnvFactory | None = None, slip_prob: float | None = None,
                    batch: int = 64) -> tuple[RolloutCounts, ...]:
@@ -386,7 +354,7 @@ def _labyrinth_mdp(slip_prob: float) -> ExplicitMDP:
     return labyrinth_mdp(slip_prob)
 
 
-def exact_values(policy: StatePolicy, subsystem: SubsystemLike, mdp: ExplicitMDP | None = None, *,
+def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP | None = None, *,
                  deterministic: bool = True, horizon: int | None = None) -> WhiteBoxValue:
     """The exact probability of reaching the exit within the horizon, from every entry state.
 

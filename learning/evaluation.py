@@ -4,19 +4,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
+from learning.config import Estimator
 from learning.envs.labyrinth import N_ACTIONS
-from learning.estimate import SubsystemSpec, TabularPolicy, exact_values, rollout_counts
-from learning.worlds import World, model_subsystems
+from learning.estimate import TabularPolicy, exact_values, rollout_counts
+from learning.tasks import SubsystemTask, subsystem_tasks
+from learning.worlds import World
 from verification.bounds import lower_bound, upper_bound
-
-Estimator = Literal["exact", "rollouts"]
 
 
 @dataclass(frozen=True)
@@ -34,7 +33,7 @@ class Evaluation:
     counts: tuple[RolloutCounts, ...] = ()
 
 
-def evaluate(world: World, policy: TabularPolicy, subsystem: SubsystemSpec, estimator: Estimator,
+def evaluate(world: World, policy: TabularPolicy, subsystem: SubsystemTask, estimator: Estimator,
              n_rollouts: int, seed: int, deterministic: bool = True) -> Evaluation:
     """Estimate a subsystem policy: exact values on the world's MDP, or rollouts from each entry state."""
     if estimator == "exact":
@@ -97,7 +96,7 @@ def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[
     Complexity: O(total steps) vectorised, plus one table look-up per
     subsystem policy.
     """
-    subs = model_subsystems(hlm.spec)
+    subs = subsystem_tasks(hlm.spec)
     index = world.state_index
     n_states = world.table.next_state.shape[0]
     n_sub = len(subs)

@@ -1,4 +1,4 @@
-"""Figures of an ICRL run, drawn from its ``log.jsonl`` (:mod:`learning.icrl`).
+"""Figures of an ICRL run, drawn from its ``log.jsonl`` (:func:`learning.run_folder.read_log`).
 
 :func:`plot_run` writes three PNGs into the run folder:
 
@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from learning.icrl import read_log
+from learning.run_folder import read_log
 from verification.rounding import lower_fixed, upper_fixed
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",

@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from hlm.errors import ParameterError
-from learning.estimate import SubsystemLike
+from learning.tasks import SubsystemTask
 
 
 @runtime_checkable
@@ -83,9 +83,9 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         self._done = False
 
     @classmethod
-    def from_subsystem(cls, env: gym.Env[Any, Any], subsystem: SubsystemLike,
+    def from_subsystem(cls, env: gym.Env[Any, Any], subsystem: SubsystemTask,
                        seed: int | None = None) -> SubtaskEnv:
-        """The subtask of a record with ``entry_states``, ``exit_states`` and ``horizon``."""
+        """The training environment of a subsystem's task (its entry states, exit states, horizon)."""
         return cls(env, subsystem.entry_states, subsystem.exit_states, subsystem.horizon, seed)
 
     def _problems(self) -> list[str]:

@@ -3,7 +3,7 @@
 :class:`SB3PPOTrainer` trains one subsystem (Neary et al., ICAPS 2022,
 Sec. 6) with PPO on :class:`learning.subtask.SubtaskEnv` over the labyrinth's
 table environment (or any ``env_factory``), ``n_envs`` copies in a
-``DummyVecEnv``. :class:`PPOConfig` holds the paper's hyperparameters as its
+``DummyVecEnv``. :class:`learning.config.PPOConfig` holds the paper's hyperparameters as its
 defaults. Training is resumable in chunks (``train(50_000)`` twice is one
 run of 100,000 steps), single-threaded (``torch.set_num_threads(1)``: on a
 2-core machine two threads made PPO several times slower) and reproducible:
@@ -21,7 +21,6 @@ travel inside the zip.
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -35,93 +34,17 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from hlm.errors import ParameterError
 from hlm.model import State
-from learning.envs.labyrinth import OBSERVATIONS, FastLabyrinthEnv, observation_table, state_index
-from learning.estimate import EnvFactory, StatePolicy, SubsystemLike, SubsystemSpec
+from learning.config import PPOConfig as PPOConfig  # also importable from here, beside its trainer
+from learning.envs.labyrinth import FastLabyrinthEnv, observation_table, state_index
+from learning.estimate import EnvFactory, StatePolicy
 from learning.subtask import SubtaskEnv
+from learning.tasks import SubsystemTask
 
 Observer = Callable[[Sequence[State]], np.ndarray]
 """Maps a batch of environment states to the batch of the policy's observations."""
 
 _META_KEY = "hlm_trainer"
 """Attribute of the PPO model that carries the configuration and the subsystem into the zip."""
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO settings for one subsystem; the defaults are the paper's (``docs/labyrinth.md``, "Training")."""
-
-    learning_rate: float = 2.5e-4
-    """Adam step size (constant)."""
-    steps_per_update: int = 512
-    """Transitions collected per PPO update, over all environments (the paper's n_steps with one
-    environment); each of the ``n_envs`` environments runs ``steps_per_update // n_envs``."""
-    batch_size: int = 64
-    """Minibatch size."""
-    n_epochs: int = 10
-    """Passes over each update's transitions."""
-    gamma: float = 0.99
-    """Discount factor."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    clip_range: float = 0.2
-    """PPO's clipping parameter."""
-    vf_coef: float = 0.5
-    """Value loss coefficient."""
-    max_grad_norm: float = 0.5
-    """Gradient norm clip."""
-    ent_coef: float = 0.0
-    """Entropy bonus coefficient."""
-    n_envs: int = 4
-    """Environments in the ``DummyVecEnv`` (the paper's code used 1; 4 is faster here for the same
-    transitions per update)."""
-    observation: str = "raw"
-    """Observation encoding of the labyrinth: ``raw`` (x, y, dir) as in the paper, ``onehot`` or
-    ``multidiscrete`` (see :func:`learning.envs.labyrinth.observation_table`)."""
-    train_horizon: int | None = 1600
-    """Steps per training episode; the paper trained with MiniGrid's 1,600-step limit and evaluates
-    with the subsystem's horizon (100). None: the subsystem's horizon."""
-    net_arch: tuple[int, ...] = (64, 64)
-    """Hidden layer sizes of the policy and of the value network (Stable-Baselines3's default)."""
-    device: str = "cpu"
-    """Torch device."""
-    seed: int = 0
-    """Seeds the networks, the action sampling, the entry draws and the slips."""
-
-    def __post_init__(self) -> None:
-        problems = []
-        for name in ("steps_per_update", "batch_size", "n_epochs", "n_envs"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                problems.append(f"{name} must be a positive integer, found {value!r}")
-        if not problems and self.steps_per_update % self.n_envs:
-            problems.append(f"steps_per_update ({self.steps_per_update}) must be a multiple of "
-                            f"n_envs ({self.n_envs})")
-        for name in ("learning_rate", "clip_range", "max_grad_norm"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                problems.append(f"{name} must be a positive number, found {value!r}")
-        for name in ("gamma", "gae_lambda"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and 0 <= value <= 1):
-                problems.append(f"{name} must be in [0, 1], found {value!r}")
-        for name in ("vf_coef", "ent_coef"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                problems.append(f"{name} must be a number >= 0, found {value!r}")
-        if self.observation not in OBSERVATIONS:
-            problems.append(f"observation must be one of {', '.join(OBSERVATIONS)}, "
-                            f"found {self.observation!r}")
-        h = self.train_horizon
-        if h is not None and (isinstance(h, bool) or not isinstance(h, int) or h < 1):
-            problems.append(f"train_horizon must be a positive integer or None, found {h!r}")
-        if not (isinstance(self.net_arch, tuple) and self.net_arch
-                and all(isinstance(k, int) and not isinstance(k, bool) and k > 0 for k in self.net_arch)):
-            problems.append(f"net_arch must be a non-empty tuple of positive integers, "
-                            f"found {self.net_arch!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            problems.append(f"seed must be an integer >= 0, found {self.seed!r}")
-        if problems:
-            raise ParameterError("invalid PPOConfig:\n  " + "\n  ".join(problems))
 
 
 def labyrinth_observer(observation: str) -> Observer:
@@ -260,7 +183,7 @@ class SB3PPOTrainer:
             with the environment.
     """
 
-    def __init__(self, subsystem: SubsystemLike, config: PPOConfig | None = None, *,
+    def __init__(self, subsystem: SubsystemTask, config: PPOConfig | None = None, *,
                  env_factory: EnvFactory | None = None, observe: Observer | None = None) -> None:
         self._setup(subsystem, config, env_factory, observe)
         config = self.config
@@ -272,12 +195,12 @@ class SB3PPOTrainer:
             max_grad_norm=config.max_grad_norm, policy_kwargs={"net_arch": list(config.net_arch)},
             device=config.device, seed=config.seed, verbose=0))
 
-    def _setup(self, subsystem: SubsystemLike, config: PPOConfig | None, env_factory: EnvFactory | None,
+    def _setup(self, subsystem: SubsystemTask, config: PPOConfig | None, env_factory: EnvFactory | None,
                observe: Observer | None) -> None:
         """Validate the subsystem and the observer; build the vectorised training environment."""
         torch.set_num_threads(1)
         self.config = config = PPOConfig() if config is None else config
-        self.subsystem = SubsystemSpec(
+        self.subsystem = SubsystemTask(
             name=str(getattr(subsystem, "name", "")),
             entry_states=tuple(_tupled(x) for x in subsystem.entry_states),
             exit_states=tuple(_tupled(x) for x in subsystem.exit_states),
@@ -394,7 +317,7 @@ class SB3PPOTrainer:
         config_data["net_arch"] = tuple(config_data.get("net_arch", (64, 64)))
         config = PPOConfig(**config_data)
         sub = meta["subsystem"]
-        subsystem = SubsystemSpec(name=sub["name"],
+        subsystem = SubsystemTask(name=sub["name"],
                                   entry_states=tuple(_tupled(x) for x in sub["entry_states"]),
                                   exit_states=tuple(_tupled(x) for x in sub["exit_states"]),
                                   horizon=int(sub["horizon"]))

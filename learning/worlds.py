@@ -23,7 +23,7 @@ from hlm.errors import ParameterError, did_you_mean
 from hlm.model import ModelSpec, State
 from learning.envs.gridworld import SMALL_LAYOUT, GridLayout
 from learning.envs.labyrinth import SLIP_PROB, TransitionTable
-from learning.estimate import SubsystemSpec
+from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP
 
 
@@ -135,22 +135,13 @@ def get_world(name: str, initial_state: State | None = None) -> World:
                          f"map file){did_you_mean(name, tuple(WORLDS))}")
 
 
-def model_subsystems(spec: ModelSpec) -> tuple[SubsystemSpec, ...]:
-    """Each subsystem's entry states (union of its entry conditions), exit states and horizon."""
-    out = []
-    for sub in spec.subsystems:
-        entry = tuple(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
-        out.append(SubsystemSpec(sub.name, entry, spec.conditions[sub.exit].states, sub.horizon))
-    return tuple(out)
-
-
 def without_success_figures(spec: ModelSpec) -> ModelSpec:
     """The model with every success_prob, rollouts and max_success_prob removed (ICRL measures its own)."""
     subs = tuple(replace(s, success_prob=None, rollouts=(), max_success_prob=None) for s in spec.subsystems)
     return replace(spec, subsystems=subs)
 
 
-def check_world(world: World, subsystems: Sequence[SubsystemSpec]) -> None:
+def check_world(world: World, subsystems: Sequence[SubsystemTask]) -> None:
     """Every entry and exit state of the model must be a live state of the world.
 
     Raises:

@@ -37,11 +37,11 @@ from learning.envs.labyrinth import (
 )
 from learning.estimate import (
     StatePolicy,
-    SubsystemSpec,
     TabularPolicy,
     exact_values,
     rollout_counts,
 )
+from learning.tasks import SubsystemTask
 from verification.certify import certify
 from verification.reachability import max_reach_probability
 from verification.subsystem_bounds import subsystem_bound
@@ -81,7 +81,7 @@ def test_tabular_policies_are_state_policies() -> None:
 
 def test_one_step_success_is_the_probability_of_not_slipping_away() -> None:
     """From (1, 1, 0) forward reaches (2, 1, 0): P = 1 - slip + slip / 3 within one step."""
-    one_step = SubsystemSpec("one", ((1, 1, 0),), ((2, 1, 0),), horizon=1)
+    one_step = SubsystemTask("one", ((1, 1, 0),), ((2, 1, 0),), horizon=1)
     policy = TabularPolicy.from_actions({(1, 1, 0): FORWARD, (2, 1, 0): FORWARD}, N_ACTIONS)
     mdp_states = [x for x, a in zip(labyrinth_mdp().states, labyrinth_mdp().actions, strict=True) if a]
     full = TabularPolicy.from_actions({x: FORWARD for x in mdp_states}, N_ACTIONS)
@@ -135,7 +135,7 @@ def test_sampled_rollouts_match_the_stochastic_value_not_the_deterministic_one(n
 
 def test_uniform_random_policy() -> None:
     """A short synthetic subsystem the uniform policy solves about half the time."""
-    sub = SubsystemSpec("near", ((1, 1, 0),), ((3, 1, 0),), horizon=12)
+    sub = SubsystemTask("near", ((1, 1, 0),), ((3, 1, 0),), horizon=12)
     mdp = labyrinth_mdp()
     policy = TabularPolicy.uniform([x for x, a in zip(mdp.states, mdp.actions, strict=True) if a], N_ACTIONS)
     value = exact_values(policy, sub, mdp, deterministic=False).value
@@ -158,7 +158,7 @@ def test_rollouts_through_subtask_env_match_the_exact_value(env_cls: type, deter
 
 def test_counts_are_per_entry_state_in_order_and_feed_certify() -> None:
     entries = ((1, 1, 0), (1, 1, 1), (2, 3, 2), (4, 1, 3))
-    sub = SubsystemSpec("room", entries, ((3, 5, 0),), horizon=100)
+    sub = SubsystemTask("room", entries, ((3, 5, 0),), horizon=100)
     policy = noisy_shortest("c0", keep=0.9)
     counts = rollout_counts(policy, sub, 300, seed=7, deterministic=False)
     assert [c.state for c in counts] == list(entries)
@@ -172,7 +172,7 @@ def test_counts_are_per_entry_state_in_order_and_feed_certify() -> None:
     assert bound.scope == "per-state"
     assert 0 < bound.lower <= min(c.success_rate for c in counts)
     # The i-th state's draws do not depend on the states after it; the seed reproduces them.
-    assert rollout_counts(policy, SubsystemSpec("one", entries[:1], ((3, 5, 0),), 100), 300, seed=7,
+    assert rollout_counts(policy, SubsystemTask("one", entries[:1], ((3, 5, 0),), 100), 300, seed=7,
                           deterministic=False) == counts[:1]
     assert rollout_counts(policy, sub, 300, seed=7, deterministic=False) == counts
     assert rollout_counts(policy, sub, 300, seed=8, deterministic=False) != counts
@@ -199,11 +199,11 @@ def test_zero_rollouts() -> None:
 def test_validation_errors() -> None:
     policy = shortest("c0")
     with pytest.raises(ParameterError, match=re.escape("entry state: (3, 7, 0) is in lava")):
-        rollout_counts(policy, SubsystemSpec("x", ((3, 7, 0),), ((3, 5, 0),), 10), 10, seed=0)
+        rollout_counts(policy, SubsystemTask("x", ((3, 7, 0),), ((3, 5, 0),), 10), 10, seed=0)
     with pytest.raises(ParameterError, match=re.escape("exit state: (0, 0, 0) is in a wall")):
-        rollout_counts(policy, SubsystemSpec("x", ((1, 1, 0),), ((0, 0, 0),), 10), 10, seed=0)
+        rollout_counts(policy, SubsystemTask("x", ((1, 1, 0),), ((0, 0, 0),), 10), 10, seed=0)
     with pytest.raises(ParameterError) as info:
-        rollout_counts(policy, SubsystemSpec("x", ((1, 1, 0),), ((1, 1, 0),), 0), 10, seed=0)
+        rollout_counts(policy, SubsystemTask("x", ((1, 1, 0),), ((1, 1, 0),), 0), 10, seed=0)
     assert "horizon must be a positive integer, found 0" in str(info.value)
     assert "entry states that are exit states: (1, 1, 0)" in str(info.value)
     with pytest.raises(ParameterError, match=re.escape("n_rollouts must be an integer >= 0, found -1")):

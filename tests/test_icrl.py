@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -32,22 +33,17 @@ from hlm.build import build_hlm
 from hlm.errors import ParameterError
 from hlm.io import load_model
 from hlm_cli.train import main
+from learning.config import ICRLConfig
 from learning.envs import labyrinth as lab
 from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, GridWorldEnv, optimal_values
 from learning.estimate import TabularPolicy, exact_values
-from learning.icrl import (
-    CompositeCounts,
-    ICRLConfig,
-    ICRLRun,
-    RunError,
-    SubsystemState,
-    composite_rollouts,
-    evaluate,
-    get_world,
-    model_subsystems,
-    read_log,
-)
+from learning.evaluation import CompositeCounts, composite_rollouts, evaluate
+from learning.icrl import ICRLRun
+from learning.progress import SubsystemProgress
+from learning.run_folder import RunError, RunFolder, read_log
+from learning.tasks import subsystem_tasks
 from learning.train import PPOConfig
+from learning.worlds import get_world
 from verification.certify import look_confidence
 from verification.reachability import max_reach_graph
 
@@ -79,14 +75,14 @@ def small_with_greedy_policies() -> tuple[Any, Any, dict[str, Any], dict[str, Ta
     """The small scenario's world, HLM, subsystems by name and a greedy policy for each."""
     world = get_world("small")
     spec = load_model(SMALL)
-    subs = {s.name: s for s in model_subsystems(spec)}
+    subs = {s.name: s for s in subsystem_tasks(spec)}
     policies = {n: greedy_policy(world, s.exit_states, s.horizon) for n, s in subs.items()}
     return world, build_hlm(spec), subs, policies
 
 
 def reference_composite(world: Any, hlm: Any, meta: Any, policies: Any, seed: int) -> tuple[bool, int]:
     """The composed system stepped one action at a time through the world's Gymnasium environment."""
-    subs = model_subsystems(hlm.spec)
+    subs = subsystem_tasks(hlm.spec)
     env = world.make_env("raw").unwrapped
     env.reset(seed=seed, options={"state": hlm.spec.initial})
     h, runs, steps = hlm.initial, 0, 0
@@ -115,6 +111,20 @@ def reference_composite(world: Any, hlm: Any, meta: Any, policies: Any, seed: in
 
 def strip(record: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in record.items() if k not in VOLATILE}
+
+
+def downgrade_to_format_1(out: Path) -> None:
+    """Rewrite a run folder's checkpoint and log as the previous version wrote them: checkpoint
+    format 1 without a look counter, records without a schema key, subsystems without ``measured``."""
+    state = json.loads((out / "state.json").read_text())
+    assert state["format"] == 2
+    records = [{k: v for k, v in r.items() if k != "schema"} for r in state["records"]]
+    state = {k: v for k, v in state.items() if k != "looks"}
+    state.update(format=1, records=records,
+                 subsystems={n: {k: v for k, v in s.items() if k != "measured"}
+                             for n, s in state["subsystems"].items()})
+    (out / "state.json").write_text(json.dumps(state))
+    (out / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
 
 
 # -- gridworlds -------------------------------------------------------------------------------
@@ -153,7 +163,7 @@ def test_optimal_values_bound_every_policy_and_the_small_nook_caps_route_a() -> 
         index = np.array([world.mdp().index[x] for x in world.live_states])
         assert np.all(value[index] <= best[[world.state_index(x) for x in world.live_states]] + 1e-12)
     small = get_world("small")
-    a2 = next(s for s in model_subsystems(load_model(SMALL)) if s.name == "a2")
+    a2 = next(s for s in subsystem_tasks(load_model(SMALL)) if s.name == "a2")
     v = optimal_values(small.table, [small.state_index(x) for x in a2.exit_states], a2.horizon)
     assert v[small.state_index(a2.entry_states[0])] == pytest.approx(0.8913, abs=1e-4)
     greedy = greedy_policy(small, a2.exit_states, a2.horizon)
@@ -194,7 +204,7 @@ def test_composite_rollouts_are_the_environment_stepped_by_hand(env_name: str) -
     world = get_world(env_name)
     spec = load_model(LABYRINTH if env_name == "labyrinth" else SMALL)
     hlm = build_hlm(spec)
-    subs = model_subsystems(spec)
+    subs = subsystem_tasks(spec)
     policies = {s.name: greedy_policy(world, s.exit_states, s.horizon) for s in subs}
     route = ("c1", "c3", "c8", "c10", "c11") if env_name == "labyrinth" else ("a1", "a2")
     meta = max_reach_graph(hlm, {n: 0.9 if n in route else 0.0 for n in hlm.subsystems}).policy
@@ -242,6 +252,25 @@ def test_a_step_limit_truncates_the_same_composed_rollouts() -> None:
     assert all(c.steps <= 2000 * m for c, m in zip(limited, limits, strict=True))
 
 
+def test_flags_take_their_defaults_from_the_config() -> None:
+    from hlm_cli.train import build_parser
+
+    parser = build_parser()
+    args, default = parser.parse_args([LABYRINTH, "--out", "x"]), ICRLConfig()
+    flags = {"seed": "seed", "n_train": "n_train", "n_max": "n_max", "rollouts": "n_rollouts",
+             "bound": "bound", "plateau": "plateau_patience", "plateau_tol": "plateau_tol",
+             "plateau_min": "plateau_min", "restart": "restart_patience", "optimal_caps": "optimal_caps",
+             "start_from_file": "start_from_file", "max_steps": "max_total_steps",
+             "composite_steps": "composite_max_steps", "confidence": "confidence"}
+    assert {f: getattr(args, f) for f in flags} == {f: getattr(default, k) for f, k in flags.items()}
+    assert args.stochastic is (not default.deterministic)
+    text = " ".join(parser.format_help().split())
+    for shown in (f"(default {default.n_train})", f"(default {default.n_max})",
+                  f"(default {default.n_rollouts})", f"(default {default.bound})",
+                  f"else {default.threshold:g})", f"default {default.plateau_min:g})"):
+        assert shown in text
+
+
 def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
     from hlm_cli.train import build_parser, config_from_args
 
@@ -260,7 +289,7 @@ def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
 
 def test_rollout_estimates_agree_with_exact_values() -> None:
     world = get_world("small")
-    sub = next(s for s in model_subsystems(load_model(SMALL)) if s.name == "a2")
+    sub = next(s for s in subsystem_tasks(load_model(SMALL)) if s.name == "a2")
     policy = greedy_policy(world, sub.exit_states, sub.horizon)
     exact = evaluate(world, policy, sub, "exact", 0, 0)
     rolled = evaluate(world, policy, sub, "rollouts", 4000, 1)
@@ -296,7 +325,7 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
 def test_plateau_rule(history: list[float], capped: bool) -> None:
     run = ICRLRun.__new__(ICRLRun)
     run.config = replace(FAST, plateau_patience=2)
-    st = SubsystemState("x", history=history, best=max(history))
+    st = SubsystemProgress("x", history=history, best=max(history))
     assert run._plateaued(st) is capped
     run.config = FAST  # no patience: never
     assert run._plateaued(st) is False
@@ -305,7 +334,7 @@ def test_plateau_rule(history: list[float], capped: bool) -> None:
 def test_plateau_caps_only_what_the_task_can_do_without(tmp_path: Path) -> None:
     run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), replace(FAST, plateau_patience=1))
     assert run._feasible_with_cap("a2", 0.0)  # route B remains
-    run.state["a2"].cap = 0.0
+    run.progress["a2"].cap = 0.0
     assert not run._feasible_with_cap("b2", 0.5)  # then B is the only way: b2 must train on
     assert run._feasible_with_cap("b2", 0.96)
 
@@ -317,7 +346,7 @@ def test_a_subsystem_that_never_learns_is_restarted(tmp_path: Path) -> None:
     assert [r["trained"] for r in run.records[1:]] == ["a2"] * 3  # route A first; a2 learns nothing
     assert [r["restarted"] for r in run.records[1:]] == [False, False, True]
     assert run.records[-1]["steps"]["a2"] == 3 * 1024  # the steps before the restart still count
-    assert run.state["a2"].restarts == 1 and run.state["a2"].since_start == 1
+    assert run.progress["a2"].restarts == 1 and run.progress["a2"].since_start == 1
 
 
 def test_a_model_that_does_not_fit_the_environment_is_an_error(tmp_path: Path) -> None:
@@ -417,6 +446,12 @@ def test_rollout_certificates_look_with_spent_confidence_and_bound_the_true_valu
     for n in last["route"]:
         assert last["lower"][n] <= true[n]
     assert all(c["kind"] == "rollouts" for c in certs)
+    assert run.looks.taken == len(looks)  # the look counter is state, saved in the checkpoint
+    assert RunFolder(run.out).load().looks == len(looks)
+    old = tmp_path / "format-1"
+    shutil.copytree(run.out, old)
+    downgrade_to_format_1(old)  # the previous version's checkpoint: the looks are recounted once
+    assert RunFolder(old).load().looks == len(looks)
     from learning.plots import plot_run
 
     assert all(p.stat().st_size > 1000 for p in plot_run(run.out, out=tmp_path / "plots")
@@ -429,14 +464,15 @@ def test_caps_that_meet_the_task_without_a_certificate_end_the_run(tmp_path: Pat
     cfg = replace(FAST, estimator="rollouts", confidence=0.9, n_rollouts=20)
     run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
     for n in ("b1", "b2", "b3"):
-        run.state[n].cap, run.state[n].cap_reason = 1.0, "n_max"
-        run.state[n].estimate = 1.0
+        run.progress[n].cap, run.progress[n].cap_reason = 1.0, "n_max"
+        run.progress[n].estimate = 1.0
     run._update_lower(0)
     record = run.iterate()
-    assert run.status == "infeasible" and record["status"] == "infeasible"
-    assert record["trained"] is None and not record["certificate"]["holds"]
-    assert "only with capped subsystems at their caps (b1: certified >= 0, cap 1; b2:" in record["message"]
-    assert "more rollouts per entry state (--rollouts)" in record["message"]
+    assert run.status == "infeasible" and record.status == "infeasible"
+    assert record.trained is None and record.certificate is not None and not record.certificate.holds
+    assert record.message is not None
+    assert "only with capped subsystems at their caps (b1: certified >= 0, cap 1; b2:" in record.message
+    assert "more rollouts per entry state (--rollouts)" in record.message
 
 
 def test_log_and_checkpoint_hold_every_iteration(fast_run: ICRLRun) -> None:
@@ -452,10 +488,15 @@ def test_log_and_checkpoint_hold_every_iteration(fast_run: ICRLRun) -> None:
                           "route", "predicted", "measured", "certificate", "wall_time"}
 
 
-def test_resume_repeats_the_uninterrupted_iterations(fast_run: ICRLRun, tmp_path: Path) -> None:
+@pytest.mark.parametrize("checkpoint_format", [2, 1])
+def test_resume_repeats_the_uninterrupted_iterations(fast_run: ICRLRun, tmp_path: Path,
+                                                     checkpoint_format: int) -> None:
+    """Also from a checkpoint of the previous version (format 1, records of schema 1)."""
     out = tmp_path / "resumed"
     run = ICRLRun.start(out, SMALL, get_world("small"), FAST)
     assert run.run(max_iterations=3) == "stopped"
+    if checkpoint_format == 1:
+        downgrade_to_format_1(out)
     (out / "trainers" / "a2.0099.tmp.zip").write_bytes(b"a torn write")  # a killed iteration's leftovers
     with open(out / "log.jsonl", "a") as f:
         f.write('{"iteration": 4, "tot')
@@ -475,6 +516,13 @@ def test_resume_and_start_errors(tmp_path: Path, fast_run: ICRLRun) -> None:
         ICRLRun.start(fast_run.out, SMALL, get_world("small"), FAST)
     with pytest.raises(RunError, match=re.escape("the run has ended (status met)")):
         fast_run.iterate()
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "state.json").write_text(json.dumps({"format": 7}))
+    with pytest.raises(RunError, match=re.escape(
+            "checkpoint format 7, this version resumes formats 1, 2; resume it with the hlm-toolkit "
+            "version that wrote it, or start a new run in another --out")):
+        ICRLRun.resume(foreign)
 
 
 # -- hlm-train and its plots ----------------------------------------------------------------------

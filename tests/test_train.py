@@ -31,7 +31,8 @@ from learning.envs.labyrinth import (
     observation_table,
     transition_table,
 )
-from learning.estimate import StatePolicy, SubsystemSpec, exact_values, rollout_counts
+from learning.estimate import StatePolicy, exact_values, rollout_counts
+from learning.tasks import SubsystemTask
 from learning.train import (
     BestSnapshot,
     PPOConfig,
@@ -41,7 +42,7 @@ from learning.train import (
     labyrinth_observer,
 )
 
-NEAR = SubsystemSpec("near", ((1, 1, 0),), ((3, 1, 0),), horizon=8)
+NEAR = SubsystemTask("near", ((1, 1, 0),), ((3, 1, 0),), horizon=8)
 """Two steps east of the start; the untrained policy succeeds with probability about 0.23."""
 LIVE = [index_state(s) for s in np.flatnonzero(transition_table().walkable & ~transition_table().failure)]
 
@@ -165,7 +166,7 @@ def test_save_and_load_round_trip(tmp_path: Path) -> None:
     assert zipfile.is_zipfile(path)
     loaded = SB3PPOTrainer.load(path)
     assert loaded.config == config
-    assert loaded.subsystem == SubsystemSpec("c5", ((5, 10, 1),), ((3, 15, 1),), 100)
+    assert loaded.subsystem == SubsystemTask("c5", ((5, 10, 1),), ((3, 15, 1),), 100)
     assert loaded.steps_done == 512
     assert np.array_equal(loaded.policy.actions(LIVE), trainer.policy.actions(LIVE))
     assert np.array_equal(loaded.policy.action_probs(LIVE), trainer.policy.action_probs(LIVE))
@@ -221,7 +222,7 @@ def test_other_environments_and_observers() -> None:
     with pytest.raises(ParameterError, match=re.escape(message)):
         SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig(observation="raw"), observe=labyrinth_observer("onehot"))
     with pytest.raises(ParameterError, match="invalid subtask"):
-        SB3PPOTrainer(SubsystemSpec("bad", ((3, 7, 0),), ((3, 5, 0),), 10))
+        SB3PPOTrainer(SubsystemTask("bad", ((3, 7, 0),), ((3, 5, 0),), 10))
 
 
 @pytest.mark.slow

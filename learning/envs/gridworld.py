@@ -31,11 +31,11 @@ import numpy as np
 from gymnasium import spaces
 
 from hlm.errors import ParameterError
+from learning.config import OBSERVATIONS
 from learning.envs.labyrinth import (
     DIR_TO_VEC,
     N_ACTIONS,
     N_DIRECTIONS,
-    OBSERVATIONS,
     SLIP_PROB,
     TransitionTable,
     executed_action_probs,

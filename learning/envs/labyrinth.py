@@ -35,7 +35,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from types import MappingProxyType
-from typing import Any, Literal, SupportsFloat
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -47,6 +47,8 @@ from minigrid.core.world_object import Goal, Lava
 from minigrid.minigrid_env import MiniGridEnv
 
 from hlm.errors import ParameterError
+from learning.config import OBSERVATIONS, Observation
+from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP, explicit_mdp
 
 WIDTH = 20
@@ -75,8 +77,6 @@ DEFAULT_MAX_STEPS = 200
 SUBSYSTEM_HORIZON = 100
 
 LabyrinthState = tuple[int, int, int]
-Observation = Literal["raw", "onehot", "multidiscrete"]
-OBSERVATIONS: tuple[str, ...] = ("raw", "onehot", "multidiscrete")
 GOAL_STATES: tuple[LabyrinthState, ...] = tuple((*GOAL_CELL, d) for d in range(N_DIRECTIONS))
 
 
@@ -343,24 +343,7 @@ def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
     return space, table
 
 
-@dataclass(frozen=True)
-class SubsystemStates:
-    """A labyrinth subsystem's entry and exit states (the exact states of models/labyrinth.yaml).
-
-    Attributes:
-        name: The subsystem's name (c0 ... c11).
-        entry_states: Where it starts.
-        exit_states: Where it should end.
-        horizon: Steps it may take.
-    """
-
-    name: str
-    entry_states: tuple[LabyrinthState, ...]
-    exit_states: tuple[LabyrinthState, ...]
-    horizon: int = SUBSYSTEM_HORIZON
-
-
-def _subsystems() -> Mapping[str, SubsystemStates]:
+def _subsystems() -> Mapping[str, SubsystemTask]:
     rows: tuple[tuple[str, LabyrinthState, tuple[LabyrinthState, ...]], ...] = (
         ("c0", (1, 1, 0), ((3, 5, 0),)),
         ("c1", (1, 1, 0), ((5, 2, 1),)),
@@ -375,11 +358,12 @@ def _subsystems() -> Mapping[str, SubsystemStates]:
         ("c10", (16, 15, 1), ((10, 17, 2),)),
         ("c11", (10, 17, 2), GOAL_STATES),
     )
-    return MappingProxyType({name: SubsystemStates(name, (entry,), exits) for name, entry, exits in rows})
+    return MappingProxyType({name: SubsystemTask(name, (entry,), exits, SUBSYSTEM_HORIZON)
+                             for name, entry, exits in rows})
 
 
-SUBSYSTEMS: Mapping[str, SubsystemStates] = _subsystems()
-"""The twelve subsystems of the labyrinth task, by name."""
+SUBSYSTEMS: Mapping[str, SubsystemTask] = _subsystems()
+"""The twelve subsystems of the labyrinth task, by name (the exact states of models/labyrinth.yaml)."""
 
 
 def _mission() -> str:

@@ -1,0 +1,118 @@
+"""When an ICRL run certifies its task, and at which confidence: the look policy.
+
+With exact estimates (``estimator="exact"``) the certificate is Theorem 1 at
+the exact values the run measured for the policies in use
+(:func:`exact_certificate`): no statistics, so certifying after every
+iteration costs no confidence.
+
+With rollouts every certificate spends part of the run's error budget
+alpha = 1 - confidence. The run keeps count of its *looks* (:class:`Looks`,
+saved in the checkpoint) and :func:`rollout_certificate` does, per
+iteration:
+
+1. draw fresh counts and bound every subsystem at the confidence of the
+   next look k = taken + 1, which :func:`verification.certify.look_confidence`
+   gives alpha / (k (k + 1)) of the error; these bounds guide the synthesis
+   and certify nothing;
+2. only when they meet the threshold T, *look*: draw fresh counts again,
+   certify at that level, and stop the run if the certificate holds.
+
+The errors of all looks sum to at most alpha, so the certificate a run stops
+on is false with probability <= alpha however many looks it took.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from hlm.build import HighLevelModel
+from hlm.model import RolloutCounts
+from learning.records import CertificateKind, CertificateRecord, LookRecord
+from verification.bounds import Bound
+from verification.certify import Certificate, certify, look_confidence
+from verification.rounding import lower_sig
+
+CountsDraw = Callable[[], Mapping[str, Sequence[RolloutCounts]]]
+"""Draws fresh rollout counts of every subsystem's policy in use (per entry state)."""
+
+
+@dataclass(frozen=True)
+class Looks:
+    """The looks a rollout-certifying run has taken (typed state, saved in the checkpoint).
+
+    Attributes:
+        taken: Looks taken so far; the next one is look ``taken + 1``.
+    """
+
+    taken: int = 0
+
+    @property
+    def next(self) -> int:
+        """The index k of the next look (1 for the first)."""
+        return self.taken + 1
+
+    def level(self, confidence: float) -> float:
+        """The confidence the next look gets: 1 - alpha / (k (k + 1)) for alpha = 1 - ``confidence``."""
+        return look_confidence(confidence, self.next)
+
+    def after(self, certificate: CertificateRecord | None) -> Looks:
+        """The looks once an iteration with this certificate is recorded (one more if it looked)."""
+        if certificate is None or certificate.look is None:
+            return self
+        return Looks(self.taken + 1)
+
+
+def certificate_record(cert: Certificate, *, confidence: float, statement: str, holds: bool,
+                       look: LookRecord | None, kind: CertificateKind) -> CertificateRecord:
+    """A certificate's value, meta-policy, route and per-subsystem lower bounds, as a record."""
+    return CertificateRecord(
+        value=float(cert.value), route=tuple(cert.route),
+        policy=tuple(None if c is None else int(c) for c in cert.policy),
+        lower={b.name: float(b.lower) for b in cert.subsystems}, confidence=float(confidence),
+        statement=statement, holds=holds, look=look, kind=kind)
+
+
+def exact_certificate(hlm: HighLevelModel, measured: Mapping[str, float], confidence: float, bound: Bound,
+                      threshold: float) -> CertificateRecord:
+    """Theorem 1 at the exact values ``measured`` (never the model file's guesses, which no policy
+    was measured to attain); no statistics, no look."""
+    cert = certify(hlm, {}, confidence, bound, exact=measured)
+    return certificate_record(cert, confidence=cert.confidence, statement=cert.statement,
+                              holds=cert.holds(threshold), look=None, kind="exact")
+
+
+def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bound: Bound,
+                        threshold: float, guide_counts: CountsDraw, look_counts: CountsDraw
+                        ) -> CertificateRecord:
+    """The guiding bound at the next look's level and, when it meets ``threshold``, the look.
+
+    Args:
+        hlm: The HLM.
+        looks: The looks taken so far.
+        confidence: The run's confidence (for all its looks together).
+        bound: The one-sided bound per entry state.
+        threshold: The task's threshold T.
+        guide_counts: Draws the guide's fresh counts (always called).
+        look_counts: Draws the look's fresh counts (called only when the run looks).
+
+    Returns:
+        The record of the certificate the run looked at (``look`` set), or of the guide
+        (``look`` None, ``holds`` False).
+    """
+    level = looks.level(confidence)
+    guide = certify(hlm, guide_counts(), level, bound)
+    if not guide.holds(threshold):
+        return certificate_record(
+            guide, confidence=confidence, holds=False, look=None, kind="rollouts",
+            statement=f"not certified: bounds at the next look's level {level:.6g} give "
+                      f"P(task) >= {lower_sig(guide.value)} < {threshold:g}")
+    k = looks.next
+    cert = certify(hlm, look_counts(), level, bound)
+    holds = cert.holds(threshold)
+    statement = (f"P(task) >= {lower_sig(cert.value)} with confidence >= {confidence:.6g} "
+                 f"(look {k} of the run, at {level:.6g})" if holds else
+                 f"not certified: look {k} at {level:.6g} gave P(task) >= {lower_sig(cert.value)} "
+                 f"< {threshold:g}")
+    return certificate_record(cert, confidence=confidence, holds=holds, statement=statement,
+                              look=LookRecord(k, float(level), float(guide.value)), kind="rollouts")
