@@ -49,7 +49,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import special, stats
 
-from verification.bounds import Bound, rollouts_needed
+from verification.bounds import BoundMethod, rollouts_needed
 from verification.sequential import SequentialTest
 
 
@@ -68,7 +68,7 @@ class Row:
     certified_exact: float | None = None
 
 
-def certify_successes(n: np.ndarray, spec: float, alpha: float, bound: Bound) -> np.ndarray:
+def certify_successes(n: np.ndarray, spec: float, alpha: float, bound: BoundMethod) -> np.ndarray:
     """Per n, the fewest successes whose lower bound clears ``spec`` (n + 1 if none)."""
     n = np.asarray(n, dtype=np.int64)
     if bound == "hoeffding":
@@ -84,7 +84,7 @@ def certify_successes(n: np.ndarray, spec: float, alpha: float, bound: Bound) ->
     return np.where(ok_top, lo, n + 1)
 
 
-def power_design(p: float, spec: float, alpha: float, bound: Bound, power: float) -> int:
+def power_design(p: float, spec: float, alpha: float, bound: BoundMethod, power: float) -> int:
     """The smallest n whose fixed-n test certifies with probability >= power at p."""
     if p <= spec:
         raise ValueError("a power design needs p > spec")
@@ -99,7 +99,7 @@ def power_design(p: float, spec: float, alpha: float, bound: Bound, power: float
         top *= 2
 
 
-def simulate_fixed(n: int, p: float, spec: float, alpha: float, bound: Bound, runs: int,
+def simulate_fixed(n: int, p: float, spec: float, alpha: float, bound: BoundMethod, runs: int,
                    rng: np.random.Generator) -> tuple[float, float, float]:
     """(certified fraction, false-certification fraction, exact P(certify)) of a fixed-n design."""
     k_min = int(certify_successes(np.array([n]), spec, alpha, bound)[0])

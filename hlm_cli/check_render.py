@@ -75,7 +75,7 @@ def _certificate_json(report: CheckReport) -> dict[str, Any] | None:
                                     for x, m in per_state]}
                   for name, (spec, per_state) in report.successes_needed.items()}
     return {
-        "value": cert.value, "confidence": cert.confidence, "bound": cert.bound, "split": cert.split,
+        "value": cert.value, "confidence": cert.confidence, "bound": cert.bound_method, "split": cert.split,
         "alpha_share": cert.alpha_share, "covered": list(cert.covered), "route": list(cert.route),
         "statement": cert.statement, "kind": cert.kind, "notes": list(cert.notes), "subsystems": rows,
         "pooled": list(cert.pooled), "value_with_pooled": cert.value_with_pooled,

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from hlm.errors import ParameterError
 
 if TYPE_CHECKING:  # verification.bounds imports scipy.stats
-    from verification.bounds import Bound
+    from verification.bounds import BoundMethod
 
 Estimator = Literal["exact", "rollouts"]
 """How a subsystem policy is estimated: exact values on the known MDP, or rollout counts."""
@@ -127,7 +127,7 @@ class ICRLConfig:
     (not the point prediction) meets T, and rollout-based lower bounds drive the synthesis. With
     rollouts the confidence holds for the run as a whole: its repeated looks share the error budget
     (:func:`verification.certify.look_confidence`)."""
-    bound: Bound = "clopper-pearson"
+    bound: BoundMethod = "clopper-pearson"
     """The certificate's one-sided bound (``clopper-pearson`` or ``hoeffding``)."""
     keep_best: bool = True
     """Use each subsystem's best-evaluated snapshot (its estimate and its policy), not the last one."""

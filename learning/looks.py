@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from hlm.build import HighLevelModel
 from hlm.model import RolloutCounts
 from learning.records import CertificateKind, CertificateRecord, LookRecord
-from verification.bounds import Bound
+from verification.bounds import BoundMethod
 from verification.certify import Certificate, certify, look_confidence
 from verification.rounding import lower_sig
 
@@ -73,8 +73,8 @@ def certificate_record(cert: Certificate, *, confidence: float, statement: str, 
         statement=statement, holds=holds, look=look, kind=kind)
 
 
-def exact_certificate(hlm: HighLevelModel, measured: Mapping[str, float], confidence: float, bound: Bound,
-                      threshold: float) -> CertificateRecord:
+def exact_certificate(hlm: HighLevelModel, measured: Mapping[str, float], confidence: float,
+                      bound: BoundMethod, threshold: float) -> CertificateRecord:
     """Theorem 1 at the exact values ``measured`` (never the model file's guesses, which no policy
     was measured to attain); no statistics, no look."""
     cert = certify(hlm, {}, confidence, bound, exact=measured)
@@ -82,7 +82,7 @@ def exact_certificate(hlm: HighLevelModel, measured: Mapping[str, float], confid
                               holds=cert.holds(threshold), look=None, kind="exact")
 
 
-def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bound: Bound,
+def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bound: BoundMethod,
                         threshold: float, guide_counts: CountsDraw, look_counts: CountsDraw
                         ) -> CertificateRecord:
     """The guiding bound at the next look's level and, when it meets ``threshold``, the look.

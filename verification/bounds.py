@@ -37,9 +37,9 @@ from scipy import special, stats
 
 from hlm.errors import ParameterError
 
-Bound = Literal["clopper-pearson", "hoeffding", "anytime"]
+BoundMethod = Literal["clopper-pearson", "hoeffding", "anytime"]
 
-BOUNDS: tuple[Bound, ...] = ("clopper-pearson", "hoeffding", "anytime")
+BOUND_METHODS: tuple[BoundMethod, ...] = ("clopper-pearson", "hoeffding", "anytime")
 
 
 def check_counts(successes: int, trials: int) -> None:
@@ -59,8 +59,8 @@ def confidence_delta(confidence: float) -> float:
 
 def check_bound(bound: str) -> None:
     """Raise ParameterError naming the valid bounds unless ``bound`` is one."""
-    if bound not in BOUNDS:
-        raise ParameterError(f"unknown bound '{bound}'; expected one of {', '.join(BOUNDS)}")
+    if bound not in BOUND_METHODS:
+        raise ParameterError(f"unknown bound '{bound}'; expected one of {', '.join(BOUND_METHODS)}")
 
 
 def _hoeffding_radius(trials: int, delta: float) -> float:
@@ -130,7 +130,7 @@ def _anytime_upper(successes: int, trials: int, delta: float) -> float:
 
 
 def lower_bound(successes: int, trials: int, confidence: float,
-                bound: Bound = "clopper-pearson") -> float:
+                bound: BoundMethod = "clopper-pearson") -> float:
     """One-sided lower confidence bound L: P(L > p) <= 1 - confidence for every p.
 
     Args:
@@ -156,7 +156,7 @@ def lower_bound(successes: int, trials: int, confidence: float,
 
 
 def upper_bound(successes: int, trials: int, confidence: float,
-                bound: Bound = "clopper-pearson") -> float:
+                bound: BoundMethod = "clopper-pearson") -> float:
     """One-sided upper confidence bound U: P(U < p) <= 1 - confidence for every p.
 
     Arguments and errors as :func:`lower_bound`; 0 trials give 1.0.
@@ -197,7 +197,7 @@ def _cp_worst_width(n: int, delta: float) -> float:
     return max(_cp_width(k, n, delta) for k in range(lo, hi + 1))
 
 
-def rollouts_needed(margin: float, confidence: float, bound: Bound = "clopper-pearson", *,
+def rollouts_needed(margin: float, confidence: float, bound: BoundMethod = "clopper-pearson", *,
                     success_rate: float | None = None) -> int:
     """The fewest rollouts whose lower bound lies within ``margin`` of the observed rate.
 
@@ -251,7 +251,7 @@ def rollouts_needed(margin: float, confidence: float, bound: Bound = "clopper-pe
 
 
 def consecutive_successes_needed(successes: int, trials: int, spec: float, confidence_share: float,
-                                 bound: Bound = "clopper-pearson", *, cap: float | None = None,
+                                 bound: BoundMethod = "clopper-pearson", *, cap: float | None = None,
                                  max_rollouts: int | None = None, anytime: bool = False) -> int | None:
     """How many more consecutive successful rollouts lift the lower bound to ``spec``.
 

@@ -58,7 +58,7 @@ import numpy as np
 from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
-from verification.bounds import Bound, check_bound, confidence_delta, consecutive_successes_needed
+from verification.bounds import BoundMethod, check_bound, confidence_delta, consecutive_successes_needed
 from verification.decide import product_at_least
 from verification.reachability import ReachabilityResult, max_reach_graph, policy_value
 from verification.rounding import lower_sig
@@ -77,7 +77,7 @@ class Certificate:
             reaches the target from the initial state.
         confidence: 1 - alpha.
         alpha: The total error probability.
-        bound: ``clopper-pearson`` or ``hoeffding``.
+        bound_method: ``clopper-pearson``, ``hoeffding`` or ``anytime``.
         split: How alpha was split: ``bonferroni`` (alpha / m each, valid
             under any dependence) or ``sidak`` (1 - (1 - alpha)^(1/m), valid
             when the subsystems' rollouts are independent).
@@ -104,7 +104,7 @@ class Certificate:
     value: float
     confidence: float
     alpha: float
-    bound: Bound
+    bound_method: BoundMethod
     split: Split
     covered: tuple[str, ...]
     alpha_share: float
@@ -224,7 +224,7 @@ def _share(alpha: float, m: int, split: Split) -> float:
 
 
 def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]], confidence: float,
-            bound: Bound = "clopper-pearson", *, split: Split = "bonferroni",
+            bound: BoundMethod = "clopper-pearson", *, split: Split = "bonferroni",
             cover: Cover = "relevant", policy: Sequence[int | None] | None = None,
             exact: Mapping[str, float] | None = None, accept_pooled: bool = False) -> Certificate:
     """Certified lower bound on P(task) from rollout counts (Theorem 1 at the lower bounds).
@@ -234,7 +234,7 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
         rollouts: Counts per subsystem name; a subsystem left out (or with
             none) gets lower bound 0.
         confidence: 1 - alpha, the certificate's confidence.
-        bound: ``clopper-pearson`` (default) or ``hoeffding``.
+        bound: ``clopper-pearson`` (default), ``hoeffding`` or ``anytime``.
         split: ``bonferroni`` (default) or ``sidak`` (needs independent
             rollouts across subsystems).
         cover: ``relevant`` (default): split alpha over the subsystems that
@@ -322,7 +322,7 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
     notes = []
     if split == "sidak" and covered:
         notes.append("Sidak split: assumes the subsystems' rollouts are independent")
-    return Certificate(value=value, confidence=confidence, alpha=alpha, bound=bound, split=split,
+    return Certificate(value=value, confidence=confidence, alpha=alpha, bound_method=bound, split=split,
                        covered=covered, alpha_share=share,
                        candidates=tuple(hlm.subsystems[c] for c in candidates
                                         if hlm.subsystems[c] not in exact),
@@ -341,7 +341,7 @@ def _solve(hlm: HighLevelModel, lower: np.ndarray, policy: Sequence[int | None] 
     return policy_value(hlm, policy, lower), tuple(policy), None
 
 
-def certify_hlm(hlm: HighLevelModel, confidence: float, bound: Bound = "clopper-pearson", *,
+def certify_hlm(hlm: HighLevelModel, confidence: float, bound: BoundMethod = "clopper-pearson", *,
                 split: Split = "bonferroni", cover: Cover = "relevant",
                 policy: Sequence[int | None] | None = None, accept_pooled: bool = False) -> Certificate:
     """:func:`certify` with the model file's rollout counts (``hlm.spec.subsystems[i].rollouts``).
@@ -407,7 +407,7 @@ def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | 
     level = 1.0 - _share(cert.alpha, max(1, len(cert.candidates)), cert.split)
 
     def need(k: int, n: int) -> int | None:
-        return consecutive_successes_needed(k, n, spec, level, cert.bound, cap=cap,
+        return consecutive_successes_needed(k, n, spec, level, cert.bound_method, cap=cap,
                                             max_rollouts=max_rollouts, anytime=anytime)
 
     if b.scope == "pooled" and cert.accept_pooled:

@@ -32,7 +32,7 @@ from typing import Literal
 from hlm.errors import ParameterError
 from hlm.io import format_state
 from hlm.model import ModelSpec, RolloutCounts, State
-from verification.bounds import Bound, check_bound, confidence_delta, lower_bound, upper_bound
+from verification.bounds import BoundMethod, check_bound, confidence_delta, lower_bound, upper_bound
 
 Scope = Literal["per-state", "pooled", "none", "exact"]
 
@@ -76,7 +76,7 @@ class SubsystemBound:
             bound on the average over the sampling distribution), ``none`` (no rollouts:
             lower 0, upper 1) or ``exact`` (a white-box value).
         alpha: The share of alpha this bound got (0 when none was needed).
-        bound: ``clopper-pearson`` or ``hoeffding``.
+        bound_method: ``clopper-pearson``, ``hoeffding`` or ``anytime``.
         states: Per-state bounds (one record with state None when pooled).
         worst_state: The state attaining ``lower`` (None when pooled or none).
         missing: States the task may start the subsystem in that have no
@@ -95,7 +95,7 @@ class SubsystemBound:
     trials: int
     scope: Scope
     alpha: float
-    bound: Bound
+    bound_method: BoundMethod
     states: tuple[StateBound, ...] = ()
     worst_state: State | None = None
     missing: tuple[State, ...] = ()
@@ -119,7 +119,7 @@ def _split_note(states: Sequence[State]) -> str:
 
 
 def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
-                    bound: Bound = "clopper-pearson", *, entry_states: Iterable[State] = (),
+                    bound: BoundMethod = "clopper-pearson", *, entry_states: Iterable[State] = (),
                     start_states: Iterable[State] | None = None, index: int = 0,
                     accept_pooled: bool = False) -> SubsystemBound:
     """Bounds on a subsystem's success probability from its rollout counts.
@@ -136,7 +136,7 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
         name: The subsystem's name.
         rollouts: Its counts: pooled (state None) or per entry state.
         alpha: Error probability allotted to this subsystem, in (0, 1).
-        bound: ``clopper-pearson`` or ``hoeffding``.
+        bound: ``clopper-pearson``, ``hoeffding`` or ``anytime``.
         entry_states: The subsystem's entry set.
         start_states: The entry states the task may start it in (default:
             the whole entry set); each needs per-state counts.
