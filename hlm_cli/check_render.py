@@ -186,7 +186,7 @@ def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> Non
         for name, need in cert["successes_needed"].items():
             parts = [("" if st["state"] is None else f"from {st['state']}: ")
                      + ("impossible" if st["more"] is None else str(st["more"])) for st in need["states"]]
-            w(f"  {name} (p >= {need['spec']:.4f}): {'; '.join(parts)}\n")
+            w(f"  {name} (p >= {upper_fixed(need['spec'])}): {'; '.join(parts)}\n")
 
 
 def _print_synthesis(doc: dict[str, Any], syn: dict[str, Any], w: Any) -> None:

@@ -79,6 +79,7 @@ from learning.tasks import subsystem_tasks
 from learning.train import SB3PPOTrainer
 from learning.worlds import World, check_world, get_world, map_world, without_success_figures
 from verification.reachability import max_reach_graph, policy_value
+from verification.rounding import lower_sig, upper_sig
 from verification.synthesis import SynthesisProblem, SynthesisResult, synthesize
 
 __all__ = [  # ICRLConfig, RunError and get_world live in learning.config, .run_folder and .worlds
@@ -283,8 +284,9 @@ class ICRLRun:
         """Synthesis lower bounds for the next iteration; the certificate if ``confidence`` is set.
 
         Without a confidence the lower bounds are the estimates (capped); with
-        exact values, too, and the certificate is Theorem 1 at the measured
-        values; with rollouts, the bounds of the certificate of
+        exact values, the values the run measured (capped: never the model
+        file's guesses, which the certificate does not use either), and the
+        certificate is Theorem 1 at them; with rollouts, the bounds of the certificate of
         :func:`learning.looks.rollout_certificate` (the guide's, or the look's)
         where no cap holds a subsystem.
         """
@@ -295,6 +297,9 @@ class ICRLRun:
             return None
         if cfg.estimator == "exact":
             measured = {n: 0.0 if p.measured is None else p.measured for n, p in self.progress.items()}
+            for name, value in measured.items():
+                cap = self.progress[name].cap
+                self.lower[name] = value if cap is None else min(value, cap)
             return exact_certificate(self.hlm, measured, cfg.confidence, cfg.bound, cfg.threshold)
         cert = rollout_certificate(self.hlm, self.looks, cfg.confidence, cfg.bound, cfg.threshold,
                                    lambda: self._fresh_counts(_CERT, iteration),
@@ -403,8 +408,8 @@ class ICRLRun:
         # only the caps (spent budgets) lift the lower bounds to T; no training can help
         self.status = "infeasible"
         capped = [n for n, p in self.progress.items() if p.cap is not None and cert.lower[n] < p.cap]
-        which = "; ".join(f"{n}: certified >= {cert.lower[n]:.4g}, cap {self.progress[n].cap:.4g}"
-                          for n in capped)
+        which = "; ".join(f"{n}: certified >= {lower_sig(cert.lower[n], 4)}, cap "
+                          f"{upper_sig(self.progress[n].cap or 0.0, 4)}" for n in capped)
         return replace(record, status=self.status, message=(
             f"the bounds meet {self.config.threshold:g} only with capped subsystems at their caps "
             f"({which}), and their budgets are spent; {cert.statement}; more rollouts per entry state "
