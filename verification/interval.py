@@ -41,7 +41,7 @@ import scipy.sparse as sp
 from hlm.build import HighLevelModel, ParamValues
 from hlm.errors import BackendError, ConvergenceError, ParameterError
 from verification.reachability import ReachabilityResult, max_reach_graph
-from verification.storm import import_stormpy
+from verification.storm import explicit_mdp, import_stormpy
 
 Resolution = Literal["robust", "cooperative"]
 STORM_PRECISION = Fraction(1, 10**12)
@@ -344,31 +344,10 @@ def check_interval_mdp_storm(imdp: IntervalMDP, target: np.ndarray, resolution: 
             f"Storm's interval model checking needs every transition's lower bound > 0 (graph "
             f"preservation); {zero.size} transitions have lower bound 0, e.g. {shown}")
     interval = stormpy.Interval
-    n = imdp.n_states
     lo, up = imdp.lower, imdp.upper
-    builder = stormpy.datastructures.SparseMatrixBuilder[interval](0, 0, 0, False, True, n)
-    row = 0
-    for s in range(n):
-        builder.new_row_group(row)
-        a, b = int(imdp.row_group[s]), int(imdp.row_group[s + 1])
-        if a == b:
-            builder.add_next_value(row, s, interval(1.0, 1.0))
-            row += 1
-            continue
-        for r in range(a, b):
-            for k in range(int(lo.indptr[r]), int(lo.indptr[r + 1])):
-                builder.add_next_value(row, int(lo.indices[k]),
-                                       interval(float(lo.data[k]), float(up.data[k])))
-            row += 1
-    matrix = builder.build(row, n, n)
-    labeling = stormpy.models.StateLabeling(n)
-    labeling.add_label("target")
-    labeling.add_label("init")
-    labeling.set_states("target", stormpy.datastructures.BitVector(n, np.flatnonzero(target).tolist()))
-    labeling.set_states("init", stormpy.datastructures.BitVector(n, [0]))
-    components = stormpy.models.SparseModelComponents[interval](
-        transition_matrix=matrix, state_labeling=labeling)
-    model = stormpy.models.SparseMdp[interval](components)
+    model = explicit_mdp(stormpy, interval, imdp.row_group, lo.indptr, lo.indices,
+                         lambda k: interval(float(lo.data[k]), float(up.data[k])), interval(1.0, 1.0),
+                         {"target": np.flatnonzero(target), "init": [0]})
     prop = stormpy.parse_properties('Pmax=? [ F "target" ]')[0]
     mode = (stormpy.UncertaintyResolutionMode.ROBUST if resolution == "robust"
             else stormpy.UncertaintyResolutionMode.COOPERATIVE)

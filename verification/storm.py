@@ -19,7 +19,7 @@ import importlib
 import os
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -180,6 +180,48 @@ def check_hlm(hlm: HighLevelModel, params: ParamValues, *, exact: bool = False,
         return check_prism(model_path, constants, exact=exact)
 
 
+def explicit_mdp(stormpy: ModuleType, value_type: Any, row_group: np.ndarray, indptr: np.ndarray,
+                 indices: np.ndarray, value: Callable[[int], Any], loop: Any,
+                 labels: Mapping[str, Sequence[int] | np.ndarray]) -> Any:
+    """A Storm sparse MDP from CSR rows grouped by state (the layout of :class:`SparseMDP`).
+
+    Args:
+        stormpy: The stormpy module.
+        value_type: The matrix entries' type: ``float``, or ``stormpy.Interval`` for an interval MDP.
+        row_group: Per state, the first of its rows (length n_states + 1).
+        indptr: The CSR row pointers.
+        indices: The CSR column (successor state) of each entry.
+        value: The Storm value of entry k (a float, or an interval).
+        loop: The value of the self-loop given to a state without rows (Storm
+            needs a choice in every state).
+        labels: State labels and the states that carry them.
+
+    Complexity: O(states + rows + entries) calls into stormpy.
+    """
+    n = int(row_group.shape[0] - 1)
+    builder = stormpy.datastructures.SparseMatrixBuilder[value_type](0, 0, 0, False, True, n)
+    row = 0
+    for s in range(n):
+        builder.new_row_group(row)
+        lo, hi = int(row_group[s]), int(row_group[s + 1])
+        if lo == hi:
+            builder.add_next_value(row, s, loop)
+            row += 1
+            continue
+        for r in range(lo, hi):
+            for k in range(int(indptr[r]), int(indptr[r + 1])):
+                builder.add_next_value(row, int(indices[k]), value(k))
+            row += 1
+    matrix = builder.build(row, n, n)
+    labeling = stormpy.models.StateLabeling(n)
+    for name, states in labels.items():
+        labeling.add_label(name)
+        labeling.set_states(name, stormpy.datastructures.BitVector(n, [int(x) for x in states]))
+    components = stormpy.models.SparseModelComponents[value_type](
+        transition_matrix=matrix, state_labeling=labeling)
+    return stormpy.models.SparseMdp[value_type](components)
+
+
 def check_sparse_mdp(mdp: SparseMDP, target: np.ndarray, initial: int, *,
                      exact: bool = False) -> tuple[np.ndarray, float, float]:
     """Pmax(F target) of every state of an explicit MDP, computed by Storm.
@@ -191,31 +233,9 @@ def check_sparse_mdp(mdp: SparseMDP, target: np.ndarray, initial: int, *,
     """
     stormpy = import_stormpy()
     t0 = time.perf_counter()
-    n = mdp.n_states
-    indptr, indices, data = mdp.matrix.indptr, mdp.matrix.indices, mdp.matrix.data
-    builder = stormpy.datastructures.SparseMatrixBuilder[float](
-        0, 0, 0, False, True, n)
-    row = 0
-    for s in range(n):
-        builder.new_row_group(row)
-        lo, hi = int(mdp.row_group[s]), int(mdp.row_group[s + 1])
-        if lo == hi:
-            builder.add_next_value(row, s, 1.0)
-            row += 1
-            continue
-        for r in range(lo, hi):
-            for k in range(indptr[r], indptr[r + 1]):
-                builder.add_next_value(row, int(indices[k]), float(data[k]))
-            row += 1
-    matrix = builder.build(row, n, n)
-    labeling = stormpy.models.StateLabeling(n)
-    labeling.add_label("goal")
-    labeling.add_label("init")
-    labeling.set_states("goal", stormpy.datastructures.BitVector(n, np.flatnonzero(target).tolist()))
-    labeling.set_states("init", stormpy.datastructures.BitVector(n, [initial]))
-    components = stormpy.models.SparseModelComponents[float](
-        transition_matrix=matrix, state_labeling=labeling)
-    model = stormpy.models.SparseMdp[float](components)
+    data = mdp.matrix.data
+    model = explicit_mdp(stormpy, float, mdp.row_group, mdp.matrix.indptr, mdp.matrix.indices,
+                         lambda k: float(data[k]), 1.0, {"goal": np.flatnonzero(target), "init": [initial]})
     prop = stormpy.parse_properties(DEFAULT_PROPERTY)[0]
     t1 = time.perf_counter()
     result = stormpy.model_checking(model, prop, environment=_environment(stormpy, exact))
