@@ -93,40 +93,23 @@ def log_mixture_evidence(spec: float, successes: np.ndarray | int | float,
 _BISECTIONS = 50
 
 
-def _anytime_lower(successes: int, trials: int, delta: float) -> float:
-    """The anytime-valid lower bound: below it every s has E+_s >= 1/delta (rounded down)."""
+def _anytime(successes: int, trials: int, delta: float, side: int) -> float:
+    """The anytime-valid bound on one side: the boundary between the s whose test rejects and the rest.
+
+    ``side`` 0: the lower bound (every s below it has E+_s >= 1/delta, "p <= s" rejected; rounded
+    down); 1: the upper bound (every s above it has E-_s >= 1/delta; rounded up). Bisection, as
+    E+_s decreases and E-_s increases in s.
+    """
     thr = math.log(1.0 / delta)
     f = trials - successes
-
-    def rejected(s: float) -> bool:  # "p <= s" rejected: E+_s >= 1 / delta
-        return bool(log_mixture_evidence(s, successes, f)[0] >= thr)
-
     lo, hi = 0.0, 1.0
     for _ in range(_BISECTIONS):
         mid = (lo + hi) / 2.0
-        if rejected(mid):
+        if bool(log_mixture_evidence(mid, successes, f)[side] >= thr) == (side == 0):
             lo = mid
         else:
             hi = mid
-    return lo
-
-
-def _anytime_upper(successes: int, trials: int, delta: float) -> float:
-    """The anytime-valid upper bound: above it every s has E-_s >= 1/delta (rounded up)."""
-    thr = math.log(1.0 / delta)
-    f = trials - successes
-
-    def rejected(s: float) -> bool:  # "p >= s" rejected: E-_s >= 1 / delta
-        return bool(log_mixture_evidence(s, successes, f)[1] >= thr)
-
-    lo, hi = 0.0, 1.0
-    for _ in range(_BISECTIONS):
-        mid = (lo + hi) / 2.0
-        if rejected(mid):
-            hi = mid
-        else:
-            lo = mid
-    return hi
+    return lo if side == 0 else hi
 
 
 def lower_bound(successes: int, trials: int, confidence: float,
@@ -151,7 +134,7 @@ def lower_bound(successes: int, trials: int, confidence: float,
     if bound == "hoeffding":
         return max(0.0, successes / trials - _hoeffding_radius(trials, delta))
     if bound == "anytime":
-        return _anytime_lower(successes, trials, delta)
+        return _anytime(successes, trials, delta, 0)
     return float(special.betaincinv(successes, trials - successes + 1, delta))
 
 
@@ -169,7 +152,7 @@ def upper_bound(successes: int, trials: int, confidence: float,
     if bound == "hoeffding":
         return min(1.0, successes / trials + _hoeffding_radius(trials, delta))
     if bound == "anytime":
-        return _anytime_upper(successes, trials, delta)
+        return _anytime(successes, trials, delta, 1)
     return float(special.betaincinv(successes + 1, trials - successes, 1.0 - delta))
 
 
