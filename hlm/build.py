@@ -16,13 +16,31 @@ The paper further assumes that the target equals some subsystem's exit set
 and that some subsystem starts at the initial state. :func:`build_hlm`
 checks all of these, collects every violation, and reports them together.
 
-Complexity: O(sum of condition sizes + number of (state, subsystem) pairs).
+:func:`build_hlm` maps every environment state to an integer id once (the
+conditions' membership step, :func:`_condition_members`) and does the rest
+with arrays: the (state, subsystem) pairs of the entry sets, sorted, give
+every state's key; equal keys give the classes; a condition is composable
+when all its states share the first one's key and target membership. Python
+objects are made only for what the model holds (states, labels, tuples) and,
+on the failure path, for the messages: those come from the plain check,
+:func:`_exit_problems`, run on the offending subsystems only.
+:func:`_build_hlm_reference` is the plain construction (dictionaries and sets,
+one state at a time) that the tests hold it to, model for model and error
+for error.
+
+Complexity: O(sum of condition sizes + number of (state, subsystem) pairs),
+plus a sort of the pairs.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+import gc
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import InitVar, dataclass, field
+from itertools import chain, pairwise, repeat
+from operator import attrgetter, itemgetter
+from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
@@ -36,7 +54,7 @@ from hlm.errors import (
     did_you_mean,
 )
 from hlm.io import format_state
-from hlm.model import ModelSpec, State
+from hlm.model import Condition, ModelSpec, State, Subsystem
 
 StateKind = Literal["inner", "goal", "fail"]
 ParamValues = Mapping[str, float] | Sequence[float] | np.ndarray
@@ -73,6 +91,10 @@ class HighLevelModel:
         goal: Index of the goal class.
         fail: Index of the failure class.
         succ: succ(c) for every subsystem index c.
+        choice_state, choice_subsystem: The (HLM state, subsystem) pairs, state
+            by state, each state's subsystems in file order (read-only arrays).
+        succ_array: succ as a read-only array.
+        index: Position of every subsystem name (read-only).
     """
 
     spec: ModelSpec
@@ -86,19 +108,30 @@ class HighLevelModel:
     choice_subsystem: np.ndarray = field(init=False, repr=False, compare=False)
     succ_array: np.ndarray = field(init=False, repr=False, compare=False)
     index: Mapping[str, int] = field(init=False, repr=False, compare=False)
+    _derived: InitVar[_Derived | None] = None
 
-    def __post_init__(self) -> None:
-        pairs = [(s.index, c) for s in self.states for c in s.available]
-        cs = np.array([p[0] for p in pairs], dtype=np.int64)
-        cc = np.array([p[1] for p in pairs], dtype=np.int64)
-        cs.setflags(write=False)
-        cc.setflags(write=False)
-        succ = np.array(self.succ, dtype=np.int64)
-        succ.setflags(write=False)
+    def __post_init__(self, _derived: _Derived | None) -> None:
+        """Derive the arrays and the name index from the states.
+
+        :func:`build_hlm` passes them in ``_derived`` (private), as it has them already.
+        """
+        if _derived is None:
+            n_available = np.fromiter((len(s.available) for s in self.states), dtype=np.int64,
+                                      count=len(self.states))
+            cs = np.repeat(np.fromiter((s.index for s in self.states), dtype=np.int64,
+                                       count=len(self.states)), n_available)
+            cc = np.fromiter(chain.from_iterable(s.available for s in self.states), dtype=np.int64,
+                             count=int(n_available.sum()))
+            succ = np.array(self.succ, dtype=np.int64)
+            index = _name_index(self.spec, self.subsystems)
+        else:
+            cs, cc, succ, index = _derived
+        for a in (cs, cc, succ):
+            a.setflags(write=False)
         object.__setattr__(self, "succ_array", succ)
         object.__setattr__(self, "choice_state", cs)
         object.__setattr__(self, "choice_subsystem", cc)
-        object.__setattr__(self, "index", {n: i for i, n in enumerate(self.subsystems)})
+        object.__setattr__(self, "index", index)
 
     @property
     def n_states(self) -> int:
@@ -171,22 +204,418 @@ class HighLevelModel:
         return tuple(out)
 
 
+# choice_state, choice_subsystem, succ_array, index (see HighLevelModel).
+_Derived = tuple[np.ndarray, np.ndarray, np.ndarray, Mapping[str, int]]
+
+
+def _name_index(spec: ModelSpec, subsystems: tuple[str, ...]) -> Mapping[str, int]:
+    """Position of every subsystem name, read-only: the model's own index when it is the same."""
+    known = spec.subsystem_index
+    if len(known) == len(subsystems) and tuple(known) == subsystems:
+        return known
+    return MappingProxyType(dict(zip(subsystems, range(len(subsystems)), strict=True)))
+
+
 def _key_label(names: Sequence[str]) -> str:
     return "{" + ",".join(names) + "}"
+
+
+@dataclass(frozen=True)
+class _Members:
+    """Which environment states each condition holds, with states as integer ids.
+
+    Attributes:
+        states: The state of every id: the initial state is id 0, the others
+            follow in order of first appearance (conditions in the order given,
+            each in its own order).
+        start, size: Condition k holds the ids ``slots[start[k]:start[k] + size[k]]``.
+        slots: The conditions' ids, condition after condition.
+        held: The conditions' own tuples of states.
+    """
+
+    states: list[State]
+    start: np.ndarray
+    size: np.ndarray
+    slots: np.ndarray
+    held: list[tuple[State, ...]]
+
+    def ids(self) -> dict[State, int]:
+        """The id of every state (dict equality: ``1``, ``1.0`` and ``True`` are one state)."""
+        return dict(zip(self.states, range(len(self.states)), strict=True))
+
+
+def _condition_members(conditions: Sequence[Condition], initial: State) -> _Members:
+    """Map every state the conditions name to an integer id, once.
+
+    This is the one step that decides which states a condition holds; the
+    rest of the construction works on the ids it returns.
+    """
+    held = list(map(attrgetter("states"), conditions))
+    flat = list(chain.from_iterable(held))
+    size = np.fromiter(map(len, held), dtype=np.int64, count=len(held))
+    start = np.zeros(len(held), dtype=np.int64)
+    np.cumsum(size[:-1], out=start[1:])
+    named = dict.fromkeys(flat)
+    if len(named) == len(flat):  # no state named twice: the ids follow the positions
+        slots = np.arange(1, len(flat) + 1, dtype=np.int64)
+        if initial not in named:
+            return _Members([initial, *flat], start, size, slots, held)
+        at = flat.index(initial)
+        slots[at] = 0
+        slots[at + 1:] -= 1
+        return _Members([initial, *flat[:at], *flat[at + 1:]], start, size, slots, held)
+    ids: dict[State, int] = {initial: 0}
+    setdefault = ids.setdefault  # keeps the first of equal states
+    slots = np.array([setdefault(x, len(ids)) for x in flat], dtype=np.int64)
+    return _Members(list(ids), start, size, slots, held)
+
+
+def _key_ids(pair_state: np.ndarray, pair_sub: np.ndarray, bounds: np.ndarray, n_sub: int
+             ) -> tuple[np.ndarray, int]:
+    """Number the states' keys: equal ids for equal keys, exactly; and the number of keys.
+
+    State x's key is ``pair_sub[bounds[x]:bounds[x + 1]]`` (ascending). The keys are
+    hashed (a sum of random 64-bit weights, one per subsystem) and grouped by hash;
+    every state's key is then compared with its group's, and if two keys share a hash
+    they are numbered through a dictionary of tuples instead.
+    """
+    n_states = bounds.size - 1
+    count = np.diff(bounds)
+    weight = _key_weights(n_sub)
+    acc = np.zeros(pair_sub.size + 1, dtype=np.uint64)
+    np.cumsum(weight[pair_sub], out=acc[1:])
+    h = (acc[bounds[1:]] - acc[bounds[:-1]]) ^ (count.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15))
+    _, kid = np.unique(h, return_inverse=True)
+    kid = kid.reshape(-1).astype(np.int64, copy=False)
+    n_keys = int(kid.max()) + 1 if kid.size else 0
+    rep = np.empty(n_keys, dtype=np.int64)
+    rep[kid] = np.arange(n_states)  # some state of each group
+    other = rep[kid]
+    if np.array_equal(count, count[other]):
+        offset = np.arange(pair_sub.size) - bounds[pair_state]
+        if np.array_equal(pair_sub, pair_sub[bounds[other[pair_state]] + offset]):
+            return kid, n_keys
+    sub_list = pair_sub.tolist()  # a hash collision: number the tuples
+    keys = [tuple(sub_list[i:j]) for i, j in pairwise(bounds.tolist())]
+    ids = dict.fromkeys(keys, 0)
+    ids.update(zip(ids, range(len(ids)), strict=True))
+    return np.fromiter(map(ids.__getitem__, keys), dtype=np.int64, count=n_states), len(ids)
+
+
+def _key_weights(n: int) -> np.ndarray:
+    """Fixed pseudo-random 64-bit weights of subsystems 0..n-1 (splitmix64 of the index)."""
+    z = np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def _look_up(ids: Mapping[str, int], names: Iterable[str], count: int) -> np.ndarray:
+    """``ids[name]`` for each of the ``count`` names, in order (KeyError for the first unknown)."""
+    if count < 2:  # itemgetter of one name gives no tuple
+        return np.array([ids[name] for name in names], dtype=np.int64)
+    return np.fromiter(itemgetter(*names)(ids), dtype=np.int64, count=count)
+
+
+def _blocks(start: np.ndarray, size: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Positions ``start[k] .. start[k] + size[k] - 1`` for every k in ``which``, concatenated."""
+    lengths = size[which]
+    ends = np.cumsum(lengths)
+    return np.repeat(start[which] - (ends - lengths), lengths) + np.arange(ends[-1] if ends.size else 0)
+
+
+def _first_appearance(values: np.ndarray, n: int) -> np.ndarray:
+    """The integers in ``0..n-1`` that occur in ``values``, in order of first occurrence."""
+    first = np.full(n, values.size, dtype=np.int64)
+    np.minimum.at(first, values, np.arange(values.size, dtype=np.int64))
+    order = np.argsort(first)  # the first occurrences are distinct, the absent ones dropped
+    return order[:np.count_nonzero(first < values.size)]
 
 
 def build_hlm(spec: ModelSpec) -> HighLevelModel:
     """Build the HLM of a model, checking composability and the paper's assumptions.
 
+    States are mapped to integer ids once (:func:`_condition_members`); the
+    classes, the composability check and succ(c) are array operations on
+    those ids. :func:`_build_hlm_reference` is the plain construction it
+    must equal.
+
     Raises:
         ModelValidationError: Every violated check, each naming the subsystems
             and a state involved.
     """
+    with _gc_paused():
+        return _build(spec)
+
+
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector for the build.
+
+    The build allocates about a tuple per environment state and per class and
+    makes no cycles; with the collector running, each collection it triggers
+    walks the whole heap (the model's millions of objects): about 0.5 s at
+    5 x 10^5 subsystems.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def _build(spec: ModelSpec) -> HighLevelModel:
+    """:func:`build_hlm` with the collector paused."""
+    subs = spec.subsystems
+    n = len(subs)
+    entries = [s.entry for s in subs]
+    exits = [s.exit for s in subs]
+    n_entry = np.fromiter(map(len, entries), dtype=np.int64, count=n)
+    n_entries = int(n_entry.sum())
+
+    # Condition names to integers.
+    all_conditions = list(spec.conditions.values())
+    cid = dict(zip(spec.conditions, range(len(all_conditions)), strict=True))
+    try:
+        ent_p = _look_up(cid, chain.from_iterable(entries), n_entries)
+        target_p = cid[spec.target]
+        exit_p = _look_up(cid, exits, n)
+    except KeyError:  # an unknown name (the loader reports those): the reference's KeyError
+        return _build_hlm_reference(spec)
+
+    # The candidates' conditions: per subsystem its entry conditions, then its exit
+    # condition; then the target. Renumber the conditions that occur in order of
+    # first occurrence, so that state ids come out in order of first appearance.
+    is_exit = np.zeros(n_entries + n + 1, dtype=bool)
+    is_exit[np.cumsum(n_entry + 1) - 1] = True
+    is_exit[-1] = True
+    seq = np.empty(is_exit.size, dtype=np.int64)
+    seq[is_exit] = np.append(exit_p, target_p)
+    seq[~is_exit] = ent_p
+    order = _first_appearance(seq, len(all_conditions))
+    relabel = np.empty(len(all_conditions), dtype=np.int64)
+    relabel[order] = np.arange(order.size)
+    conditions = [all_conditions[k] for k in order.tolist()]
+    ent_c, exit_c, target_c = relabel[ent_p], relabel[exit_p], int(relabel[target_p])
+
+    m = _condition_members(conditions, spec.initial)
+    if not m.size.all():  # an empty condition (the loader rejects them): the reference's behaviour
+        return _build_hlm_reference(spec)
+    n_states = len(m.states)
+
+    # M(x), the subsystems whose entry set contains x, as (state, subsystem) pairs
+    # sorted by state then subsystem, without repeats (a state in two entry conditions).
+    pair_state = m.slots[_blocks(m.start, m.size, ent_c)]
+    pair_sub = np.repeat(np.repeat(np.arange(n, dtype=np.int64), n_entry), m.size[ent_c])
+    if n_states * max(n, 1) < 2**62:
+        code = np.sort(pair_state * n + pair_sub)
+        code = code[np.append(True, code[1:] != code[:-1])]
+        pair_state, pair_sub = np.divmod(code, max(n, 1))
+    else:  # pragma: no cover - more (state, subsystem) combinations than an int64 holds
+        o = np.lexsort((pair_sub, pair_state))
+        pair_state, pair_sub = pair_state[o], pair_sub[o]
+        keep = np.append(True, (pair_state[1:] != pair_state[:-1]) | (pair_sub[1:] != pair_sub[:-1]))
+        pair_state, pair_sub = pair_state[keep], pair_sub[keep]
+    count = np.bincount(pair_state, minlength=n_states)
+    bounds = np.zeros(n_states + 1, dtype=np.int64)
+    np.cumsum(count, out=bounds[1:])
+    kid, n_keys = _key_ids(pair_state, pair_sub, bounds, n)
+    sub_list = pair_sub.tolist()
+
+    def key(x: int) -> tuple[int, ...]:
+        return tuple(sub_list[bounds[x]:bounds[x + 1]])
+
+    in_target = np.zeros(n_states, dtype=bool)
+    t0 = int(m.start[target_c])
+    in_target[m.slots[t0:t0 + int(m.size[target_c])]] = True
+
+    # Composability: every state of a condition shares the first one's M(x) and
+    # target membership; the messages come from the plain check, for the bad exits only.
+    slot_cond = np.repeat(np.arange(len(conditions), dtype=np.int64), m.size)
+    first = m.slots[m.start[slot_cond]]
+    differs = (kid[m.slots] != kid[first]) | (in_target[m.slots] != in_target[first])
+    mixed = np.zeros(len(conditions), dtype=bool)
+    mixed[slot_cond[differs]] = True
     problems: list[ModelFileError] = []
+    bad = np.flatnonzero(mixed[exit_c]).tolist()
+    if bad:
+        target = spec.conditions[spec.target].state_set
+        ids = m.ids()
 
-    def problem(cls: type[ModelFileError], msg: str, path: str) -> None:
-        problems.append(cls(msg, file=spec.source, path=path, line=spec.line_of(path)))
+        def key_of(x: State) -> tuple[int, ...]:
+            return key(ids[x])
 
+        for c in bad:
+            problems.extend(_exit_problems(spec, subs[c], key_of, target))
+    target_is_exit = bool(np.any(exit_c == target_c)) or any(
+        conditions[k].state_set == conditions[target_c].state_set for k in np.unique(exit_c).tolist())
+    problems.extend(_assumption_problems(spec, target_is_exit, bool(count[0])))
+    if problems:
+        raise ModelValidationError(problems)
+
+    # Classes: the inner states (some subsystem, not the target) grouped by M(x),
+    # classes and their states in order of first appearance.
+    inner = np.flatnonzero(~in_target & (count > 0))
+    key_order = _first_appearance(kid[inner], n_keys)  # the classes' keys
+    n_classes = key_order.size
+    rank = np.empty(n_keys, dtype=np.int64)
+    rank[key_order] = np.arange(n_classes)
+    cls = rank[kid[inner]]
+    cls_bounds = np.zeros(n_classes + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cls, minlength=n_classes), out=cls_bounds[1:])
+    # inner sorted by class, within a class by id (the codes are distinct: no stable sort needed)
+    grouped = inner[np.sort(cls * max(inner.size, 1) + np.arange(inner.size)) % max(inner.size, 1)]
+    objs = m.states
+    members = [objs[i] for i in grouped.tolist()]
+    reps = grouped[cls_bounds[:-1]]
+    available = [tuple(sub_list[i:j])
+                 for i, j in zip(bounds[reps].tolist(), bounds[reps + 1].tolist(), strict=True)]
+    names = tuple(spec.subsystem_index)  # the names in order, unless some repeat
+    index = spec.subsystem_index
+    if len(names) != n:  # repeated names (io never makes them)
+        names = tuple(s.name for s in subs)
+        index = _name_index(spec, names)
+    # A class of one state first named by a condition of one state (the usual case in large
+    # models) shares that condition's tuple; the others get tuples of their own.
+    first_slot = np.full(n_states, m.slots.size, dtype=np.int64)
+    np.minimum.at(first_slot, m.slots, np.arange(m.slots.size, dtype=np.int64))
+    own = slot_cond[np.minimum(first_slot[reps], m.slots.size - 1)]
+    share = (np.diff(cls_bounds) == 1) & (reps > 0) & (m.size[own] == 1)
+    cb = cls_bounds.tolist()
+    env_states = [m.held[k] if k >= 0 else tuple(members[i:j])
+                  for k, i, j in zip(np.where(share, own, -1).tolist(), cb[:-1], cb[1:], strict=True)]
+    choice_subsystem = pair_sub[_blocks(bounds, count, reps)]
+    choice_state = np.repeat(np.arange(n_classes, dtype=np.int64), count[reps])
+    labels = _labels(names, choice_subsystem, count[reps])
+    # One int object per HLM state for the indices and succ (succ.tolist() makes one per subsystem).
+    class_ints = np.arange(n_classes + 2).astype(object)
+    inner_kind: repeat[StateKind] = repeat("inner")
+    states = list(map(HLMState, class_ints[:n_classes].tolist(), inner_kind, available, env_states,
+                      labels))
+    goal, fail = n_classes, n_classes + 1
+    states.append(HLMState(goal, "goal", (), tuple(objs[i] for i in np.flatnonzero(in_target).tolist()),
+                           "goal"))
+    states.append(HLMState(fail, "fail", (),
+                           tuple(objs[i] for i in np.flatnonzero(~in_target & (count == 0)).tolist()),
+                           "fail"))
+
+    class_of = np.full(n_states, fail, dtype=np.int64)
+    class_of[in_target] = goal
+    class_of[inner] = cls
+    succ = class_of[m.slots[m.start[exit_c]]]
+    succ_tuple = tuple(class_ints[succ].tolist())
+    hlm = HighLevelModel(spec=spec, subsystems=names, states=tuple(states), initial=int(class_of[0]),
+                         goal=goal, fail=fail, succ=succ_tuple,
+                         _derived=(choice_state, choice_subsystem, succ, index))
+    return hlm
+
+
+def _labels(names: Sequence[str], subs: np.ndarray, lengths: np.ndarray) -> list[str]:
+    """``{a,b}`` for each run of ``lengths[j]`` subsystem indices in ``subs``.
+
+    The labels are cut from one text rather than joined name by name (the names
+    of a class lie anywhere in memory): each (class, subsystem) pair copies its
+    ``,name`` from ``,a,b,...}``, a label's first comma becomes ``{`` and its
+    ``}`` is that text's last character. Labels go in chunks, which keeps the
+    temporary arrays small.
+    """
+    text = "," + ",".join(names) + "}"
+    if not text.isascii():  # one character per byte below
+        words = np.array(names, dtype=object)[subs].tolist()
+        ends = np.cumsum(lengths).tolist()
+        return ["{" + ",".join(words[i:j]) + "}" for i, j in zip([0, *ends][:-1], ends, strict=True)]
+    codes = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+    size = np.fromiter(map(len, names), dtype=np.int64, count=len(names)) + 1  # ",name"
+    start = np.zeros(len(names), dtype=np.int64)
+    np.cumsum(size[:-1], out=start[1:])
+    pair_end = np.cumsum(lengths)
+    out: list[str] = []
+    chunk = 1 << 13  # labels
+    for j0 in range(0, lengths.size, chunk):
+        runs = lengths[j0:j0 + chunk]
+        p0 = int(pair_end[j0] - lengths[j0])
+        mine = subs[p0:p0 + int(runs.sum())]
+        # pieces: each pair's ",name", then "}" after each label's last pair
+        brace = np.zeros(mine.size + runs.size, dtype=bool)
+        brace[np.cumsum(runs) + np.arange(runs.size)] = True
+        src = np.full(brace.size, codes.size - 1, dtype=np.int64)
+        src[~brace] = start[mine]
+        width = np.ones(brace.size, dtype=np.int64)
+        width[~brace] = size[mine]
+        end = np.cumsum(width)
+        # the source of each output character: a jump at each piece's start, steps of one inside
+        step = np.ones(int(end[-1]), dtype=np.int64)
+        step[0] = src[0]
+        step[end[:-1]] = src[1:] - (src[:-1] + width[:-1] - 1)
+        chars = codes[np.cumsum(step, out=step)]
+        label_end = end[brace]
+        label_start = np.zeros_like(label_end)
+        label_start[1:] = label_end[:-1]
+        chars[label_start] = ord("{")
+        cut = chars.tobytes().decode("ascii")
+        out += [cut[i:j] for i, j in zip(label_start.tolist(), label_end.tolist(), strict=True)]
+    return out
+
+
+def _exit_problems(spec: ModelSpec, sub: Subsystem, key_of: Callable[[State], tuple[int, ...]],
+                   target: frozenset[State]) -> list[ModelFileError]:
+    """The composability problems of one subsystem's exit set (none if it is fine)."""
+    problems: list[ModelFileError] = []
+    path = f"subsystems.{sub.name}.exit"
+
+    def problem(msg: str) -> None:
+        problems.append(NotComposableError(msg, file=spec.source, path=path, line=spec.line_of(path)))
+
+    exit_states = spec.conditions[sub.exit].states
+    first = exit_states[0]
+    k0 = set(key_of(first))
+    for x in exit_states[1:]:
+        kx = set(key_of(x))
+        if kx != k0:
+            d = min(kx ^ k0)
+            inside, outside = (x, first) if d in kx else (first, x)
+            problem(f"'{sub.name}' and '{spec.subsystems[d].name}' are not composable: the exit "
+                    f"set of '{sub.name}' ('{sub.exit}') partly overlaps the entry set of "
+                    f"'{spec.subsystems[d].name}' (state {format_state(inside)} is in both, "
+                    f"{format_state(outside)} only in the exit set)")
+            break
+    in_target = [x in target for x in exit_states]
+    if any(in_target) and not all(in_target):
+        x_in = exit_states[in_target.index(True)]
+        x_out = exit_states[in_target.index(False)]
+        problem(f"the exit set of '{sub.name}' ('{sub.exit}') partly overlaps the target "
+                f"'{spec.target}' (state {format_state(x_in)} is in both, "
+                f"{format_state(x_out)} only in the exit set); it must equal the target "
+                "or be disjoint from it")
+    return problems
+
+
+def _assumption_problems(spec: ModelSpec, target_is_exit: bool, initial_available: bool
+                         ) -> list[ModelFileError]:
+    """The paper's assumptions: the target is some exit set, something starts at the initial state."""
+    problems: list[ModelFileError] = []
+    if not target_is_exit:
+        problems.append(AssumptionError(
+            f"the target '{spec.target}' is no subsystem's exit set; some subsystem must "
+            "end exactly in the target", file=spec.source, path="target", line=spec.line_of("target")))
+    if not initial_available:
+        problems.append(AssumptionError(
+            f"no subsystem is available at the initial state {format_state(spec.initial)}; "
+            "some subsystem's entry set must contain it",
+            file=spec.source, path="initial", line=spec.line_of("initial")))
+    return problems
+
+
+def _build_hlm_reference(spec: ModelSpec) -> HighLevelModel:
+    """The plain construction that :func:`build_hlm` must equal (same model, same errors).
+
+    Dictionaries and sets of states, one subsystem and one state at a time:
+    O(sum of condition sizes + number of (state, subsystem) pairs) dictionary
+    operations. Tests compare the two; the messages of both come from
+    :func:`_exit_problems` and :func:`_assumption_problems`.
+    """
     # M(x): the subsystems whose entry set contains x, in file order.
     members: dict[State, list[int]] = {}
     for c, sub in enumerate(spec.subsystems):
@@ -197,44 +626,12 @@ def build_hlm(spec: ModelSpec) -> HighLevelModel:
     def key_of(x: State) -> tuple[int, ...]:
         return tuple(members.get(x, ()))
 
-    # Composability: all exit states of c share M(x) and target membership.
+    problems: list[ModelFileError] = []
     for sub in spec.subsystems:
-        exit_states = spec.conditions[sub.exit].states
-        first = exit_states[0]
-        k0 = set(key_of(first))
-        for x in exit_states[1:]:
-            kx = set(key_of(x))
-            if kx != k0:
-                d = min(kx ^ k0)
-                inside, outside = (x, first) if d in kx else (first, x)
-                problem(NotComposableError,
-                        f"'{sub.name}' and '{spec.subsystems[d].name}' are not composable: the exit "
-                        f"set of '{sub.name}' ('{sub.exit}') partly overlaps the entry set of "
-                        f"'{spec.subsystems[d].name}' (state {format_state(inside)} is in both, "
-                        f"{format_state(outside)} only in the exit set)",
-                        f"subsystems.{sub.name}.exit")
-                break
-        in_target = [x in target for x in exit_states]
-        if any(in_target) and not all(in_target):
-            x_in = exit_states[in_target.index(True)]
-            x_out = exit_states[in_target.index(False)]
-            problem(NotComposableError,
-                    f"the exit set of '{sub.name}' ('{sub.exit}') partly overlaps the target "
-                    f"'{spec.target}' (state {format_state(x_in)} is in both, "
-                    f"{format_state(x_out)} only in the exit set); it must equal the target "
-                    "or be disjoint from it",
-                    f"subsystems.{sub.name}.exit")
-
-    if not any(spec.conditions[s.exit].state_set == target for s in spec.subsystems):
-        problem(AssumptionError,
-                f"the target '{spec.target}' is no subsystem's exit set; some subsystem must "
-                "end exactly in the target",
-                "target")
-    if not members.get(spec.initial):
-        problem(AssumptionError,
-                f"no subsystem is available at the initial state {format_state(spec.initial)}; "
-                "some subsystem's entry set must contain it",
-                "initial")
+        problems.extend(_exit_problems(spec, sub, key_of, target))
+    problems.extend(_assumption_problems(
+        spec, any(spec.conditions[s.exit].state_set == target for s in spec.subsystems),
+        bool(members.get(spec.initial))))
     if problems:
         raise ModelValidationError(problems)
 
@@ -282,3 +679,4 @@ def build_hlm(spec: ModelSpec) -> HighLevelModel:
     return HighLevelModel(spec=spec, subsystems=tuple(s.name for s in spec.subsystems),
                           states=tuple(states), initial=initial, goal=goal, fail=fail,
                           succ=tuple(succ))
+

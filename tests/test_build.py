@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
-from hlm import load_hlm, parse_model
-from hlm.build import build_hlm
+import gc
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import hlm.build
+from hlm import load_hlm, load_model, parse_model
+from hlm.build import HighLevelModel, HLMState, _build_hlm_reference, _key_label, _labels, build_hlm
+from hlm.errors import HLMError, ModelValidationError
+from hlm.model import Condition, ModelSpec, State, Subsystem
 from tests.conftest import MODELS
+from tests.strategies import random_specs
 
 
 def test_labyrinth_structure() -> None:
@@ -69,3 +81,280 @@ subsystems:
 """
     hlm = build_hlm(parse_model(text))
     assert hlm.initial == hlm.goal
+
+
+# The vectorised construction against the plain one (hlm.build._build_hlm_reference):
+# the same model, state for state and array for array, or the same errors.
+
+# States that compare equal across types (1, 1.0, True) test that both keep the
+# first one named; tuples and text are the model file's other kinds of state.
+STATE_POOL: list[State] = [0, 1, 2, 3, 1.0, True, 2.5, "a", "b", "é", (0, 1), (1, 0), (0, 1, 2)]
+
+
+@st.composite
+def general_specs(draw: st.DrawFn) -> ModelSpec:
+    """Random collections, composable or not: multi-state conditions that overlap, several
+    entry conditions per subsystem (shared entry states), cycles, exits into the target or
+    partly into it, an initial state in the target or in no condition."""
+    pool = draw(st.lists(st.sampled_from(STATE_POOL), min_size=1, max_size=8))
+    n_cond = draw(st.integers(1, 6))
+    conditions: dict[str, Condition] = {}
+    for k in range(n_cond):
+        states = draw(st.lists(st.sampled_from(pool), min_size=1, max_size=4))
+        conditions[f"C{k}"] = Condition(f"C{k}", tuple(states))
+    names = list(conditions)
+    subsystems = []
+    for k in range(draw(st.integers(1, 8))):
+        entry = draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True))
+        subsystems.append(Subsystem(f"s{k}", tuple(entry), draw(st.sampled_from(names)), horizon=3,
+                                    success_prob=0.5))
+    return ModelSpec(name="general", initial=draw(st.sampled_from([*pool, "elsewhere"])),
+                     target=draw(st.sampled_from(names)), conditions=conditions,
+                     subsystems=tuple(subsystems), source="gen.yaml")
+
+
+@st.composite
+def block_specs(draw: st.DrawFn) -> ModelSpec:
+    """Random collections that are mostly composable but not simple: the states fall into
+    blocks, a condition is a union of blocks (states in any order), an exit is one block
+    or the target, so classes span several blocks and entry sets overlap in any way;
+    now and then an exit is any condition, which may break composability."""
+    values = draw(st.lists(st.one_of(st.integers(0, 30), st.tuples(st.integers(0, 3), st.integers(0, 3)),
+                                     st.sampled_from(["a", "b", "c"])),
+                           min_size=2, max_size=12, unique=True))
+    cuts = sorted(draw(st.sets(st.integers(1, max(1, len(values) - 1)), max_size=5)))
+    blocks = [values[i:j] for i, j in zip([0, *cuts], [*cuts, len(values)], strict=True) if values[i:j]]
+    conditions: dict[str, Condition] = {}
+    for b, states in enumerate(blocks):
+        conditions[f"B{b}"] = Condition(f"B{b}", tuple(draw(st.permutations(states))))
+    for k in range(draw(st.integers(0, 4))):
+        union = draw(st.lists(st.sampled_from(blocks), min_size=1, max_size=3, unique_by=id))
+        states = [x for block in union for x in block]
+        conditions[f"U{k}"] = Condition(f"U{k}", tuple(draw(st.permutations(states))))
+    names = list(conditions)
+    # Mostly a target of its own; sometimes one of the blocks or unions (it may then be
+    # an entry condition too, or overlap one).
+    goal_states = ("t0", "t1")[:draw(st.integers(1, 2))]
+    conditions["T"] = Condition("T", goal_states)
+    target = draw(st.sampled_from(["T", "T", "T", *names]))
+    exits = [n for n in names if n.startswith("B")] + [target]
+    subsystems = []
+    for k in range(draw(st.integers(2, 8))):
+        entry = draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True))
+        exit_ = draw(st.sampled_from([*exits, *names, "T"] if draw(st.booleans()) else exits))
+        subsystems.append(Subsystem(f"s{k}", tuple(entry), exit_, horizon=3))
+    last = subsystems[-1]
+    subsystems[-1] = Subsystem(last.name, last.entry, target, horizon=3)
+    start = conditions[subsystems[0].entry[0]].states
+    initial = draw(st.sampled_from([*start, "elsewhere"]))
+    return ModelSpec(name="blocks", initial=initial, target=target, conditions=conditions,
+                     subsystems=tuple(subsystems), source="blocks.yaml")
+
+
+def _state_fields(s: HLMState) -> tuple[object, ...]:
+    # repr tells 1, 1.0 and True apart, which == does not
+    return (s.index, s.kind, s.available, s.env_states, repr(s.env_states), s.label)
+
+
+def _assert_same_hlm(fast: HighLevelModel, ref: HighLevelModel) -> None:
+    assert fast == ref
+    assert [_state_fields(s) for s in fast.states] == [_state_fields(s) for s in ref.states]
+    assert (fast.subsystems, fast.initial, fast.goal, fast.fail, fast.succ) == \
+        (ref.subsystems, ref.initial, ref.goal, ref.fail, ref.succ)
+    for name in ("choice_state", "choice_subsystem", "succ_array"):
+        a, b = getattr(fast, name), getattr(ref, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b) and not a.flags.writeable, name
+    assert dict(fast.index) == dict(ref.index)
+
+
+def _outcome(build: Callable[[ModelSpec], HighLevelModel], spec: ModelSpec
+             ) -> HighLevelModel | list[tuple[object, ...]] | tuple[str, tuple[object, ...]]:
+    try:
+        return build(spec)
+    except ModelValidationError as exc:
+        return [(type(p), str(p), p.path, p.line) for p in exc.problems]
+    except (KeyError, IndexError) as exc:
+        return (type(exc).__name__, exc.args)
+
+
+def _assert_same_outcome(spec: ModelSpec) -> None:
+    fast, ref = _outcome(build_hlm, spec), _outcome(_build_hlm_reference, spec)
+    if isinstance(fast, HighLevelModel) and isinstance(ref, HighLevelModel):
+        _assert_same_hlm(fast, ref)
+    else:
+        assert fast == ref
+
+
+@settings(max_examples=400, deadline=None)
+@given(general_specs())
+def test_vectorised_equals_reference_on_general_models(spec: ModelSpec) -> None:
+    _assert_same_outcome(spec)
+
+
+@settings(max_examples=400, deadline=None)
+@given(block_specs())
+def test_vectorised_equals_reference_on_block_models(spec: ModelSpec) -> None:
+    _assert_same_outcome(spec)
+
+
+@settings(max_examples=200, deadline=None)
+@given(random_specs())
+def test_vectorised_equals_reference_on_composable_models(spec: ModelSpec) -> None:
+    _assert_same_outcome(spec)
+    build_hlm(spec)  # these always build
+
+
+def _random_large_spec(seed: int, n_states: int, n_subsystems: int) -> ModelSpec:
+    """A bench-like model with cycles and shared entries; some entry conditions hold several
+    states (which other conditions name too), exits are single states or the target, so it
+    stays composable; states in the same entry sets merge into classes of several states."""
+    rng = np.random.default_rng(seed)
+    conditions = {f"x{i}": Condition(f"x{i}", ((i, i % 3),)) for i in range(n_states)}
+    for j in range(n_states // 10):  # a block of its own, and a state some x names too
+        shared = int(rng.integers(0, n_states))
+        conditions[f"y{j}"] = Condition(f"y{j}", (*(("b", j, t) for t in range(4)), (shared, shared % 3)))
+    conditions["goal"] = Condition("goal", ("g0", "g1"))
+    names = list(conditions)[:-1]
+    subsystems = []
+    for k in range(n_subsystems):
+        entry = dict.fromkeys(names[i] for i in rng.integers(0, len(names), rng.integers(1, 4)).tolist())
+        exit_ = "goal" if rng.random() < 0.02 else f"x{int(rng.integers(0, n_states))}"
+        subsystems.append(Subsystem(f"c{k}", tuple(entry), exit_, horizon=5, success_prob=0.9))
+    subsystems[0] = Subsystem("c0", ("x0",), "goal", 5, 0.9)
+    return ModelSpec(name="large", initial=(0, 0), target="goal", conditions=conditions,
+                     subsystems=tuple(subsystems))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vectorised_equals_reference_on_large_models(seed: int) -> None:
+    spec = _random_large_spec(seed, 700, 3000)
+    _assert_same_hlm(build_hlm(spec), _build_hlm_reference(spec))
+
+
+def test_non_composable_errors_are_the_reference_ones() -> None:
+    """Every violated check, in the reference's order, with the same messages."""
+    conditions = {name: Condition(name, states) for name, states in {
+        "a": ("a",), "b": ("b", "b2"), "bb": ("b",), "g": ("g",), "gx": ("g", "z"), "m": (1, 2)}.items()}
+    subsystems = (
+        Subsystem("s1", ("a",), "b", 3),    # b partly overlaps s2's entry set
+        Subsystem("s2", ("bb", "m"), "gx", 3),  # gx partly overlaps the target
+        Subsystem("s3", ("m",), "m", 3),    # fine: m is inside both entry sets
+        Subsystem("s4", ("a",), "b", 3),    # the same exit problem again
+    )
+    spec = ModelSpec(name="bad", initial="nowhere", target="g", conditions=conditions,
+                     subsystems=subsystems, source="bad.yaml")
+    fast = _outcome(build_hlm, spec)
+    assert fast == _outcome(_build_hlm_reference, spec)
+    assert isinstance(fast, list)
+    assert [(p[0].__name__, p[2]) for p in fast] == [
+        ("NotComposableError", "subsystems.s1.exit"), ("NotComposableError", "subsystems.s2.exit"),
+        ("NotComposableError", "subsystems.s4.exit"), ("AssumptionError", "target"),
+        ("AssumptionError", "initial")]
+    assert "'s1' and 's2' are not composable" in str(fast[0][1])
+    assert "(state b is in both, b2 only in the exit set)" in str(fast[0][1])
+
+
+@pytest.mark.parametrize("where", ["entry", "target", "exit"])
+def test_unknown_condition_raises_like_the_reference(where: str) -> None:
+    conditions = {"a": Condition("a", ("a",)), "g": Condition("g", ("g",))}
+    sub = Subsystem("s", ("a", "nope1") if where == "entry" else ("a",),
+                    "nope2" if where != "target" else "g", 3)
+    spec = ModelSpec(name="u", initial="a", target="nope3" if where == "target" else "g",
+                     conditions=conditions, subsystems=(sub,))
+    assert _outcome(build_hlm, spec) == _outcome(_build_hlm_reference, spec)
+    with pytest.raises(KeyError):
+        build_hlm(spec)
+
+
+def test_odd_inputs_the_loader_never_makes() -> None:
+    """Repeated subsystem names, repeated states in a condition, an empty condition."""
+    conditions = {"a": Condition("a", ("a", "a", 1, 1.0)), "g": Condition("g", ("g",)),
+                  "e": Condition("e", ())}
+    twice = (Subsystem("s", ("a",), "g", 3), Subsystem("s", ("a",), "g", 3))
+    spec = ModelSpec(name="odd", initial=1.0, target="g", conditions=conditions, subsystems=twice)
+    _assert_same_outcome(spec)
+    assert build_hlm(spec).index == {"s": 1}
+    for entry, exit_ in [(("a", "e"), "g"), (("a",), "e")]:
+        spec = ModelSpec(name="odd", initial="a", target="g", conditions=conditions,
+                         subsystems=(Subsystem("s", entry, exit_, 3), *twice))
+        _assert_same_outcome(spec)
+    # an empty exit set before an unknown exit: the reference meets the empty one first
+    spec = ModelSpec(name="odd", initial="a", target="g", conditions=conditions,
+                     subsystems=(Subsystem("s", ("a",), "e", 3), Subsystem("t", ("a",), "nope", 3)))
+    _assert_same_outcome(spec)
+    with pytest.raises(IndexError):
+        build_hlm(spec)
+
+
+def test_no_inner_class() -> None:
+    """Every state some subsystem starts from is in the target."""
+    text = """\
+version: 1
+initial: g
+target: g
+conditions: {g: [g, h]}
+subsystems:
+  s: {entry: g, exit: g, horizon: 1}
+"""
+    spec = parse_model(text)
+    _assert_same_outcome(spec)
+    hlm = build_hlm(spec)
+    assert [s.kind for s in hlm.states] == ["goal", "fail"] and hlm.choice_state.size == 0
+
+
+def test_models_directory_equals_reference() -> None:
+    for path in sorted(MODELS.glob("*.yaml")):
+        try:
+            spec = load_model(path)
+        except HLMError:
+            continue
+        _assert_same_outcome(spec)
+
+
+def test_build_leaves_the_collector_as_it_was() -> None:
+    spec = parse_model((MODELS / "labyrinth.yaml").read_text())
+    assert gc.isenabled()
+    build_hlm(spec)
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        build_hlm(spec)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+@pytest.mark.parametrize("initial", [1.0, True, 1])
+@pytest.mark.parametrize("b_state", [2.0, 3])  # 2.0 names a state twice, 3 does not
+def test_the_first_named_of_equal_states_is_kept(initial: State, b_state: State) -> None:
+    """The initial state comes first, then the conditions in the order of the candidates."""
+    conditions = {"a": Condition("a", (1,)), "b": Condition("b", (b_state,)), "c": Condition("c", (2,)),
+                  "g": Condition("g", ("g",))}
+    subsystems = (Subsystem("s", ("a",), "c", 3), Subsystem("t", ("b", "c"), "g", 3))
+    spec = ModelSpec(name="eq", initial=initial, target="g", conditions=conditions, subsystems=subsystems)
+    _assert_same_outcome(spec)
+    hlm = build_hlm(spec)
+    assert repr(hlm.states[hlm.initial].env_states) == repr((initial,))
+    # candidates: the initial state, s's entry a and exit c, then t's entries b and c
+    assert repr(hlm.states[hlm.succ[0]].env_states) == repr((2, b_state) if b_state == 3 else (2,))
+
+
+def test_keys_that_share_a_hash_are_told_apart(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With every subsystem weighing 0, all keys of a length collide: the exact fallback."""
+    monkeypatch.setattr(hlm.build, "_key_weights", lambda n: np.zeros(n, dtype=np.uint64))
+    for seed in range(3):
+        spec = _random_large_spec(seed, 300, 1200)
+        _assert_same_hlm(build_hlm(spec), _build_hlm_reference(spec))
+    _assert_same_outcome(parse_model((MODELS / "labyrinth.yaml").read_text()))
+
+
+@pytest.mark.parametrize("names", [[f"c{i}" * (i % 3 + 1) for i in range(50)], [f"é{i}" for i in range(50)],
+                                   ["", "a,b", "{x}"] * 10])
+def test_labels_equal_the_plain_join(names: list[str]) -> None:
+    rng = np.random.default_rng(len(names))
+    lengths = rng.integers(1, 6, 20_000)  # more labels than one chunk
+    subs = rng.integers(0, len(names), int(lengths.sum()))
+    ends = np.cumsum(lengths)
+    expected = [_key_label([names[c] for c in subs[j - k:j]]) for j, k in zip(ends, lengths, strict=True)]
+    assert _labels(names, subs, lengths) == expected
+    assert _labels(names, subs[:0], lengths[:0]) == []

@@ -10,11 +10,57 @@ successor its lower bound, then pour the remaining mass 1 - sum(l) into the
 successors in order of increasing v (robust) or decreasing v (cooperative),
 each up to its upper bound. One Bellman sweep costs O(nnz log nnz).
 
-:func:`max_reach_interval_mdp` iterates that operator soundly: lower bounds
-from 0 (the value is the operator's least fixed point), upper bounds from 1,
-and optimistic guesses U = L + eps verified by F(U) <= U (Knaster-Tarski: a
-post-fixed point bounds the least fixed point). It stops when the bounds are
-``tol`` apart and raises :class:`~hlm.errors.ConvergenceError` otherwise.
+:func:`max_reach_interval_mdp` iterates that operator as
+:mod:`verification.mdp` does (read its docstring first; issue 12 item 8):
+lower bounds from 0 with every evaluation rounded down, so that each is
+<= the value, the least fixed point of the operator (induction on the
+sweeps); upper bounds only from optimistic guesses G = P + eps (P the plain
+floating-point iterate) for which F(G) <= G is *established*, in floating
+point with every evaluation rounded up or, where that cannot decide, in
+exact rational arithmetic (Knaster-Tarski: a post-fixed point bounds the
+least fixed point). It stops when the bounds are ``tol`` apart and raises
+:class:`~hlm.errors.ConvergenceError` when they cannot get there. The
+semantics are those of the stored floats as exact rationals; a row whose
+bounds admit no distribution only through rounding (sum l slightly above 1
+or sum u slightly below, which the constructor tolerates up to 1e-12) lets
+nature pick P in [l, u] with sum P the nearest to 1 the bounds allow, and
+values are clipped at 1.
+
+**Enclosing nature's response.** For a row with entries [l_i, u_i] and
+successor values x_i, let P^ be any *shaped* distribution: in nature's order
+(x increasing for robust, decreasing for cooperative) the entries before a
+split entry j are at u_i, those after it at l_i, and l_j <= P^_j <= u_j; let
+delta = 1 - sum P^ and M = max_i x_i (reals). Then nature's optimum lies in
+[P^ . x - max(-delta, 0) M, P^ . x + max(delta, 0) M]:
+
+* the dual side (robust min from below, cooperative max from above): for
+  every lambda and every admissible P, P . x = lambda sum P + sum P_i
+  (x_i - lambda) >= (<=) lambda sigma + sum over x_i > lambda of l_i (u_i)
+  (x_i - lambda) + sum over x_i < lambda of u_i (l_i) (x_i - lambda), sigma
+  the admissible sum; at lambda = x_j this is exactly P^ . x + x_j (sigma -
+  sum P^), and sigma - sum P^ lies between 0 and delta (sigma is 1 or the
+  nearest admissible sum), so the bound is within x_j |delta| <= M |delta|
+  of P^ . x on the right side;
+* the primal side (robust min from above, cooperative max from below):
+  P^ becomes admissible by moving |sigma - sum P^| <= |delta| of mass into
+  entries below their upper bounds (if sum P^ < sigma; sum u >= sigma leaves
+  room) or out of entries above their lower bounds (if sum P^ > sigma), which
+  raises its value by at most max(delta, 0) M or lowers it by at most
+  max(-delta, 0) M, and any admissible P bounds the optimum.
+
+P^ comes from the greedy response of Puggelli et al., forced into that
+shape (floating point may misplace the split; any split is sound, a wrong
+one only loose). P^ . x and sum P^ are computed in floating point and
+widened by rigorous bounds: the value as in :mod:`verification.mdp`, with c
+roundings per term (nature's weights vary, so every product with a varying
+successor counts as inexact), 1 + (c + 1) u up and 1 - c u down, each
+product followed by a step to the next float; the sum S of m weights errs
+by at most (m - 1) u / (1 - 2 (m - 1) u) S, 1 - S being exact for S in
+[1/2, 2] (Sterbenz), and otherwise by u |1 - S| more. Rows whose intervals
+are all points are MDP rows, and their slow self-loops are eliminated as
+in :mod:`verification.mdp` (step 2); a self-loop whose probability nature
+chooses is kept, so such loops converge slowly and certify only to about
+c u / g (g the probability of leaving per step).
 
 For the HLM, subsystem c moves to succ(c) with probability in [l_c, u_c]
 and fails otherwise (:func:`interval_hlm`). The value is increasing in every
@@ -39,7 +85,18 @@ import numpy as np
 import scipy.sparse as sp
 
 from hlm.build import HighLevelModel, ParamValues
-from hlm.errors import BackendError, ConvergenceError, ParameterError
+from hlm.errors import BackendError, ParameterError
+from verification.mdp import (
+    TINY,
+    UNIT_ROUNDOFF,
+    SegmentMax,
+    eliminate_self_loops,
+    iterate_bounds,
+    next_down,
+    next_up,
+    roundings,
+    ticks,
+)
 from verification.reachability import ReachabilityResult, max_reach_graph
 from verification.storm import explicit_mdp, import_stormpy
 
@@ -124,36 +181,152 @@ class IntervalReachResult:
         return float(np.max(self.upper - self.lower)) if self.lower.size else 0.0
 
 
-def _nature_values(imdp: IntervalMDP, x: np.ndarray, resolution: Resolution) -> np.ndarray:
-    """Per row: the expectation of x under nature's best response within the intervals."""
-    lo, up = imdp.lower, imdp.upper
-    n_rows = lo.shape[0]
-    if lo.nnz == 0:
-        return np.zeros(n_rows)
-    v = x[lo.indices]
-    key = v if resolution == "robust" else -v
-    order = np.lexsort((key, imdp.entry_row))
-    r, vs = imdp.entry_row[order], v[order]
-    extra = (up.data - lo.data)[order]
-    slack = imdp.slack
-    cum = np.cumsum(extra)
-    start = lo.indptr[:-1]
-    before = cum - extra - np.concatenate([[0.0], cum])[start][r]
-    give = np.clip(slack[r] - before, 0.0, extra)
-    out: np.ndarray = np.bincount(r, weights=(lo.data[order] + give) * vs, minlength=n_rows)
-    return out
+class _SoundNature:
+    """The interval Bellman operator on the maybe states' rows, three ways (module docstring).
 
+    Per row, nature's response is computed as a distribution P^ that is
+    *shaped*: in nature's order (increasing values for ``robust``, decreasing
+    for ``cooperative``) every entry before one split entry j is at its upper
+    bound, every entry after it at its lower bound, and P^_j in [l_j, u_j].
+    Its value c = P^ . x and defect delta = 1 - sum P^ (exact reals) enclose
+    nature's optimum: it lies in [c - max(-delta, 0), c + max(delta, 0)].
+    """
 
-def _bellman(imdp: IntervalMDP, x: np.ndarray, target: np.ndarray, resolution: Resolution
-             ) -> np.ndarray:
-    q = _nature_values(imdp, x, resolution)
-    out = np.zeros_like(x)
-    has = np.diff(imdp.row_group) > 0
-    if q.size:
-        starts = imdp.row_group[:-1][has]
-        out[has] = np.maximum.reduceat(q, starts)
-    out[target] = 1.0
-    return out
+    def __init__(self, imdp: IntervalMDP, maybe: np.ndarray, target: np.ndarray,
+                 resolution: Resolution) -> None:
+        self.robust = resolution == "robust"
+        maybe_idx = np.flatnonzero(maybe)
+        counts = np.diff(imdp.row_group)[maybe_idx]
+        first = imdp.row_group[maybe_idx]
+        rows_of = (np.arange(int(counts.sum()))
+                   + np.repeat(first - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts))
+        self.lo, self.up = imdp.lower[rows_of], imdp.upper[rows_of]
+        self.slack = imdp.slack[rows_of]
+        n_rows = rows_of.size
+        self.length = np.diff(self.lo.indptr)
+        self.entry_row = np.repeat(np.arange(n_rows), self.length)
+        # Rows whose intervals are all points are MDP rows: slow self-loops are eliminated
+        # as in verification.mdp (step 2 there), with entries rounded per direction.
+        point = np.bincount(self.entry_row, weights=self.lo.data != self.up.data,
+                            minlength=n_rows) == 0
+        row_state = np.where(point, maybe_idx[np.repeat(np.arange(maybe_idx.size), counts)], -1)
+        eliminated = eliminate_self_loops(self.lo, row_state)
+        lo, up = self.lo.data, self.up.data
+        self.eliminated = np.zeros(n_rows, dtype=bool)
+        self.bounds = {"up": (lo, up), "down": (lo, up), "near": (lo, up)}
+        if eliminated is not None:
+            changed = np.bincount(self.entry_row, weights=eliminated[2] != lo, minlength=n_rows)
+            self.eliminated = changed > 0
+            on = np.repeat(point, self.length)
+            for name, data in zip(("up", "down", "near"), eliminated, strict=True):
+                self.bounds[name] = (np.where(on, data, lo), np.where(on, data, up))
+        self.row_start = self.lo.indptr[:-1]
+        self.last = self.lo.indptr[1:] - 1
+        # Nature's weights vary, so no product counts as exact (pattern with entries 1/2).
+        pattern = sp.csr_matrix((np.where(self.up.data > 0, 0.5, 0.0), self.up.indices,
+                                 self.up.indptr), shape=self.up.shape)
+        c = roundings(pattern, maybe, target).astype(np.float64)
+        self.exact = c == 0
+        # Exact floats: 1 + 2 ceil((c + 1) / 2) u >= 1 + (c + 1) u, 1 - c u, m u, (m + 1) u.
+        self.f_up = 1.0 + 2.0 * np.ceil((c + 1.0) / 2.0) * UNIT_ROUNDOFF
+        self.f_down = 1.0 - c * UNIT_ROUNDOFF
+        self.f_sum = self.length * UNIT_ROUNDOFF
+        self.f_defect = (self.length + 1.0) * UNIT_ROUNDOFF
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        self.segment_max = SegmentMax(starts, n_rows)
+        self.row_state = np.repeat(np.arange(maybe_idx.size), counts)
+
+    def shaped(self, x: np.ndarray, version: str) -> tuple[np.ndarray, np.ndarray]:
+        """(values, weights) of every entry in nature's order, row by row (rows keep their places).
+
+        ``version`` picks the eliminated rows' entries: rounded ``up``, ``down``
+        or to ``near``-est.
+        """
+        v = x[self.lo.indices]
+        order = np.lexsort((v if self.robust else -v, self.entry_row))
+        r, vs = self.entry_row, v[order]
+        lo_data, up_data = self.bounds[version]
+        lo, up = lo_data[order], up_data[order]
+        extra = up - lo
+        cum = np.cumsum(extra)
+        before = cum - extra - np.concatenate([[0.0], cum])[self.row_start][r]
+        room = self.slack[r] - before
+        pos = np.arange(r.size)
+        not_full = np.where(room >= extra, r.size, pos)
+        split = np.minimum(np.minimum.reduceat(not_full, self.row_start), self.last)[r]
+        w = np.where(pos < split, up,
+                     np.where(pos > split, lo, np.clip(lo + np.maximum(room, 0.0), lo, up)))
+        return vs, w
+
+    def _rows(self, x: np.ndarray, version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                          np.ndarray, np.ndarray]:
+        """(c^, S^, M, values, weights): float P^ . x, sum P^ and max x per row; the entries."""
+        vs, w = self.shaped(x, version)
+        n_rows = self.length.size
+        center = np.bincount(self.entry_row, weights=w * vs, minlength=n_rows)
+        total = np.bincount(self.entry_row, weights=w, minlength=n_rows)
+        top = vs[self.last] if self.robust else vs[self.row_start]  # the largest value of the row
+        return center, total, top, vs, w
+
+    def _enclose(self, center: np.ndarray, total: np.ndarray, top: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Floats at most and at least nature's optimum per row (module docstring)."""
+        c_up = np.where(self.exact, center, np.maximum(next_up(center * self.f_up), TINY))
+        c_down = np.where(center < TINY, 0.0,
+                          np.where(self.exact, center, next_down(center * self.f_down)))
+        defect = 1.0 - total
+        # 1 - S^ is exact for S^ in [1/2, 2] (Sterbenz); then only the sum S^ errs.
+        sterbenz = (total >= 0.5) & (total <= 2.0)
+        err = np.where(sterbenz, total * self.f_sum,
+                       (np.abs(defect) + total) * self.f_defect) + TINY
+        plus = np.maximum(next_up(next_up(defect + err) * top), 0.0)
+        minus = np.maximum(next_up(next_up(err - defect) * top), 0.0)
+        return next_down(c_down - minus), next_up(c_up + plus)
+
+    def lower(self, x: np.ndarray) -> np.ndarray:
+        """A lower bound of F(x) on the maybe states."""
+        center, total, top, _, _ = self._rows(x, "down")
+        out: np.ndarray = np.clip(self.segment_max(self._enclose(center, total, top)[0]), 0.0, 1.0)
+        return out
+
+    def plain(self, x: np.ndarray) -> np.ndarray:
+        """F(x) as floating point gives it (no bound, a heuristic)."""
+        out: np.ndarray = np.clip(self.segment_max(self._rows(x, "near")[0]), 0.0, 1.0)
+        return out
+
+    def post_fixed(self, x: np.ndarray, u: np.ndarray, decide: bool = True
+                   ) -> tuple[bool, np.ndarray]:
+        """Whether F(x) <= x is established, x being ``u`` on the maybe states; and F-up(x)."""
+        center, total, top, vs, w = self._rows(x, "up")
+        row_down, row_up = self._enclose(center, total, top)
+        f_up = np.minimum(self.segment_max(row_up), 1.0)
+        ok = (u >= 1.0) | (f_up <= u)
+        if ok.all():
+            return True, f_up
+        if not decide:
+            return False, f_up
+        u_row = u[self.row_state]
+        open_row = ~ok[self.row_state]
+        if np.any(open_row & (row_down > u_row)):
+            return False, f_up
+        undecided = np.flatnonzero(open_row & (row_up > u_row))
+        indptr = self.lo.indptr
+        one = 1 << 1074
+        for r, b in zip(undecided.tolist(), u_row[undecided].tolist(), strict=True):
+            lo, hi = int(indptr[r]), int(indptr[r + 1])
+            if self.eliminated[r]:  # the row as given, self-loop included (mdp step 4)
+                pairs = list(zip(self.lo.data[lo:hi].tolist(),
+                                 x[self.lo.indices[lo:hi]].tolist(), strict=True))
+            else:
+                pairs = list(zip(w[lo:hi].tolist(), vs[lo:hi].tolist(), strict=True))
+            value = sum(ticks(a) * ticks(y) for a, y in pairs if a and y)
+            # sigma - sum P^, sigma the admissible sum nearest to 1 (module docstring).
+            sigma = min(max(one, sum(ticks(a) for a in self.lo.data[lo:hi].tolist())),
+                        sum(ticks(a) for a in self.up.data[lo:hi].tolist()))
+            defect = sigma - sum(ticks(a) for a, _ in pairs)
+            if value + max(defect, 0) * max(ticks(y) for _, y in pairs) > ticks(b) * one:
+                return False, f_up
+        return True, f_up
 
 
 def _can_reach(imdp: IntervalMDP, target: np.ndarray) -> np.ndarray:
@@ -197,23 +370,11 @@ def max_reach_interval_mdp(imdp: IntervalMDP, target: np.ndarray, resolution: Re
     maybe = _can_reach(imdp, target) & ~target
     lower = np.where(target, 1.0, 0.0)
     upper = np.where(target | maybe, 1.0, 0.0)
+    maybe_idx = np.flatnonzero(maybe)
     it = 0
-    while maybe.any() and float(np.max(upper[maybe] - lower[maybe])) > tol:
-        if it >= max_iter:
-            raise ConvergenceError(
-                f"interval value iteration did not reach tol={tol:g} in {max_iter} sweeps "
-                f"(gap {float(np.max(upper - lower)):.3g})")
-        it += 1
-        new_lower = np.where(maybe, _bellman(imdp, lower, target, resolution), lower)
-        upper = np.minimum(upper, np.where(maybe, _bellman(imdp, upper, target, resolution), upper))
-        change = float(np.max(new_lower - lower))
-        lower = new_lower
-        if change <= tol / 4:
-            for eps in (tol / 4, tol / 2):
-                guess = np.minimum(np.where(maybe, np.minimum(1.0, lower + eps), lower), upper)
-                if np.all(np.where(maybe, _bellman(imdp, guess, target, resolution), guess) <= guess):
-                    upper = guess
-                    break
+    if maybe_idx.size:
+        op = _SoundNature(imdp, maybe, target, resolution)
+        it = iterate_bounds(op, maybe_idx, lower, upper, tol, max_iter, "interval value iteration")
     return IntervalReachResult(lower=lower, upper=np.maximum(upper, lower), resolution=resolution,
                                iterations=it)
 
