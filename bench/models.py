@@ -1,6 +1,6 @@
 """Generators of large high-level models for the benchmarks.
 
-Every generator returns a :class:`hlm.model.ModelSpec` built directly (no
+Every generator returns a :class:`hlm.model.Model` built directly (no
 YAML), draws all randomness from the ``numpy.random.Generator`` it is given
 (seed it explicitly, e.g. ``np.random.default_rng(0)``), and makes every
 condition a single environment state, so the collection is composable by
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from hlm.model import Condition, ModelSpec, Subsystem
+from hlm.model import Condition, Model, Subsystem
 
 GOAL = "goal"
 GOAL_STATE = "goal"
@@ -59,7 +59,7 @@ def _horizons(rng: np.random.Generator, n: int) -> list[int]:
 
 def grid_of_rooms(width: int, height: int, rng: np.random.Generator, *,
                   fail_max: float | None = None, p_zero: float = 0.02,
-                  p_one: float = 0.05) -> ModelSpec:
+                  p_one: float = 0.05) -> Model:
     """Rooms ``(x, y)`` on a grid; a subsystem moves to each neighbouring room.
 
     Subsystem ``r{x}_{y}_{D}`` (D in E, W, N, S) goes from room (x, y) to the
@@ -103,14 +103,14 @@ def grid_of_rooms(width: int, height: int, rng: np.random.Generator, *,
     corner = f"r{width - 1}_{height - 1}"
     p_goal = float(1.0 - rng.uniform(0.0, fail_max))
     subsystems.append(Subsystem(f"{corner}_goal", (corner,), GOAL, hz[-1], p_goal))
-    return ModelSpec(name=f"grid-{width}x{height}", initial=(0, 0), target=GOAL,
+    return Model(name=f"grid-{width}x{height}", initial=(0, 0), target=GOAL,
                      conditions=conditions, subsystems=tuple(subsystems),
                      source=f"<bench.models.grid_of_rooms({width}, {height})>")
 
 
 def _random_graph(n_states: int, n_subsystems: int, rng: np.random.Generator, *, acyclic: bool,
                   fail_max: float, p_zero: float, p_one: float, shared_frac: float,
-                  goal_frac: float, local_frac: float, hop: float) -> ModelSpec:
+                  goal_frac: float, local_frac: float, hop: float) -> Model:
     if n_states < 2:
         raise ValueError("need at least 2 states")
     n_goal = max(1, round(goal_frac * n_subsystems))
@@ -159,7 +159,7 @@ def _random_graph(n_states: int, n_subsystems: int, rng: np.random.Generator, *,
         k = m + j
         subsystems.append(Subsystem(f"c{k}", (names[s],), GOAL, hz[k], p_list[k]))
     kind = "dag" if acyclic else "cyclic"
-    return ModelSpec(name=f"{kind}-{n_states}-{n_subsystems}", initial=0, target=GOAL,
+    return Model(name=f"{kind}-{n_states}-{n_subsystems}", initial=0, target=GOAL,
                      conditions=conditions, subsystems=tuple(subsystems),
                      source=f"<bench.models.random_{kind}({n_states}, {n_subsystems})>")
 
@@ -167,7 +167,7 @@ def _random_graph(n_states: int, n_subsystems: int, rng: np.random.Generator, *,
 def random_dag(n_states: int, n_subsystems: int, rng: np.random.Generator, *,
                fail_max: float = 0.3, p_zero: float = 0.02, p_one: float = 0.05,
                shared_frac: float = 0.05, goal_frac: float = 0.01, local_frac: float = 0.8,
-               hop: float = 4.0) -> ModelSpec:
+               hop: float = 4.0) -> Model:
     """A random acyclic HLM over the states ``0..n_states-1`` (initial state 0).
 
     Subsystem ``c{k}`` starts at state i (plus, for a fraction ``shared_frac``,
@@ -186,7 +186,7 @@ def random_dag(n_states: int, n_subsystems: int, rng: np.random.Generator, *,
 def random_cyclic(n_states: int, n_subsystems: int, rng: np.random.Generator, *,
                   fail_max: float = 0.3, p_zero: float = 0.02, p_one: float = 0.05,
                   shared_frac: float = 0.05, goal_frac: float = 0.01, local_frac: float = 0.8,
-                  hop: float = 4.0) -> ModelSpec:
+                  hop: float = 4.0) -> Model:
     """A random HLM with cycles over the states ``0..n_states-1`` (initial state 0).
 
     As :func:`random_dag`, but hops go either way (modulo ``n_states``, a hop
@@ -198,7 +198,7 @@ def random_cyclic(n_states: int, n_subsystems: int, rng: np.random.Generator, *,
                          local_frac=local_frac, hop=hop)
 
 
-def grid_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) -> ModelSpec:
+def grid_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) -> Model:
     """A near-square :func:`grid_of_rooms` with about ``n_subsystems`` subsystems."""
     # 4wh - 2w - 2h + 1 subsystems; square grid: w = (1 + sqrt(n)) / 2.
     width = max(2, round((1 + math.sqrt(max(n_subsystems - 1, 0))) / 2))
@@ -206,12 +206,12 @@ def grid_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) ->
     return grid_of_rooms(width, height, rng, **kwargs)
 
 
-def dag_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) -> ModelSpec:
+def dag_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) -> Model:
     """:func:`random_dag` with ``n_subsystems`` subsystems over ``n_subsystems // 4`` states."""
     return random_dag(max(2, n_subsystems // 4), n_subsystems, rng, **kwargs)
 
 
-def cyclic_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) -> ModelSpec:
+def cyclic_for_size(n_subsystems: int, rng: np.random.Generator, **kwargs: Any) -> Model:
     """:func:`random_cyclic` with ``n_subsystems`` subsystems over ``n_subsystems // 4`` states."""
     return random_cyclic(max(2, n_subsystems // 4), n_subsystems, rng, **kwargs)
 

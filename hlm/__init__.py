@@ -6,7 +6,7 @@ Importing this package needs only numpy and PyYAML.
 from hlm.build import HighLevelModel, HLMState, build_hlm
 from hlm.errors import HLMError, ModelFileError, ModelValidationError
 from hlm.io import load_model, parse_model
-from hlm.model import Condition, ModelSpec, RolloutCounts, State, Subsystem
+from hlm.model import Condition, Model, RolloutCounts, State, Subsystem
 
 __version__ = "0.1.0"
 
@@ -17,7 +17,19 @@ def load_hlm(path: str) -> HighLevelModel:
 
 
 __all__ = [
-    "Condition", "HLMError", "HLMState", "HighLevelModel", "ModelFileError", "ModelSpec",
-    "ModelValidationError", "RolloutCounts", "State", "Subsystem", "__version__", "build_hlm",
-    "load_hlm", "load_model", "parse_model",
+    "Condition",
+    "HLMError",
+    "HLMState",
+    "HighLevelModel",
+    "Model",
+    "ModelFileError",
+    "ModelValidationError",
+    "RolloutCounts",
+    "State",
+    "Subsystem",
+    "__version__",
+    "build_hlm",
+    "load_hlm",
+    "load_model",
+    "parse_model",
 ]

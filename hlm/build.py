@@ -54,7 +54,7 @@ from hlm.errors import (
     did_you_mean,
 )
 from hlm.io import format_state
-from hlm.model import Condition, ModelSpec, State, Subsystem
+from hlm.model import Condition, Model, State, Subsystem
 
 StateKind = Literal["inner", "goal", "fail"]
 ParamValues = Mapping[str, float] | Sequence[float] | np.ndarray
@@ -84,7 +84,7 @@ class HighLevelModel:
     """The HLM: a parametric MDP whose actions are the subsystems.
 
     Attributes:
-        spec: The model it was built from.
+        model: The model it was built from.
         subsystems: Subsystem names in file order; parameter vectors use this order.
         states: The HLM states: inner classes (the initial one first), goal, fail.
         initial: Index of the class of the initial state.
@@ -97,7 +97,7 @@ class HighLevelModel:
         index: Position of every subsystem name (read-only).
     """
 
-    spec: ModelSpec
+    model: Model
     subsystems: tuple[str, ...]
     states: tuple[HLMState, ...]
     initial: int
@@ -123,7 +123,7 @@ class HighLevelModel:
             cc = np.fromiter(chain.from_iterable(s.available for s in self.states), dtype=np.int64,
                              count=int(n_available.sum()))
             succ = np.array(self.succ, dtype=np.int64)
-            index = _name_index(self.spec, self.subsystems)
+            index = _name_index(self.model, self.subsystems)
         else:
             cs, cc, succ, index = _derived
         for a in (cs, cc, succ):
@@ -177,11 +177,11 @@ class HighLevelModel:
         Raises:
             ParameterError: Some subsystem has neither; all of them are named.
         """
-        values = {s.name: s.estimate for s in self.spec.subsystems}
+        values = {s.name: s.estimate for s in self.model.subsystems}
         missing = [n for n, v in values.items() if v is None]
         if missing:
             raise ParameterError(
-                f"{self.spec.source}: no success_prob or rollouts for {', '.join(missing)}; "
+                f"{self.model.source}: no success_prob or rollouts for {', '.join(missing)}; "
                 "give one for every subsystem")
         return self.params({n: float(v) for n, v in values.items() if v is not None})
 
@@ -208,7 +208,7 @@ class HighLevelModel:
 _Derived = tuple[np.ndarray, np.ndarray, np.ndarray, Mapping[str, int]]
 
 
-def _name_index(spec: ModelSpec, subsystems: tuple[str, ...]) -> Mapping[str, int]:
+def _name_index(spec: Model, subsystems: tuple[str, ...]) -> Mapping[str, int]:
     """Position of every subsystem name, read-only: the model's own index when it is the same."""
     known = spec.subsystem_index
     if len(known) == len(subsystems) and tuple(known) == subsystems:
@@ -332,7 +332,7 @@ def _first_appearance(values: np.ndarray, n: int) -> np.ndarray:
     return order[:np.count_nonzero(first < values.size)]
 
 
-def build_hlm(spec: ModelSpec) -> HighLevelModel:
+def build_hlm(spec: Model) -> HighLevelModel:
     """Build the HLM of a model, checking composability and the paper's assumptions.
 
     States are mapped to integer ids once (:func:`_condition_members`); the
@@ -366,7 +366,7 @@ def _gc_paused() -> Iterator[None]:
             gc.enable()
 
 
-def _build(spec: ModelSpec) -> HighLevelModel:
+def _build(spec: Model) -> HighLevelModel:
     """:func:`build_hlm` with the collector paused."""
     subs = spec.subsystems
     n = len(subs)
@@ -506,7 +506,7 @@ def _build(spec: ModelSpec) -> HighLevelModel:
     class_of[inner] = cls
     succ = class_of[m.slots[m.start[exit_c]]]
     succ_tuple = tuple(class_ints[succ].tolist())
-    hlm = HighLevelModel(spec=spec, subsystems=names, states=tuple(states), initial=int(class_of[0]),
+    hlm = HighLevelModel(model=spec, subsystems=names, states=tuple(states), initial=int(class_of[0]),
                          goal=goal, fail=fail, succ=succ_tuple,
                          _derived=(choice_state, choice_subsystem, succ, index))
     return hlm
@@ -559,7 +559,7 @@ def _labels(names: Sequence[str], subs: np.ndarray, lengths: np.ndarray) -> list
     return out
 
 
-def _exit_problems(spec: ModelSpec, sub: Subsystem, key_of: Callable[[State], tuple[int, ...]],
+def _exit_problems(spec: Model, sub: Subsystem, key_of: Callable[[State], tuple[int, ...]],
                    target: frozenset[State]) -> list[ModelFileError]:
     """The composability problems of one subsystem's exit set (none if it is fine)."""
     problems: list[ModelFileError] = []
@@ -592,7 +592,7 @@ def _exit_problems(spec: ModelSpec, sub: Subsystem, key_of: Callable[[State], tu
     return problems
 
 
-def _assumption_problems(spec: ModelSpec, target_is_exit: bool, initial_available: bool
+def _assumption_problems(spec: Model, target_is_exit: bool, initial_available: bool
                          ) -> list[ModelFileError]:
     """The paper's assumptions: the target is some exit set, something starts at the initial state."""
     problems: list[ModelFileError] = []
@@ -608,7 +608,7 @@ def _assumption_problems(spec: ModelSpec, target_is_exit: bool, initial_availabl
     return problems
 
 
-def _build_hlm_reference(spec: ModelSpec) -> HighLevelModel:
+def _build_hlm_reference(spec: Model) -> HighLevelModel:
     """The plain construction that :func:`build_hlm` must equal (same model, same errors).
 
     Dictionaries and sets of states, one subsystem and one state at a time:
@@ -676,7 +676,7 @@ def _build_hlm_reference(spec: ModelSpec) -> HighLevelModel:
         succ.append(goal if x in target else class_of_key.get(key_of(x), fail))
 
     initial = goal if spec.initial in target else class_of_key[key_of(spec.initial)]
-    return HighLevelModel(spec=spec, subsystems=tuple(s.name for s in spec.subsystems),
+    return HighLevelModel(model=spec, subsystems=tuple(s.name for s in spec.subsystems),
                           states=tuple(states), initial=initial, goal=goal, fail=fail,
                           succ=tuple(succ))
 

@@ -27,7 +27,7 @@ from hlm.errors import (
     UnknownNameError,
     did_you_mean,
 )
-from hlm.model import Condition, ModelSpec, RolloutCounts, Scalar, State, Subsystem
+from hlm.model import Condition, Model, RolloutCounts, Scalar, State, Subsystem
 
 FORMAT_VERSION = 1
 
@@ -207,7 +207,7 @@ def _subsystem(doc: _Doc, name: str, value: Any, path: str) -> Subsystem:
     )
 
 
-def _resolve(doc: _Doc, spec: ModelSpec) -> None:
+def _resolve(doc: _Doc, spec: Model) -> None:
     """Collect the problems that need the whole model, and raise them together."""
     problems: list[ModelFileError] = []
     known = spec.conditions
@@ -236,7 +236,7 @@ def _resolve(doc: _Doc, spec: ModelSpec) -> None:
         raise ModelValidationError(problems)
 
 
-def parse_model(text: str, file: str = "<string>") -> ModelSpec:
+def parse_model(text: str, file: str = "<string>") -> Model:
     """Parse a version-1 model document.
 
     Args:
@@ -300,7 +300,7 @@ def parse_model(text: str, file: str = "<string>") -> ModelSpec:
                        for name, v in subsystems_raw.items())
 
     name = raw.get("name", Path(file).stem if file != "<string>" else "model")
-    spec = ModelSpec(
+    spec = Model(
         name=_text(doc, name, "name"),
         initial=_state(doc, raw["initial"], "initial"),
         target=_text(doc, raw["target"], "target"),
@@ -314,7 +314,7 @@ def parse_model(text: str, file: str = "<string>") -> ModelSpec:
     return spec
 
 
-def load_model(path: str | os.PathLike[str]) -> ModelSpec:
+def load_model(path: str | os.PathLike[str]) -> Model:
     """Read and validate a model file; see :func:`parse_model`.
 
     Raises:

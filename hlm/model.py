@@ -95,7 +95,7 @@ class Subsystem:
 
 
 @dataclass(frozen=True)
-class ModelSpec:
+class Model:
     """The content of a model file.
 
     Attributes:

@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _values(hlm: HighLevelModel, overrides: dict[str, float] | None) -> dict[str, float | None]:
     """The file's estimates (None where it has none) with the command line's overrides."""
-    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.spec.subsystems}
+    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
     for name in overrides or {}:
         if name not in hlm.index:
             raise UsageError(f"--instantiate: unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
@@ -110,7 +110,7 @@ def _complete(hlm: HighLevelModel, values: dict[str, float | None]) -> dict[str,
     missing = [k for k, v in values.items() if v is None]
     if missing:
         raise ParameterError(
-            f"{hlm.spec.source}: no success_prob or rollouts for {', '.join(missing)}; give them in "
+            f"{hlm.model.source}: no success_prob or rollouts for {', '.join(missing)}; give them in "
             "the file or with --instantiate NAME=P")
     return {k: float(v) for k, v in values.items() if v is not None}
 
@@ -147,7 +147,7 @@ def _needed(cert: Certificate, problem: SynthesisProblem, result: SynthesisResul
 
 def compute_report(args: argparse.Namespace, hlm: HighLevelModel) -> CheckReport:
     """Run every job the flags ask for and collect the result objects."""
-    threshold = args.threshold if args.threshold is not None else hlm.spec.threshold
+    threshold = args.threshold if args.threshold is not None else hlm.model.threshold
     if args.synthesize and threshold is None:
         raise UsageError("--synthesize needs a threshold: give --threshold P or threshold: in the file")
     values = _values(hlm, args.instantiate)

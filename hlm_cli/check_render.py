@@ -21,7 +21,7 @@ def _check_json(report: CheckReport) -> dict[str, Any] | None:
     position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))}
     rows = [{"name": sub.name, "entry": list(sub.entry), "exit": sub.exit, "horizon": sub.horizon,
              "p": float(result.params[c]), "used": c in position, "route_step": position.get(c)}
-            for c, sub in enumerate(hlm.spec.subsystems)]
+            for c, sub in enumerate(hlm.model.subsystems)]
     storm = None
     if report.storm is not None:
         s = report.storm.result
@@ -85,7 +85,7 @@ def _certificate_json(report: CheckReport) -> dict[str, Any] | None:
 
 def report_json(report: CheckReport) -> dict[str, Any]:
     """The report as one JSON-ready object (``hlm-check --json``)."""
-    hlm, spec = report.hlm, report.hlm.spec
+    hlm, spec = report.hlm, report.hlm.model
     inner = sum(1 for s in hlm.states if s.kind == "inner")
     return {
         "model": spec.name, "file": spec.source,

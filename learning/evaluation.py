@@ -96,7 +96,7 @@ def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[
     Complexity: O(total steps) vectorised, plus one table look-up per
     subsystem policy.
     """
-    subs = subsystem_tasks(hlm.spec)
+    subs = subsystem_tasks(hlm.model)
     index = world.state_index
     n_states = world.table.next_state.shape[0]
     n_sub = len(subs)
@@ -119,7 +119,7 @@ def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[
     rng = np.random.default_rng(seed)
     slip = world.slip_prob
     n = int(n_rollouts)
-    pos = np.full(n, index(hlm.spec.initial), dtype=np.int64)
+    pos = np.full(n, index(hlm.model.initial), dtype=np.int64)
     cur = np.full(n, meta[hlm.initial], dtype=np.int64)
     t = np.zeros(n, dtype=np.int64)
     runs = np.ones(n, dtype=np.int64)

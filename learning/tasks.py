@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hlm.model import ModelSpec, State
+from hlm.model import Model, State
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,7 @@ class SubsystemTask:
     horizon: int
 
 
-def subsystem_tasks(spec: ModelSpec) -> tuple[SubsystemTask, ...]:
+def subsystem_tasks(spec: Model) -> tuple[SubsystemTask, ...]:
     """Each subsystem's task: entry states (union of its entry conditions), exit states and horizon."""
     out = []
     for sub in spec.subsystems:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from hlm.errors import ParameterError, did_you_mean
-from hlm.model import ModelSpec, State
+from hlm.model import Model, State
 from learning.envs.gridworld import SMALL_LAYOUT, GridLayout
 from learning.envs.labyrinth import SLIP_PROB, TransitionTable
 from learning.tasks import SubsystemTask
@@ -135,7 +135,7 @@ def get_world(name: str, initial_state: State | None = None) -> World:
                          f"map file){did_you_mean(name, tuple(WORLDS))}")
 
 
-def without_success_figures(spec: ModelSpec) -> ModelSpec:
+def without_success_figures(spec: Model) -> Model:
     """The model with every success_prob, rollouts and max_success_prob removed (ICRL measures its own)."""
     subs = tuple(replace(s, success_prob=None, rollouts=(), max_success_prob=None) for s in spec.subsystems)
     return replace(spec, subsystems=subs)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from hypothesis import strategies as st
 
-from hlm.model import Condition, ModelSpec, Subsystem
+from hlm.model import Condition, Model, Subsystem
 
 
 @st.composite
-def random_specs(draw: st.DrawFn, max_locations: int = 7, max_subsystems: int = 14) -> ModelSpec:
+def random_specs(draw: st.DrawFn, max_locations: int = 7, max_subsystems: int = 14) -> Model:
     """Random composable models: cycles, p in {0, 1}, entry sets shared between subsystems.
 
     Locations L0..Ln-1 and the goal G are single-state conditions; an entry is
@@ -31,5 +31,5 @@ def random_specs(draw: st.DrawFn, max_locations: int = 7, max_subsystems: int = 
     if not any(s.exit == "G" for s in subs):
         subs[-1] = Subsystem(last.name, last.entry, "G", 10, last.success_prob)
     conditions = {name: Condition(name, (name,)) for name in [*locs, "G"]}
-    return ModelSpec(name="random", initial="L0", target="G", conditions=conditions,
+    return Model(name="random", initial="L0", target="G", conditions=conditions,
                      subsystems=tuple(subs))

@@ -14,7 +14,7 @@ import hlm.build
 from hlm import load_hlm, load_model, parse_model
 from hlm.build import HighLevelModel, HLMState, _build_hlm_reference, _key_label, _labels, build_hlm
 from hlm.errors import HLMError, ModelValidationError
-from hlm.model import Condition, ModelSpec, State, Subsystem
+from hlm.model import Condition, Model, State, Subsystem
 from tests.conftest import MODELS
 from tests.strategies import random_specs
 
@@ -92,7 +92,7 @@ STATE_POOL: list[State] = [0, 1, 2, 3, 1.0, True, 2.5, "a", "b", "é", (0, 1), (
 
 
 @st.composite
-def general_specs(draw: st.DrawFn) -> ModelSpec:
+def general_specs(draw: st.DrawFn) -> Model:
     """Random collections, composable or not: multi-state conditions that overlap, several
     entry conditions per subsystem (shared entry states), cycles, exits into the target or
     partly into it, an initial state in the target or in no condition."""
@@ -108,13 +108,13 @@ def general_specs(draw: st.DrawFn) -> ModelSpec:
         entry = draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True))
         subsystems.append(Subsystem(f"s{k}", tuple(entry), draw(st.sampled_from(names)), horizon=3,
                                     success_prob=0.5))
-    return ModelSpec(name="general", initial=draw(st.sampled_from([*pool, "elsewhere"])),
+    return Model(name="general", initial=draw(st.sampled_from([*pool, "elsewhere"])),
                      target=draw(st.sampled_from(names)), conditions=conditions,
                      subsystems=tuple(subsystems), source="gen.yaml")
 
 
 @st.composite
-def block_specs(draw: st.DrawFn) -> ModelSpec:
+def block_specs(draw: st.DrawFn) -> Model:
     """Random collections that are mostly composable but not simple: the states fall into
     blocks, a condition is a union of blocks (states in any order), an exit is one block
     or the target, so classes span several blocks and entry sets overlap in any way;
@@ -147,7 +147,7 @@ def block_specs(draw: st.DrawFn) -> ModelSpec:
     subsystems[-1] = Subsystem(last.name, last.entry, target, horizon=3)
     start = conditions[subsystems[0].entry[0]].states
     initial = draw(st.sampled_from([*start, "elsewhere"]))
-    return ModelSpec(name="blocks", initial=initial, target=target, conditions=conditions,
+    return Model(name="blocks", initial=initial, target=target, conditions=conditions,
                      subsystems=tuple(subsystems), source="blocks.yaml")
 
 
@@ -167,7 +167,7 @@ def _assert_same_hlm(fast: HighLevelModel, ref: HighLevelModel) -> None:
     assert dict(fast.index) == dict(ref.index)
 
 
-def _outcome(build: Callable[[ModelSpec], HighLevelModel], spec: ModelSpec
+def _outcome(build: Callable[[Model], HighLevelModel], spec: Model
              ) -> HighLevelModel | list[tuple[object, ...]] | tuple[str, tuple[object, ...]]:
     try:
         return build(spec)
@@ -177,7 +177,7 @@ def _outcome(build: Callable[[ModelSpec], HighLevelModel], spec: ModelSpec
         return (type(exc).__name__, exc.args)
 
 
-def _assert_same_outcome(spec: ModelSpec) -> None:
+def _assert_same_outcome(spec: Model) -> None:
     fast, ref = _outcome(build_hlm, spec), _outcome(_build_hlm_reference, spec)
     if isinstance(fast, HighLevelModel) and isinstance(ref, HighLevelModel):
         _assert_same_hlm(fast, ref)
@@ -187,24 +187,24 @@ def _assert_same_outcome(spec: ModelSpec) -> None:
 
 @settings(max_examples=400, deadline=None)
 @given(general_specs())
-def test_vectorised_equals_reference_on_general_models(spec: ModelSpec) -> None:
+def test_vectorised_equals_reference_on_general_models(spec: Model) -> None:
     _assert_same_outcome(spec)
 
 
 @settings(max_examples=400, deadline=None)
 @given(block_specs())
-def test_vectorised_equals_reference_on_block_models(spec: ModelSpec) -> None:
+def test_vectorised_equals_reference_on_block_models(spec: Model) -> None:
     _assert_same_outcome(spec)
 
 
 @settings(max_examples=200, deadline=None)
 @given(random_specs())
-def test_vectorised_equals_reference_on_composable_models(spec: ModelSpec) -> None:
+def test_vectorised_equals_reference_on_composable_models(spec: Model) -> None:
     _assert_same_outcome(spec)
     build_hlm(spec)  # these always build
 
 
-def _random_large_spec(seed: int, n_states: int, n_subsystems: int) -> ModelSpec:
+def _random_large_spec(seed: int, n_states: int, n_subsystems: int) -> Model:
     """A bench-like model with cycles and shared entries; some entry conditions hold several
     states (which other conditions name too), exits are single states or the target, so it
     stays composable; states in the same entry sets merge into classes of several states."""
@@ -221,7 +221,7 @@ def _random_large_spec(seed: int, n_states: int, n_subsystems: int) -> ModelSpec
         exit_ = "goal" if rng.random() < 0.02 else f"x{int(rng.integers(0, n_states))}"
         subsystems.append(Subsystem(f"c{k}", tuple(entry), exit_, horizon=5, success_prob=0.9))
     subsystems[0] = Subsystem("c0", ("x0",), "goal", 5, 0.9)
-    return ModelSpec(name="large", initial=(0, 0), target="goal", conditions=conditions,
+    return Model(name="large", initial=(0, 0), target="goal", conditions=conditions,
                      subsystems=tuple(subsystems))
 
 
@@ -241,7 +241,7 @@ def test_non_composable_errors_are_the_reference_ones() -> None:
         Subsystem("s3", ("m",), "m", 3),    # fine: m is inside both entry sets
         Subsystem("s4", ("a",), "b", 3),    # the same exit problem again
     )
-    spec = ModelSpec(name="bad", initial="nowhere", target="g", conditions=conditions,
+    spec = Model(name="bad", initial="nowhere", target="g", conditions=conditions,
                      subsystems=subsystems, source="bad.yaml")
     fast = _outcome(build_hlm, spec)
     assert fast == _outcome(_build_hlm_reference, spec)
@@ -259,7 +259,7 @@ def test_unknown_condition_raises_like_the_reference(where: str) -> None:
     conditions = {"a": Condition("a", ("a",)), "g": Condition("g", ("g",))}
     sub = Subsystem("s", ("a", "nope1") if where == "entry" else ("a",),
                     "nope2" if where != "target" else "g", 3)
-    spec = ModelSpec(name="u", initial="a", target="nope3" if where == "target" else "g",
+    spec = Model(name="u", initial="a", target="nope3" if where == "target" else "g",
                      conditions=conditions, subsystems=(sub,))
     assert _outcome(build_hlm, spec) == _outcome(_build_hlm_reference, spec)
     with pytest.raises(KeyError):
@@ -271,15 +271,15 @@ def test_odd_inputs_the_loader_never_makes() -> None:
     conditions = {"a": Condition("a", ("a", "a", 1, 1.0)), "g": Condition("g", ("g",)),
                   "e": Condition("e", ())}
     twice = (Subsystem("s", ("a",), "g", 3), Subsystem("s", ("a",), "g", 3))
-    spec = ModelSpec(name="odd", initial=1.0, target="g", conditions=conditions, subsystems=twice)
+    spec = Model(name="odd", initial=1.0, target="g", conditions=conditions, subsystems=twice)
     _assert_same_outcome(spec)
     assert build_hlm(spec).index == {"s": 1}
     for entry, exit_ in [(("a", "e"), "g"), (("a",), "e")]:
-        spec = ModelSpec(name="odd", initial="a", target="g", conditions=conditions,
+        spec = Model(name="odd", initial="a", target="g", conditions=conditions,
                          subsystems=(Subsystem("s", entry, exit_, 3), *twice))
         _assert_same_outcome(spec)
     # an empty exit set before an unknown exit: the reference meets the empty one first
-    spec = ModelSpec(name="odd", initial="a", target="g", conditions=conditions,
+    spec = Model(name="odd", initial="a", target="g", conditions=conditions,
                      subsystems=(Subsystem("s", ("a",), "e", 3), Subsystem("t", ("a",), "nope", 3)))
     _assert_same_outcome(spec)
     with pytest.raises(IndexError):
@@ -331,7 +331,7 @@ def test_the_first_named_of_equal_states_is_kept(initial: State, b_state: State)
     conditions = {"a": Condition("a", (1,)), "b": Condition("b", (b_state,)), "c": Condition("c", (2,)),
                   "g": Condition("g", ("g",))}
     subsystems = (Subsystem("s", ("a",), "c", 3), Subsystem("t", ("b", "c"), "g", 3))
-    spec = ModelSpec(name="eq", initial=initial, target="g", conditions=conditions, subsystems=subsystems)
+    spec = Model(name="eq", initial=initial, target="g", conditions=conditions, subsystems=subsystems)
     _assert_same_outcome(spec)
     hlm = build_hlm(spec)
     assert repr(hlm.states[hlm.initial].env_states) == repr((initial,))

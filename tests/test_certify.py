@@ -86,7 +86,7 @@ def test_infimum_over_entry_states_is_not_certified_where_the_pooled_estimate_pa
     assert "if the task enters cross with the entry-state distribution" in opted.statement
     # Knowing the MDP: the exact value, no confidence spent on it.
     hlm = build_hlm(parse_model(TWO_ENTRY.format(rollouts=per_state)))
-    exact_cert = certify(hlm, {"walk": hlm.spec.subsystem("walk").rollouts}, 0.99, exact={"cross": exact})
+    exact_cert = certify(hlm, {"walk": hlm.model.subsystem("walk").rollouts}, 0.99, exact={"cross": exact})
     assert exact_cert.value == pytest.approx(0.85) and exact_cert.covered == ("walk",)
 
 

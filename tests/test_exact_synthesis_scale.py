@@ -20,7 +20,7 @@ import pytest
 import verification.exact_synthesis as es
 from hlm import build_hlm
 from hlm.build import HighLevelModel
-from hlm.model import Condition, ModelSpec, Subsystem
+from hlm.model import Condition, Model, Subsystem
 from verification.exact_synthesis import _Graph, solve_exact
 from verification.reachability import exact_max_value, max_reach_graph
 from verification.synthesis import SynthesisProblem, SynthesisResult
@@ -41,7 +41,7 @@ def grid_hlm(width: int, height: int) -> HighLevelModel:
                     subsystems.append(Subsystem(f"r{x}_{y}_{name}", (f"r{x}_{y}",), f"r{nx}_{ny}", 10))
     corner = f"r{width - 1}_{height - 1}"
     subsystems.append(Subsystem(f"{corner}_goal", (corner,), "goal", 10))
-    return build_hlm(ModelSpec(name=f"grid-{width}x{height}", initial=(0, 0), target="goal",
+    return build_hlm(Model(name=f"grid-{width}x{height}", initial=(0, 0), target="goal",
                                conditions=conditions, subsystems=tuple(subsystems)))
 
 

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from hlm import build_hlm, load_hlm
 from hlm.build import HighLevelModel
 from hlm.errors import MissingDependencyError
-from hlm.model import Condition, ModelSpec, Subsystem
+from hlm.model import Condition, Model, Subsystem
 from tests.conftest import MODELS
 from tests.strategies import random_specs
 from verification.exact_synthesis import solve_exact
@@ -48,7 +48,7 @@ def _rel(a: float, b: float) -> float:
 @st.composite
 def problems(draw: st.DrawFn, max_locations: int = 7, max_subsystems: int = 14) -> SynthesisProblem:
     """Random HLMs (tests/strategies.py) with random estimates, caps and thresholds."""
-    spec: ModelSpec = draw(random_specs(max_locations=max_locations, max_subsystems=max_subsystems))
+    spec: Model = draw(random_specs(max_locations=max_locations, max_subsystems=max_subsystems))
     hlm = build_hlm(spec)
     n = len(hlm.subsystems)
     unit = st.floats(0.0, 1.0, allow_nan=False, allow_subnormal=False)
@@ -155,7 +155,7 @@ def _trapped_loop() -> SynthesisProblem:
     """L0's only subsystem loops back to L0 with p >= 0.5; the goal is unreachable; T = 0."""
     conditions = {name: Condition(name, (name,)) for name in ("L0", "L1", "G")}
     subs = (Subsystem("c0", ("L0",), "L0", 10, 0.5), Subsystem("c1", ("L1",), "G", 10, 0.5))
-    hlm = build_hlm(ModelSpec(name="loop", initial="L0", target="G", conditions=conditions,
+    hlm = build_hlm(Model(name="loop", initial="L0", target="G", conditions=conditions,
                               subsystems=subs))
     return SynthesisProblem(hlm=hlm, threshold=0.0, lower=np.array([0.5, 0.0]), upper=np.ones(2),
                             capped=np.zeros(2, dtype=bool), estimated=np.array([True, False]))
@@ -219,7 +219,7 @@ def _chain(n: int) -> HighLevelModel:
     conditions = {name: Condition(name, (name,)) for name in [*locs, "G"]}
     subs = tuple(Subsystem(f"c{i}", (locs[i],), locs[i + 1] if i + 1 < n else "G", 10, 0.5)
                  for i in range(n))
-    return build_hlm(ModelSpec(name="chain", initial="L0", target="G", conditions=conditions,
+    return build_hlm(Model(name="chain", initial="L0", target="G", conditions=conditions,
                                subsystems=subs))
 
 

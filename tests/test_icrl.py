@@ -82,9 +82,9 @@ def small_with_greedy_policies() -> tuple[Any, Any, dict[str, Any], dict[str, Ta
 
 def reference_composite(world: Any, hlm: Any, meta: Any, policies: Any, seed: int) -> tuple[bool, int]:
     """The composed system stepped one action at a time through the world's Gymnasium environment."""
-    subs = subsystem_tasks(hlm.spec)
+    subs = subsystem_tasks(hlm.model)
     env = world.make_env("raw").unwrapped
-    env.reset(seed=seed, options={"state": hlm.spec.initial})
+    env.reset(seed=seed, options={"state": hlm.model.initial})
     h, runs, steps = hlm.initial, 0, 0
     while True:
         c = meta[h]

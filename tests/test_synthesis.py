@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from hlm import build_hlm, load_hlm
 from hlm.errors import ParameterError
-from hlm.model import ModelSpec
+from hlm.model import Model
 from hlm_cli.check import main
 from tests.conftest import MODELS, requires_synthesis
 from tests.strategies import random_specs
@@ -109,7 +109,7 @@ def _brute_force(problem: SynthesisProblem) -> float:
 
 @st.composite
 def problems(draw: st.DrawFn, max_locations: int = 6, max_subsystems: int = 10) -> SynthesisProblem:
-    spec: ModelSpec = draw(random_specs(max_locations=max_locations, max_subsystems=max_subsystems))
+    spec: Model = draw(random_specs(max_locations=max_locations, max_subsystems=max_subsystems))
     hlm = build_hlm(spec)
     n = len(hlm.subsystems)
     unit = st.floats(0.0, 1.0, allow_nan=False, allow_subnormal=False)

@@ -283,7 +283,7 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
     covered = tuple(hlm.subsystems[c] for c in candidates
                     if hlm.subsystems[c] in has_counts and hlm.subsystems[c] not in exact)
     share = _share(alpha, len(covered), split)
-    spec = hlm.spec
+    spec = hlm.model
     starts = start_states(spec)
     bounds: list[SubsystemBound] = []
     for i, sub in enumerate(spec.subsystems):
@@ -344,12 +344,12 @@ def _solve(hlm: HighLevelModel, lower: np.ndarray, policy: Sequence[int | None] 
 def certify_hlm(hlm: HighLevelModel, confidence: float, bound: BoundMethod = "clopper-pearson", *,
                 split: Split = "bonferroni", cover: Cover = "relevant",
                 policy: Sequence[int | None] | None = None, accept_pooled: bool = False) -> Certificate:
-    """:func:`certify` with the model file's rollout counts (``hlm.spec.subsystems[i].rollouts``).
+    """:func:`certify` with the model file's rollout counts (``hlm.model.subsystems[i].rollouts``).
 
     Point estimates (``success_prob``) are not used: a subsystem without
     rollouts gets lower bound 0, and its record says so.
     """
-    counts = {s.name: s.rollouts for s in hlm.spec.subsystems}
+    counts = {s.name: s.rollouts for s in hlm.model.subsystems}
     return certify(hlm, counts, confidence, bound, split=split, cover=cover, policy=policy,
                    accept_pooled=accept_pooled)
 
@@ -415,7 +415,7 @@ def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | 
     counted = [(r.state, need(r.successes, r.trials)) for r in b.states if r.counted and r.state is not None]
     missing: list[State | None] = list(b.missing)
     if b.scope in ("none", "pooled") and cert.hlm is not None:  # pooled: per-state counts from scratch
-        spec_ = cert.hlm.spec
+        spec_ = cert.hlm.model
         sub = spec_.subsystem(name)
         starts = start_states(spec_)
         entry = [x for c in sub.entry for x in spec_.conditions[c].states]

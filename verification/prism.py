@@ -147,7 +147,7 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
     ids = prism_identifiers(hlm.subsystems)
     p = None if params is None else hlm.params(params)
     v = STATE_VARIABLE
-    spec = hlm.spec
+    spec = hlm.model
     lines = [
         f"// hlm-toolkit: high-level model of '{spec.name}' ({spec.source})",
         f"// {hlm.n_states} HLM states, {len(hlm.subsystems)} subsystems; "

@@ -31,7 +31,7 @@ from typing import Literal
 
 from hlm.errors import ParameterError
 from hlm.io import format_state
-from hlm.model import ModelSpec, RolloutCounts, State
+from hlm.model import Model, RolloutCounts, State
 from verification.bounds import BoundMethod, check_bound, confidence_delta, lower_bound, upper_bound
 
 Scope = Literal["per-state", "pooled", "none", "exact"]
@@ -220,7 +220,7 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
                           note="; ".join(notes))
 
 
-def start_states(spec: ModelSpec) -> frozenset[State]:
+def start_states(spec: Model) -> frozenset[State]:
     """States where the task may start a subsystem: the initial state and every exit state."""
     out: set[State] = {spec.initial}
     for sub in spec.subsystems:

@@ -94,8 +94,8 @@ class SynthesisProblem:
         Raises:
             ParameterError: An unknown subsystem name or a value outside [0, 1].
         """
-        values: dict[str, float | None] = {s.name: s.estimate for s in hlm.spec.subsystems}
-        cap_values: dict[str, float | None] = {s.name: s.max_success_prob for s in hlm.spec.subsystems}
+        values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
+        cap_values: dict[str, float | None] = {s.name: s.max_success_prob for s in hlm.model.subsystems}
         for given, into in ((estimates, values), (caps, cap_values)):
             for name, v in (given or {}).items():
                 if name not in hlm.index:
@@ -265,7 +265,7 @@ def synthesis_model(problem: SynthesisProblem) -> Any:
     cs = hlm.choice_state.tolist()
     cc = hlm.choice_subsystem.tolist()
     succ = hlm.succ
-    m = pyo.ConcreteModel(name=f"decomposition of {hlm.spec.name}")
+    m = pyo.ConcreteModel(name=f"decomposition of {hlm.model.name}")
     m.C = pyo.RangeSet(0, len(hlm.subsystems) - 1)
     m.K = pyo.RangeSet(0, len(cs) - 1)
     m.S = pyo.Set(initialize=[s.index for s in hlm.states if s.kind == "inner"])
