@@ -138,12 +138,11 @@ def run_one(family: str, size: int, args: argparse.Namespace, tmp: Path) -> Row:
     t0 = time.perf_counter()
     spec = FAMILIES[family](size, rng)
     t1 = time.perf_counter()
-    hlm = build_hlm(spec)
-    t2 = time.perf_counter()
-    row.gen, row.build = t1 - t0, t2 - t1
+    row.gen = t1 - t0
+    rep, budget = args.repeat, args.repeat_budget
+    row.build, hlm = timed(lambda: build_hlm(spec), rep, budget)  # best of runs, as Storm's build
     row.n_subsystems, row.n_states = len(hlm.subsystems), hlm.n_states
     p = hlm.estimates()
-    rep, budget = args.repeat, args.repeat_budget
 
     values: dict[str, np.ndarray] = {}
     row.graph, res = timed(lambda: max_reach_graph(hlm, p), rep, budget)
