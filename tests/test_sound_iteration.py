@@ -7,8 +7,9 @@ self-loop of probability 1 - g the real margin is g * (value - U), below
 rounding, and the "certified" upper bound ended below the value. Every test
 here compares the bounds with the exact value of the model as stored (each
 float an exact rational), computed in closed form with Fractions or by Storm's
-exact engine; each failed before the fix (a wrong bound or, for the slowest
-self-loops, a ConvergenceError after a million sweeps).
+exact engine. Each failed before the fix (a bound on the wrong side of the
+value or, for the slowest self-loops, a ConvergenceError after a million
+sweeps), except :func:`test_end_components_still_certify`, a guard.
 """
 
 from __future__ import annotations
@@ -156,16 +157,20 @@ def test_chains_of_slow_self_loops(k: int, tol: float, length: int, forward: flo
         assert _contains(r.lower[i], exact[i], r.upper[i]), (i, float(exact[i]), r.lower[i], r.upper[i])
 
 
+# One tolerance per k, where the old iteration went wrong.
+K_TOL = [(3, 1e-14)] + [(k, 1e-12) for k in KS if k > 3]
+
+
 @requires_storm
-@pytest.mark.parametrize("k", KS)
-def test_chains_agree_with_storm_exact(k: int) -> None:
+@pytest.mark.parametrize(("k", "tol"), K_TOL)
+def test_chains_agree_with_storm_exact(k: int, tol: float) -> None:
     """Issue 12 item 8: the closed form is Storm's exact value, and the bounds contain it."""
     from verification.storm import check_sparse_mdp
 
     mdp, target = _chain(k, 4, 0.5, 0.75)
     exact = _chain_values(mdp, 4)
     storm, _, _ = check_sparse_mdp(mdp, target, 0, exact=True)
-    r = max_reach_interval_iteration(mdp, target)
+    r = max_reach_interval_iteration(mdp, target, tol=tol)
     for i in range(4):
         assert storm[i] == float(exact[i])
         assert r.lower[i] <= storm[i] <= r.upper[i]
@@ -199,8 +204,9 @@ def test_slow_two_cycle_is_sound_or_refused(tol: float) -> None:
 
 
 def test_end_components_still_certify() -> None:
-    """An end component (a <-> b with probability 1, F(U) = U exactly there) left only through
-    a 0.5 exit: its upper bound needs the exact pass, which must accept it."""
+    """A guard for the fix of issue 12 item 8 (it passed before): an end component (a <-> b
+    with probability 1, F(U) = U exactly there) left only through 0.5 exits. Its upper bound
+    needs a margin-free certificate, which floating-point bounds alone cannot give."""
     mdp = _mdp(4, [(0, {1: 1.0}), (0, {2: 0.5, 3: 0.5}), (1, {0: 1.0}), (1, {0: 0.5, 3: 0.5})])
     r = max_reach_interval_iteration(mdp, np.array([False, False, True, False]))
     assert r.lower[0] <= 0.5 <= r.upper[0] and r.lower[1] <= 0.5 <= r.upper[1]
@@ -279,13 +285,13 @@ def _interval_chain_values(rows: list[tuple[int, dict[int, tuple[float, float]]]
 
 
 @pytest.mark.parametrize("resolution", ["robust", "cooperative"])
-@pytest.mark.parametrize("k", KS)
-def test_interval_point_chains(k: int, resolution: Resolution) -> None:
+@pytest.mark.parametrize(("k", "tol"), K_TOL)
+def test_interval_point_chains(k: int, tol: float, resolution: Resolution) -> None:
     """Issue 12 item 8 for interval MDPs: the chains as point intervals, lower <= exact <= upper."""
     imdp, target, rows = _interval_chain(k, 4, 0.0)
     exact = _interval_chain_values(rows, 4, resolution)
-    r = max_reach_interval_mdp(imdp, target, resolution)
-    assert r.gap <= 1e-12
+    r = max_reach_interval_mdp(imdp, target, resolution, tol=tol)
+    assert r.gap <= tol
     for i in range(4):
         assert 0 < exact[i] < 1 and _contains(r.lower[i], exact[i], r.upper[i])
 

@@ -223,23 +223,25 @@ def roundings(matrix: sp.csr_matrix, varying: np.ndarray, one: np.ndarray) -> np
     c bounds the roundings a term suffers, also after the row's entries are
     changed (self-loop elimination, outward rounding) without new terms.
     """
-    col, a, indptr = matrix.indices, matrix.data, matrix.indptr
-    kind = varying.astype(np.int64) * 2 + one  # 2: varies, 1: fixed at 1, 0: fixed at 0
-    k = kind[col] * (a != 0)
-    # One prefix sum counts all three per row: terms, varying terms, inexact varying terms.
-    packed = np.where(k > 0, 1, 0) + np.where(k == 2, 1 << 21, 0) + np.where(
-        (k == 2) & (a != 1.0), 1 << 42, 0)
-    cs = np.concatenate([[0], np.cumsum(packed)])
-    per_row = cs[indptr[1:]] - cs[indptr[:-1]]
-    mask = (1 << 21) - 1
-    n, varies, inexact = per_row & mask, (per_row >> 21) & mask, per_row >> 42
-    exact = (n == 0) | ((n == 1) & (inexact == 0))
-    out: np.ndarray = np.where(exact, 0, np.maximum(n - 1, 0) + (varies > 0))
+    # Per-row counts as sparse products: n = B (varying | one), varying terms = B varying,
+    # inexact varying terms = B' varying, B the nonzero pattern, B' that without entries 1.
+    a, shape = matrix.data, matrix.shape
+    pattern = sp.csr_matrix(((a != 0).astype(np.float64), matrix.indices, matrix.indptr),
+                            shape=shape)
+    not_one = sp.csr_matrix((((a != 0) & (a != 1.0)).astype(np.float64), matrix.indices,
+                             matrix.indptr), shape=shape)
+    var = varying.astype(np.float64)
+    n = pattern @ (var + one)
+    varies = pattern @ var > 0
+    inexact = not_one @ var > 0
+    exact = (n == 0) | ((n == 1) & ~inexact)
+    out: np.ndarray = np.where(exact, 0, np.maximum(n - 1, 0) + varies).astype(np.int64)
     return out
 
 
-def outward(data: np.ndarray, indptr: np.ndarray, c: np.ndarray, direction: float) -> np.ndarray:
-    """CSR ``data`` with the entries of its inexact rows rounded outward (``direction`` +1: up).
+def outward(up: np.ndarray, down: np.ndarray, indptr: np.ndarray, c: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """CSR data ``up`` and ``down`` with the entries of their inexact rows rounded up and down.
 
     ``c`` is :func:`roundings` per row. Rows with c = 1 get the neighbouring
     float of each entry; rows with c >= 2 their entries times 1 + 2 c u
@@ -247,18 +249,17 @@ def outward(data: np.ndarray, indptr: np.ndarray, c: np.ndarray, direction: floa
     (module docstring, "Outward rounding").
     """
     counts = np.diff(indptr)
-    out = data.copy()
+    up, down = up.copy(), down.copy()
     multi = c >= 2
     if multi.any():
         # Exact floats for c < 2^51: 1 + c 2^-52 and 1 - c 2^-52.
-        factor = np.where(multi, 1.0 + direction * 2.0 * c.astype(np.float64) * UNIT_ROUNDOFF, 1.0)
-        out *= np.repeat(factor, counts)
+        step = 2.0 * c.astype(np.float64) * UNIT_ROUNDOFF
+        up *= np.repeat(np.where(multi, 1.0 + step, 1.0), counts)
+        down *= np.repeat(np.where(multi, 1.0 - step, 1.0), counts)
     change = np.repeat(c > 0, counts)
-    if direction > 0:
-        out[change] = next_up(out[change])
-    else:
-        out[change] = np.maximum(next_down(out[change]), 0.0)
-    return out
+    up = np.where(change, next_up(up), up)
+    down = np.where(change, np.maximum(next_down(down), 0.0), down)
+    return up, down
 
 
 def ticks(v: float) -> int:
@@ -382,9 +383,9 @@ class _SoundBellman:
         shape, indices, indptr = rows.shape, rows.indices, rows.indptr
         self.near_rows = rows if eliminated is None else sp.csr_matrix(
             (near, indices, indptr), shape=shape)
-        self.up_rows = sp.csr_matrix((outward(up, indptr, c, 1.0), indices, indptr), shape=shape)
-        self.down_rows = sp.csr_matrix((outward(down, indptr, c, -1.0), indices, indptr),
-                                       shape=shape)
+        up, down = outward(up, down, indptr, c)
+        self.up_rows = sp.csr_matrix((up, indices, indptr), shape=shape)
+        self.down_rows = sp.csr_matrix((down, indices, indptr), shape=shape)
 
     def lower(self, x: np.ndarray) -> np.ndarray:
         """F-down(x) on the maybe states: <= F'(x) for every x in [0, 1]^S."""
