@@ -48,15 +48,25 @@ delta = 1 - sum P^ and M = max_i x_i (reals). Then nature's optimum lies in
   raises its value by at most max(delta, 0) M or lowers it by at most
   max(-delta, 0) M, and any admissible P bounds the optimum.
 
+The exact pass (rows the floats cannot decide) uses the sharp forms:
+P^ . x + x_j (sigma - sum P^) for cooperative; for robust, P^ . x +
+(sigma - sum P^) times M if that is positive, else times the smallest x_i
+among entries above their lower bounds (where the excess mass comes from);
+an end component needs this, where F(G) = G exactly.
+
 P^ comes from the greedy response of Puggelli et al., forced into that
 shape (floating point may misplace the split; any split is sound, a wrong
-one only loose). P^ . x and sum P^ are computed in floating point and
-widened by rigorous bounds: the value as in :mod:`verification.mdp`, with c
-roundings per term (nature's weights vary, so every product with a varying
-successor counts as inexact), 1 + (c + 1) u up and 1 - c u down, each
-product followed by a step to the next float; the sum S of m weights errs
-by at most (m - 1) u / (1 - 2 (m - 1) u) S, 1 - S being exact for S in
-[1/2, 2] (Sterbenz), and otherwise by u |1 - S| more. Rows whose intervals
+one only loose); the mass left for each entry is summed within its row.
+P^ . x and sum P^ are computed in floating point and widened by rigorous
+bounds: the value as in :mod:`verification.mdp` from |q - d| <= gamma_c d +
+(c + 1) 2^-1074, c roundings per term (nature's weights vary, so every
+product with a varying successor counts as inexact), by factors at least
+1 + (c + 1) u >= 1 / (1 - gamma_c) up and 1 - c u = 1 / (1 + gamma_c) down, each
+followed by a step to the next float (which also covers the underflow term
+above 2^-1000; values below are raised to 2^-1000 or cut to 0); the sum S of
+m weights errs by at most (m - 1) u / (1 - 2 (m - 1) u) S, less than m u S^
+rounded, 1 - S^ being exact for S^ in [1/2, 2] (Sterbenz; else (m + 1) u
+(|1 - S^| + S^) is used). Rows whose intervals
 are all points are MDP rows, and their slow self-loops are eliminated as
 in :mod:`verification.mdp` (step 2); a self-loop whose probability nature
 chooses is kept, so such loops converge slowly and certify only to about
@@ -222,6 +232,16 @@ class _SoundNature:
                 self.bounds[name] = (np.where(on, data, lo), np.where(on, data, up))
         self.row_start = self.lo.indptr[:-1]
         self.last = self.lo.indptr[1:] - 1
+        self.position = np.arange(self.lo.nnz)
+        # Entry k - 1 and entry k of every row longer than k, rows by decreasing length.
+        self.prefix_steps: list[tuple[np.ndarray, np.ndarray]] | None = None
+        if n_rows and int(self.length.max()) <= 64:
+            by_length = np.argsort(-self.length, kind="stable")
+            ranked = self.length[by_length]
+            self.prefix_steps = []
+            for k in range(1, int(self.length.max())):
+                first_k = self.row_start[by_length[:int(np.count_nonzero(ranked > k))]]
+                self.prefix_steps.append((first_k + k - 1, first_k + k))
         # Nature's weights vary, so no product counts as exact (pattern with entries 1/2).
         pattern = sp.csr_matrix((np.where(self.up.data > 0, 0.5, 0.0), self.up.indices,
                                  self.up.indptr), shape=self.up.shape)
@@ -236,44 +256,56 @@ class _SoundNature:
         self.segment_max = SegmentMax(starts, n_rows)
         self.row_state = np.repeat(np.arange(maybe_idx.size), counts)
 
-    def shaped(self, x: np.ndarray, version: str) -> tuple[np.ndarray, np.ndarray]:
-        """(values, weights) of every entry in nature's order, row by row (rows keep their places).
-
-        ``version`` picks the eliminated rows' entries: rounded ``up``, ``down``
-        or to ``near``-est.
-        """
+    def _sorted(self, x: np.ndarray, version: str
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every entry in nature's order, row by row (rows keep their places): values x,
+        bounds l and u (``version`` picks the eliminated rows' entries: rounded ``up``,
+        ``down`` or to ``near``-est), u - l, and the mass left for the entry after the
+        lower bounds and the fuller entries before it."""
         v = x[self.lo.indices]
         order = np.lexsort((v if self.robust else -v, self.entry_row))
-        r, vs = self.entry_row, v[order]
         lo_data, up_data = self.bounds[version]
         lo, up = lo_data[order], up_data[order]
         extra = up - lo
-        cum = np.cumsum(extra)
-        before = cum - extra - np.concatenate([[0.0], cum])[self.row_start][r]
-        room = self.slack[r] - before
-        pos = np.arange(r.size)
-        not_full = np.where(room >= extra, r.size, pos)
-        split = np.minimum(np.minimum.reduceat(not_full, self.row_start), self.last)[r]
-        w = np.where(pos < split, up,
-                     np.where(pos > split, lo, np.clip(lo + np.maximum(room, 0.0), lo, up)))
-        return vs, w
+        r = self.entry_row
+        if self.prefix_steps is None:  # long rows: one running sum (less accurate)
+            cum = np.cumsum(extra)
+            before = cum - extra - np.concatenate([[0.0], cum])[self.row_start][r]
+        else:  # row by row, entry by entry: each sum rounds only within its row
+            before = np.zeros(extra.size)
+            acc = np.zeros(self.length.size)
+            for prev, cur in self.prefix_steps:
+                head = acc[:cur.size]
+                head += extra[prev]
+                before[cur] = head
+        return v[order], lo, up, extra, self.slack[r] - before
 
-    def _rows(self, x: np.ndarray, version: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                          np.ndarray, np.ndarray]:
-        """(c^, S^, M, values, weights): float P^ . x, sum P^ and max x per row; the entries."""
-        vs, w = self.shaped(x, version)
+    def shaped(self, x: np.ndarray, version: str
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Nature's greedy response, shaped: values, weights P^ and lower bounds of every entry
+        in nature's order, and the split entry of every row."""
+        vs, lo, up, extra, room = self._sorted(x, version)
+        pos = self.position
+        not_full = np.where(room >= extra, pos.size, pos)
+        split = np.minimum(np.minimum.reduceat(not_full, self.row_start), self.last)
+        at = split[self.entry_row]
+        w = np.where(pos < at, up,
+                     np.where(pos > at, lo, np.clip(lo + np.maximum(room, 0.0), lo, up)))
+        return vs, w, lo, split
+
+    def _rows(self, x: np.ndarray, version: str
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """(c^, S^, M, entries): float P^ . x, sum P^ and max x per row, and :meth:`shaped`."""
+        entries = self.shaped(x, version)
+        vs, w = entries[0], entries[1]
         n_rows = self.length.size
         center = np.bincount(self.entry_row, weights=w * vs, minlength=n_rows)
         total = np.bincount(self.entry_row, weights=w, minlength=n_rows)
         top = vs[self.last] if self.robust else vs[self.row_start]  # the largest value of the row
-        return center, total, top, vs, w
+        return center, total, top, entries
 
-    def _enclose(self, center: np.ndarray, total: np.ndarray, top: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """Floats at most and at least nature's optimum per row (module docstring)."""
-        c_up = np.where(self.exact, center, np.maximum(next_up(center * self.f_up), TINY))
-        c_down = np.where(center < TINY, 0.0,
-                          np.where(self.exact, center, next_down(center * self.f_down)))
+    def _defect_bounds(self, total: np.ndarray, top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Floats >= max(delta, 0) M and >= max(-delta, 0) M per row, delta = 1 - sum P^."""
         defect = 1.0 - total
         # 1 - S^ is exact for S^ in [1/2, 2] (Sterbenz); then only the sum S^ errs.
         sterbenz = (total >= 0.5) & (total <= 2.0)
@@ -281,38 +313,58 @@ class _SoundNature:
                        (np.abs(defect) + total) * self.f_defect) + TINY
         plus = np.maximum(next_up(next_up(defect + err) * top), 0.0)
         minus = np.maximum(next_up(next_up(err - defect) * top), 0.0)
-        return next_down(c_down - minus), next_up(c_up + plus)
+        return plus, minus
+
+    def _row_lower(self, center: np.ndarray, total: np.ndarray, top: np.ndarray) -> np.ndarray:
+        """Floats at most nature's optimum per row (module docstring)."""
+        c_down = np.where(center < TINY, 0.0,
+                          np.where(self.exact, center, next_down(center * self.f_down)))
+        out: np.ndarray = next_down(c_down - self._defect_bounds(total, top)[1])
+        return out
+
+    def _row_upper(self, center: np.ndarray, total: np.ndarray, top: np.ndarray) -> np.ndarray:
+        """Floats at least nature's optimum per row (module docstring)."""
+        c_up = np.where(self.exact, center, np.maximum(next_up(center * self.f_up), TINY))
+        out: np.ndarray = next_up(c_up + self._defect_bounds(total, top)[0])
+        return out
 
     def lower(self, x: np.ndarray) -> np.ndarray:
         """A lower bound of F(x) on the maybe states."""
-        center, total, top, _, _ = self._rows(x, "down")
-        out: np.ndarray = np.clip(self.segment_max(self._enclose(center, total, top)[0]), 0.0, 1.0)
+        center, total, top, _ = self._rows(x, "down")
+        out: np.ndarray = np.clip(self.segment_max(self._row_lower(center, total, top)), 0.0, 1.0)
         return out
 
     def plain(self, x: np.ndarray) -> np.ndarray:
-        """F(x) as floating point gives it (no bound, a heuristic)."""
-        out: np.ndarray = np.clip(self.segment_max(self._rows(x, "near")[0]), 0.0, 1.0)
+        """F(x) as floating point gives it (the greedy response as is; no bound, a heuristic)."""
+        vs, lo, _, extra, room = self._sorted(x, "near")
+        center = np.bincount(self.entry_row, weights=(lo + np.clip(room, 0.0, extra)) * vs,
+                             minlength=self.length.size)
+        out: np.ndarray = np.clip(self.segment_max(center), 0.0, 1.0)
         return out
 
     def post_fixed(self, x: np.ndarray, u: np.ndarray, decide: bool = True
-                   ) -> tuple[bool, np.ndarray]:
-        """Whether F(x) <= x is established, x being ``u`` on the maybe states; and F-up(x)."""
-        center, total, top, vs, w = self._rows(x, "up")
-        row_down, row_up = self._enclose(center, total, top)
+                   ) -> tuple[bool, np.ndarray, np.ndarray]:
+        """Whether F(x) <= x is established, x being ``u`` on the maybe states; and F(x) as
+        floating point gives it (where the exact pass found a row failing: the float above its
+        exact bound) and rigorous upper bounds of F(x), to raise a rejected guess to."""
+        center, total, top, (vs, w, lo_sorted, split) = self._rows(x, "up")
+        row_up = self._row_upper(center, total, top)
         f_up = np.minimum(self.segment_max(row_up), 1.0)
+        estimate = np.minimum(self.segment_max(center + np.maximum(1.0 - total, 0.0) * top), 1.0)
         ok = (u >= 1.0) | (f_up <= u)
         if ok.all():
-            return True, f_up
+            return True, estimate, f_up
         if not decide:
-            return False, f_up
+            return False, estimate, f_up
         u_row = u[self.row_state]
         open_row = ~ok[self.row_state]
-        if np.any(open_row & (row_down > u_row)):
-            return False, f_up
-        undecided = np.flatnonzero(open_row & (row_up > u_row))
+        if np.any(open_row & (self._row_lower(center, total, top) > u_row)):
+            return False, estimate, f_up
+        # The exact pass; a failing row raises its state to the float just above its bound.
         indptr = self.lo.indptr
         one = 1 << 1074
-        for r, b in zip(undecided.tolist(), u_row[undecided].tolist(), strict=True):
+        raise_to, failed = estimate.copy(), False
+        for r in np.flatnonzero(open_row & (row_up > u_row)).tolist():
             lo, hi = int(indptr[r]), int(indptr[r + 1])
             if self.eliminated[r]:  # the row as given, self-loop included (mdp step 4)
                 pairs = list(zip(self.lo.data[lo:hi].tolist(),
@@ -324,9 +376,25 @@ class _SoundNature:
             sigma = min(max(one, sum(ticks(a) for a in self.lo.data[lo:hi].tolist())),
                         sum(ticks(a) for a in self.up.data[lo:hi].tolist()))
             defect = sigma - sum(ticks(a) for a, _ in pairs)
-            if value + max(defect, 0) * max(ticks(y) for _, y in pairs) > ticks(b) * one:
-                return False, f_up
-        return True, f_up
+            if self.eliminated[r] or defect == 0:
+                at = 0
+            elif not self.robust:  # the dual bound at lambda = x_j, exactly
+                at = ticks(float(vs[split[r]]))
+            elif defect > 0:  # mass added where there is room: value grows by at most defect M
+                at = max(ticks(y) for _, y in pairs)
+            else:  # mass taken from entries above their lower bounds: value falls by defect m
+                at = min(ticks(float(y)) for a, y, low in zip(
+                    w[lo:hi].tolist(), vs[lo:hi].tolist(), lo_sorted[lo:hi].tolist(), strict=True)
+                    if a > low)
+            bound = Fraction(value + defect * at, one * one)
+            if bound > Fraction(float(u_row[r])):
+                failed = True
+                above = float(bound)
+                if Fraction(above) < bound:
+                    above = float(np.nextafter(above, np.inf))
+                state = int(self.row_state[r])
+                raise_to[state] = max(raise_to[state], min(above, 1.0))
+        return not failed, raise_to, f_up
 
 
 def _can_reach(imdp: IntervalMDP, target: np.ndarray) -> np.ndarray:

@@ -52,9 +52,9 @@ Here no floating-point result is trusted without a rigorous bound on its error.
    decided in exact rational arithmetic: floats are integer multiples of
    2^-1074, so sum_t a_t x_t <= G_s is an integer comparison after scaling by
    2^2148 (on the row as given; for an eliminated row r(G) + p G_s <= G_s
-   iff r(G) / (1 - p) <= G_s). A failing guess is raised to max(G, F-up(G))
-   a few times first (:func:`_guess`); after a failed round the next waits
-   1, 2, 4, ... sweeps.
+   iff r(G) / (1 - p) <= G_s). A failing guess is raised towards a
+   post-fixed point a number of times first (:func:`_guess`); after a failed
+   round the next waits 1, 2, 4, ... sweeps.
 5. *Termination.* Stop when max(U - L) <= tol. A sweep that changes neither
    L nor P repeats forever (the iteration is deterministic): if no guess then
    gets the bounds within tol, :class:`~hlm.errors.ConvergenceError` is
@@ -119,6 +119,9 @@ amplifies rounding at most tenfold, so those rows are kept as given."""
 
 VERIFY_SWEEPS = 64
 """Most upward sweeps a rejected optimistic guess gets (fewer once they stop helping)."""
+
+DECISIONS = 16
+"""Most checks with the exact pass per optimistic guess."""
 
 MAX_GUESS_PAUSE = 64
 """Rejected guesses make the next ones wait 1, 2, 4, ... sweeps, up to this or 1/8 of the sweeps so far."""
@@ -331,8 +334,10 @@ class SoundOperator(Protocol):
         """F(x) as floating point gives it, a heuristic."""
 
     def post_fixed(self, x: np.ndarray, u: np.ndarray, decide: bool = True
-                   ) -> tuple[bool, np.ndarray]:
-        """Whether F(x) <= x is established (x is ``u`` on the maybe states); and a vector >= F(x)."""
+                   ) -> tuple[bool, np.ndarray, np.ndarray]:
+        """Whether F(x) <= x is established (x is ``u`` on the maybe states); and two vectors
+        to raise a rejected guess to: a close estimate of F(x) from above and a rigorous
+        bound (the decision's findings included; no bound is needed of the estimate)."""
 
 
 class SegmentMax:
@@ -401,8 +406,9 @@ class _SoundBellman:
         return out
 
     def post_fixed(self, x: np.ndarray, u: np.ndarray, decide: bool = True
-                   ) -> tuple[bool, np.ndarray]:
-        """Whether F'(x) <= x is established, x being ``u`` on the maybe states; and F-up(x).
+                   ) -> tuple[bool, np.ndarray, np.ndarray]:
+        """Whether F'(x) <= x is established, x being ``u`` on the maybe states; and F-up(x)
+        (twice: :class:`SoundOperator`).
 
         Rows whose outward-rounded value is at most u pass. With ``decide``,
         a row whose inward-rounded value exceeds u refutes the certificate and
@@ -412,16 +418,16 @@ class _SoundBellman:
         f_up = np.minimum(self.segment_max(q), 1.0)
         ok = (u >= 1.0) | (f_up <= u)
         if ok.all():
-            return True, f_up
+            return True, f_up, f_up
         if not decide:
-            return False, f_up
+            return False, f_up, f_up
         u_row = u[self.row_state]
         open_row = ~ok[self.row_state]
         q_down = self.down_rows @ x
         if np.any(open_row & (q_down >= TINY) & (q_down > u_row)):
-            return False, f_up
+            return False, f_up, f_up
         undecided = np.flatnonzero(open_row & (q > u_row))
-        return _exact_rows_at_most(self.rows, undecided, x, u_row[undecided]), f_up
+        return _exact_rows_at_most(self.rows, undecided, x, u_row[undecided]), f_up, f_up
 
 
 def max_reach_interval_iteration(mdp: SparseMDP, target: np.ndarray, *, tol: float = 1e-12,
@@ -517,34 +523,46 @@ def _guess(op: SoundOperator, maybe_idx: np.ndarray, lower: np.ndarray, lo: np.n
     F'(P) - P is within rounding of 0 row by row, so only rows left with
     probability below about u / eps per step can fail (by about a rounding),
     whereas the rigorous lower bounds lag a rounding per step and would fail
-    every nearly tight row. A failing G is raised to max(G, F-up(G)) while
-    that shrinks the set of failing states or their largest shortfall (by 1%)
-    (at most ``VERIFY_SWEEPS`` times; an end component also needs G equal on
-    its states). The result is min(U, G): both bound v.
+    every nearly tight row. A failing G is raised to max(G, F(G)), with F(G)
+    estimated closely from above, while that shrinks the set of failing states
+    or their largest shortfall, the exact pass deciding when it does not; then
+    to rigorous upper bounds of F(G), whose overshoot settles slowly left
+    cycles (at most ``VERIFY_SWEEPS`` sweeps; an end component also needs G
+    equal on its states). The result is min(U, G): both bound v.
     """
     # eps leaves room for the rigorous lower bounds' lag behind P when it can.
     fit = 0.9 * tol - float(np.max(base - lo))
     first = min(tol / 2, fit) if fit > 0 else tol / 2
     for eps in (first,) if moved or fit <= first else (first, fit):
         g = np.minimum(np.minimum(base + eps, 1.0), up)
-        failing, excess, stuck = g.size + 1, np.inf, False
-        for i in range(VERIFY_SWEEPS):
+        # Rows only exact arithmetic decides are looked at for the guess as made and
+        # whenever raising stops helping, not after every raise.
+        failing, excess, decide, decisions, overshoot = g.size + 1, np.inf, True, DECISIONS, False
+        for _ in range(VERIFY_SWEEPS):
             x = lower.copy()
             x[maybe_idx] = g
-            # Rows only exact arithmetic decides are looked at for the guess as made
-            # and once raising stops helping, not after every raise.
-            ok, f_up = op.post_fixed(x, g, decide=i == 0 or stuck or i == VERIFY_SWEEPS - 1)
+            ok, close, rigorous = op.post_fixed(x, g, decide)
             if ok:
                 out: np.ndarray = np.minimum(up, g)
                 return out
-            if stuck:
+            decisions -= decide
+            raise_to = rigorous if overshoot else close
+            over = (raise_to > g) & (g < 1.0)
+            now = int(np.count_nonzero(over))
+            worst = float(np.max(raise_to - g, initial=0.0, where=over))
+            # Progress: fewer states to raise than the step before, or a smaller largest
+            # shortfall. Without it the exact pass looks next; if that does not help either,
+            # raising to the rigorous bounds (which overshoot) takes over.
+            if now > 0 and (now < failing or worst <= 0.99 * excess):
+                failing, excess, decide = now, worst, False
+            elif not decide and decisions > 0:
+                failing, excess, decide = g.size + 1, np.inf, True
+            elif not overshoot:
+                failing, excess, decide, overshoot = g.size + 1, np.inf, False, True
+                raise_to = rigorous
+            else:
                 break
-            over = (f_up > g) & (g < 1.0)
-            now, worst = int(np.count_nonzero(over)), float(np.max(f_up - g, initial=0.0, where=over))
-            # Progress: fewer failing states, or a clearly smaller largest shortfall.
-            stuck = now >= failing and worst > 0.99 * excess
-            failing, excess = min(failing, now), min(excess, worst)
-            g = np.maximum(g, f_up)
+            g = np.maximum(g, raise_to)
     return None
 
 
