@@ -1,8 +1,10 @@
 """Gymnasium environments of the benchmarks, registered on import.
 
-``import learning.envs`` registers ``hlm/Labyrinth-v0`` (MiniGrid-backed)
-and ``hlm/LabyrinthFast-v0`` (table-backed); ``gymnasium.make`` also finds
-them as ``"learning.envs:hlm/LabyrinthFast-v0"`` without a prior import.
+``import learning.envs`` registers ``hlm/Labyrinth-v0`` (MiniGrid-backed),
+``hlm/LabyrinthFast-v0`` (table-backed) and ``hlm/ContinuousLabyrinth-v0``
+(the continuous labyrinth on gymnasium-robotics' PointMaze, imported only when
+made); ``gymnasium.make`` also finds them as
+``"learning.envs:hlm/LabyrinthFast-v0"`` without a prior import.
 Keyword arguments of ``gymnasium.make`` go to the environment's constructor
 (see :mod:`learning.envs.labyrinth`).
 """
@@ -13,6 +15,7 @@ from gymnasium.envs.registration import register, registry
 
 LABYRINTH_ID = "hlm/Labyrinth-v0"
 LABYRINTH_FAST_ID = "hlm/LabyrinthFast-v0"
+CONTINUOUS_LABYRINTH_ID = "hlm/ContinuousLabyrinth-v0"
 
 
 def register_envs() -> None:
@@ -20,6 +23,7 @@ def register_envs() -> None:
     entry_points = {
         LABYRINTH_ID: "learning.envs.labyrinth:LabyrinthEnv",
         LABYRINTH_FAST_ID: "learning.envs.labyrinth:FastLabyrinthEnv",
+        CONTINUOUS_LABYRINTH_ID: "learning.envs.point_maze:ContinuousMazeEnv",
     }
     for env_id, entry_point in entry_points.items():
         if env_id not in registry:
@@ -28,4 +32,4 @@ def register_envs() -> None:
 
 register_envs()
 
-__all__ = ["LABYRINTH_FAST_ID", "LABYRINTH_ID", "register_envs"]
+__all__ = ["CONTINUOUS_LABYRINTH_ID", "LABYRINTH_FAST_ID", "LABYRINTH_ID", "register_envs"]
