@@ -29,6 +29,7 @@ from learning.envs.point_maze import (
     VELOCITY_LIMIT,
     ContinuousMazeEnv,
     MazeFrame,
+    MazeGeometry,
     PointMazeBatch,
     check_rows,
     clip_to_disk,
@@ -226,6 +227,11 @@ def test_lava_cells_are_closed_squares(env: ContinuousMazeEnv) -> None:
                              np.round(rng.uniform(0, 20, (1000, 2)), 1)])
     np.testing.assert_array_equal(env.in_lava(points), [env.is_failure(p) for p in points])
     np.testing.assert_array_equal(env.in_goal(points), [env.is_goal(p) for p in points])
+    geometry = MazeGeometry(labyrinth_rows())
+    np.testing.assert_array_equal(geometry.in_lava(points), env.in_lava(points))
+    valid = [env.is_valid_state((*p, 0.0, 0.0)) for p in points.tolist()]
+    np.testing.assert_array_equal(geometry.on_floor(points), valid)
+    assert 0 < sum(valid) < len(valid)
     inside = [(x + u, y + v) for x, y in LAVA_CELLS for u in (0.0, 0.3, 1.0) for v in (0.0, 0.6, 1.0)]
     assert env.in_lava(np.array(inside)).all()
     assert int(env.in_lava(rng.uniform(0, 20, (20000, 2))).sum()) == pytest.approx(20000 * 9 / 400, rel=0.2)
@@ -373,6 +379,8 @@ BATCH_STARTS = np.array([
     [1.5, 1.5, 0.0, 0.0], [4.85, 2.5, 3.0, -1.0], [5.5, 2.5, 7.0, -6.0], [10.5, 3.0, -4.0, 4.0],
     [1.2, 4.8, -5.0, 5.0], [14.5, 5.5, 0.0, 5.0], [12.0, 10.0, 1.0, 2.0], [18.5, 1.5, 6.0, -9.0],
 ])
+"""Eight starts: three faster than PointMaze's velocity clip, one (row 4) driven into the corner of the
+start room at full speed, one in a door."""
 
 
 def test_batch_follows_single_environments() -> None:
@@ -387,16 +395,19 @@ def test_batch_follows_single_environments() -> None:
     rng = np.random.default_rng(6)
     worst = 0.0
     moved = np.zeros(8)
+    closest_to_corner = 1.0
     for _ in range(200):
         actions = rng.uniform(-1.5, 1.5, (8, 2))  # some outside the disk
         out = batch.step(actions)
         single = np.array([e.step(a)[0] for e, a in zip(envs, actions, strict=True)])
         worst = max(worst, float(np.abs(out - single).max()))
         moved = np.maximum(moved, np.abs(out[:, :2] - BATCH_STARTS[:, :2]).max(axis=1))
+        closest_to_corner = min(closest_to_corner, out[4, 0] - 1.0, 5.0 - out[4, 1])
         np.testing.assert_array_equal(batch.in_lava(out), [e.is_failure(s) for e, s in zip(envs, single,
                                                                                            strict=True)])
     assert worst <= 1e-9
     assert np.all(moved > 0.05)
+    assert closest_to_corner < BALL_RADIUS + 0.005  # row 4 hit a wall
     np.testing.assert_array_equal(batch.states(), [e.get_state() for e in envs])
 
 

@@ -37,7 +37,8 @@ change an episode.
 
 :class:`PointMazeBatch` steps many balls on the same MuJoCo model without an environment per
 ball, for measuring many rollouts fast; it reproduces :class:`ContinuousMazeEnv`'s physics
-exactly (the tests compare them).
+exactly (the tests compare them). :class:`MazeGeometry` answers the same questions about cells
+(floor, lava, goal) without MuJoCo.
 
 gymnasium-robotics and MuJoCo are imported when an environment or a batch is made; importing
 this module needs neither (:class:`~hlm.errors.MissingDependencyError` otherwise).
@@ -354,6 +355,29 @@ class _MazeGeometry:
     def on_floor(self, states: Any) -> np.ndarray:
         """Which states' centres lie in the closed square of a non-wall cell (as :meth:`in_lava`)."""
         return _in_cells(self._open, np.asarray(states, dtype=np.float64)[..., :2])
+
+
+class MazeGeometry(_MazeGeometry):
+    """A map's cells and frame without MuJoCo: which states are on the floor, in lava, in a goal.
+
+    The same checks as :class:`ContinuousMazeEnv` and :class:`PointMazeBatch` make (closed cell
+    squares), for code that decides conditions without simulating.
+
+    Args:
+        rows: The map (:func:`check_rows`).
+
+    Attributes:
+        rows: The map.
+        width: Columns (metres).
+        height: Rows (metres).
+        frame: Its :class:`MazeFrame`.
+
+    Raises:
+        ParameterError: An invalid map.
+    """
+
+    def __init__(self, rows: Sequence[str]) -> None:
+        self._set_rows(check_rows(rows))
 
 
 def _as_state(state: object) -> np.ndarray | None:
