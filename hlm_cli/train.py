@@ -2,7 +2,8 @@
 
 Usage::
 
-    hlm-train MODEL --out runs/NAME [--env labyrinth|small|MAP.txt] [--threshold 0.95] [--seed S]
+    hlm-train MODEL --out runs/NAME [--env labyrinth|small|MAP.txt|point-maze[:MAP.txt]]
+        [--threshold 0.95] [--seed S]
         [--n-train 50000] [--n-max 500000] [--rollouts 300] [--confidence C] [--resume] ...
     hlm-train plot runs/NAME [--at STEPS,...]
 
@@ -37,7 +38,7 @@ from verification.rounding import lower_fixed, upper_fixed
 
 if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
     from learning.records import IterationRecord
-    from learning.worlds import World
+    from learning.worlds import ContinuousWorld, World
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 DEFAULTS = ICRLConfig()
@@ -87,6 +88,10 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--confidence", type=confidence_arg, default=d.confidence, metavar="C",
                    help="certify the task at confidence C; stop only when the certified bound meets "
                    "it (with rollout estimates C holds for the run: look k gets (1 - C) / (k (k + 1)))")
+    g.add_argument("--end-to-end", type=confidence_arg, default=d.end_to_end_confidence, metavar="C",
+                   help="also certify the composed system from its measured rollouts every iteration, at "
+                        "confidence C for the whole run (default: --confidence on models with regions, "
+                        "whose run then stops on it; else none)")
     g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default=d.bound,
                    help=f"the certificate's bound (default {d.bound})")
     g.add_argument("--estimator", choices=("exact", "rollouts"), default=None,
@@ -124,21 +129,28 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"observation encoding (default {OUR_OBSERVATION}; --paper: {d.ppo.observation})")
     t.add_argument("--n-envs", type=_positive, default=None, metavar="N",
                    help=f"vectorised environments per trainer (default {d.ppo.n_envs}; --paper: 1)")
+    t.add_argument("--reward", choices=("paper", "sparse"), default="paper",
+                   help="subsystem reward on point-maze: the paper's (minus the distance to the exit per "
+                        "step, +100 at the exit, -10,000 in lava; default) or 1 at the exit")
+    t.add_argument("--normalize-reward", action=argparse.BooleanOptionalAction, default=None,
+                   help="scale training rewards by a running return estimate (default: on for point-maze)")
     t.add_argument("--train-horizon", type=_horizon, default=None, metavar="N|horizon",
                    help="steps per training episode (default: 1600 on the labyrinth, as the paper; the "
                         "subsystem's horizon on the small scenario)")
 
 
-def config_from_args(args: argparse.Namespace, world: World, file_threshold: float | None = None
-                     ) -> ICRLConfig:
+def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
+                     file_threshold: float | None = None) -> ICRLConfig:
     """The :class:`ICRLConfig` of parsed flags."""
     paper = bool(args.paper)
+    continuous = world.name.startswith("point-maze")
     ppo = DEFAULTS.ppo
     horizon = args.train_horizon
     ppo = replace(
         ppo,
         observation=args.observation or (ppo.observation if paper else OUR_OBSERVATION),
         n_envs=args.n_envs or (1 if paper else ppo.n_envs),
+        normalize_reward=continuous if args.normalize_reward is None else args.normalize_reward,
         train_horizon=world.train_horizon if horizon is None else (None if horizon == 0 else horizon))
     threshold = args.threshold if args.threshold is not None else (
         file_threshold if file_threshold is not None else DEFAULTS.threshold)
@@ -146,8 +158,8 @@ def config_from_args(args: argparse.Namespace, world: World, file_threshold: flo
         threshold=threshold, n_train=args.n_train, n_max=args.n_max, n_rollouts=args.rollouts,
         composite_rollouts=args.composite_rollouts or args.rollouts,
         composite_max_steps=args.composite_steps or (PAPER_COMPOSITE_STEPS if paper else None),
-        estimator=args.estimator or ("rollouts" if paper else DEFAULTS.estimator),
-        confidence=args.confidence, bound=args.bound,
+        estimator=args.estimator or ("rollouts" if paper or continuous else DEFAULTS.estimator),
+        confidence=args.confidence, end_to_end_confidence=args.end_to_end, bound=args.bound,
         keep_best=(False if paper else DEFAULTS.keep_best) if args.keep_best is None else args.keep_best,
         plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
         restart_patience=args.restart, optimal_caps=args.optimal_caps,
@@ -166,9 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="exit status: 0 met (certified with --confidence), 1 not met, 2 bad input or usage")
     p.add_argument("model", metavar="MODEL.yaml", help="model file (its success figures are ignored)")
     p.add_argument("--env", default="labyrinth", metavar="ENV|MAP",
-                   help="environment: labyrinth (default), small, or a map file of your own gridworld "
+                   help="environment: labyrinth (default), small, a map file of your own gridworld "
                         "(rows of # wall, . floor, L lava, G goal; the model's initial state is the "
-                        "start)")
+                        "start), point-maze (the continuous labyrinth on MuJoCo) or point-maze:MAP (any "
+                        "map, 1 m cells, with a model in metres)")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder (log, checkpoints, plots)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last checkpoint with its saved settings "
@@ -269,7 +282,7 @@ def _train(argv: Sequence[str]) -> int:
 
     from hlm.io import load_model
     from learning.icrl import ICRLRun
-    from learning.worlds import get_world
+    from learning.worlds import ContinuousWorld, get_world
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(argv)
@@ -279,6 +292,8 @@ def _train(argv: Sequence[str]) -> int:
     else:
         spec = load_model(args.model)
         world = get_world(args.env, spec.initial)
+        if isinstance(world, ContinuousWorld):
+            world = replace(world, reward=args.reward)
         config = config_from_args(args, world, spec.threshold)
         run = ICRLRun.start(args.out, args.model, world, config, reporter=display)
     status = run.run(display, max_iterations=args.max_iterations)
@@ -294,6 +309,8 @@ def _train(argv: Sequence[str]) -> int:
     if last.get("certificate"):
         cert = last["certificate"]
         print(f"certificate: {cert['statement']}; route {' -> '.join(cert['route']) or 'none'}")
+    if last.get("end_to_end"):
+        print(f"end-to-end certificate: {last['end_to_end']['statement']}")
     if status == "infeasible":
         print(f"infeasible: {last.get('message', '')}")
     elif status == "stopped":

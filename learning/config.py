@@ -57,11 +57,16 @@ class PPOConfig:
     """Environments in the ``DummyVecEnv`` (the paper's code used 1; 4 is faster here for the same
     transitions per update)."""
     observation: str = "raw"
-    """Observation encoding of the labyrinth: ``raw`` (x, y, dir) as in the paper, ``onehot`` or
-    ``multidiscrete`` (see :func:`learning.envs.labyrinth.observation_table`)."""
+    """Observation encoding of the gridworlds: ``raw`` (x, y, dir) as in the paper, ``onehot`` or
+    ``multidiscrete`` (see :meth:`learning.envs.gridworld.GridLayout.observation_table`); other
+    environments observe through their adapter and ignore it."""
     train_horizon: int | None = 1600
     """Steps per training episode; the paper trained with MiniGrid's 1,600-step limit and evaluates
     with the subsystem's horizon (100). None: the subsystem's horizon."""
+    normalize_reward: bool = False
+    """Scale the training rewards by a running estimate of the discounted return's standard deviation
+    (Stable-Baselines3's ``VecNormalize``, rewards only; the policy's observations are left as they are).
+    The continuous labyrinth's shaped reward (``docs/labyrinth.md``, "Continuous version") needs it."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the policy and of the value network (Stable-Baselines3's default)."""
     device: str = "cpu"
@@ -127,6 +132,12 @@ class ICRLConfig:
     (not the point prediction) meets T, and rollout-based lower bounds drive the synthesis. With
     rollouts the confidence holds for the run as a whole: its repeated looks share the error budget
     (:func:`verification.certify.look_confidence`)."""
+    end_to_end_confidence: float | None = None
+    """If set, certify the composed system itself every iteration, from its measured rollouts from the
+    initial state, at this confidence for all iterations together
+    (:func:`learning.looks.end_to_end_certificate`).
+    Default: ``confidence`` on models with region conditions (whose HLM certificate can only bound
+    averaged successes; the run then stops on this certificate), else none."""
     bound: BoundMethod = "clopper-pearson"
     """The certificate's one-sided bound (``clopper-pearson`` or ``hoeffding``)."""
     keep_best: bool = True
@@ -172,8 +183,10 @@ class ICRLConfig:
                 problems.append(f"{name} must be a positive integer, found {v!r}")
         if self.estimator not in ("exact", "rollouts"):
             problems.append(f"estimator must be 'exact' or 'rollouts', found {self.estimator!r}")
-        if self.confidence is not None and not 0.0 < self.confidence < 1.0:
-            problems.append(f"confidence must be in (0, 1), found {self.confidence!r}")
+        for name in ("confidence", "end_to_end_confidence"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, int | float) and 0.0 < v < 1.0):
+                problems.append(f"{name} must be in (0, 1), found {v!r}")
         if self.bound not in ("clopper-pearson", "hoeffding"):
             problems.append(f"bound must be 'clopper-pearson' or 'hoeffding', found {self.bound!r}")
         p = self.plateau_patience

@@ -19,25 +19,26 @@ returns) and the *stochastic* one (actions sampled from
 version in both functions, so sampled rollouts of the stochastic policy
 estimate its exact value computed with the action probabilities.
 
-Rollouts on the labyrinth (the default, ``env_factory=None``) run on its
-transition table (:func:`learning.envs.labyrinth.transition_table`) with the
-dynamics of :class:`~learning.envs.labyrinth.FastLabyrinthEnv`, all rollouts
-of an entry state advancing together; the policy is evaluated once at every
-state before the first step. Any other environment runs through
-:class:`learning.subtask.SubtaskEnv`, ``batch`` copies in lockstep.
+Rollouts on a gridworld (``layout=``, e.g. ``learning.envs.labyrinth.LAYOUT``)
+run on its transition table with the dynamics of its environments, all
+rollouts of an entry state advancing together; the policy is evaluated once
+at every state before the first step. Any other environment runs through
+:class:`learning.subtask.SubtaskEnv` (``env_factory=``), ``batch`` copies in
+lockstep; environments with conditions of any kind (regions) through
+:mod:`learning.rollouts`. Nothing defaults to a particular environment.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
+from learning.envs.gridworld import N_ACTIONS, SLIP_PROB, GridLayout, executed_action_probs
 from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP, WhiteBoxValue, exact_subsystem_value
 
@@ -155,6 +156,13 @@ class TabularPolicy:
         """The deterministic action at one state."""
         return int(self.actions([state])[0])
 
+    def sample_actions(self, states: Sequence[State], rng: np.random.Generator) -> np.ndarray:
+        """Actions drawn from the rows of ``states`` with ``rng`` (inverse CDF of one uniform each)."""
+        cum = np.cumsum(self.action_probs(states), axis=1)
+        u = rng.random(len(states))[:, None]
+        out: np.ndarray = np.minimum((u >= cum).sum(axis=1), self.n_actions - 1).astype(np.int64)
+        return out
+
     def actions(self, states: Sequence[State]) -> np.ndarray:
         """The deterministic actions at ``states``."""
         assert self.modes is not None  # set in __post_init__
@@ -198,7 +206,7 @@ def _check_count(n: int, what: str) -> int:
 
 
 def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: int, seed: int, *,
-                   deterministic: bool = True, horizon: int | None = None,
+                   deterministic: bool = True, horizon: int | None = None, layout: GridLayout | None = None,
                    env_factory: EnvFactory | None = None, slip_prob: float | None = None,
                    batch: int = 64) -> tuple[RolloutCounts, ...]:
     """Run ``n_rollouts`` episodes of ``policy`` from each entry state; count those reaching the exit.
@@ -216,13 +224,14 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: in
         deterministic: Run :meth:`StatePolicy.actions` (True) or sample
             actions from :meth:`StatePolicy.action_probs` (False).
         horizon: Steps per episode; default the subsystem's horizon.
-        env_factory: None: the labyrinth, on its transition table (the policy
-            is then evaluated at every walkable state outside lava). Otherwise
-            a function returning a new environment whose unwrapped
-            environment is a :class:`learning.subtask.StatefulEnv`.
-        slip_prob: The labyrinth's slip probability (default
-            :data:`learning.envs.labyrinth.SLIP_PROB`); only without
-            ``env_factory``.
+        layout: A gridworld (e.g. ``learning.envs.labyrinth.LAYOUT``): the
+            rollouts run on its transition table (the policy is then
+            evaluated at every walkable state outside lava).
+        env_factory: Instead of ``layout``: a function returning a new
+            environment whose unwrapped environment is a
+            :class:`learning.subtask.StatefulEnv`.
+        slip_prob: The gridworld's slip probability (default
+            :data:`learning.envs.gridworld.SLIP_PROB`); only with ``layout``.
         batch: Environments stepped in lockstep (only with ``env_factory``).
 
     Returns:
@@ -242,40 +251,35 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: in
     n = _check_count(n_rollouts, "n_rollouts")
     seed = _check_count(seed, "seed")
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(entry))]
-    if env_factory is None:
-        successes = _table_rollouts(policy, entry, exits, h, n, rngs, deterministic, slip_prob)
+    if (layout is None) == (env_factory is None):
+        raise ParameterError("rollout_counts needs an environment: a gridworld layout= or an env_factory=")
+    if layout is not None:
+        successes = _table_rollouts(layout, policy, entry, exits, h, n, rngs, deterministic, slip_prob)
     else:
         if slip_prob is not None:
-            raise ParameterError("slip_prob applies only to the labyrinth's table (env_factory=None)")
-        successes = [_env_rollouts(policy, env_factory, x, exits, h, n, rng, deterministic, batch)
+            raise ParameterError("slip_prob applies only to a gridworld's table (layout=, not env_factory=)")
+        factory = env_factory
+        assert factory is not None  # exactly one of layout and env_factory
+        successes = [_env_rollouts(policy, factory, x, exits, h, n, rng, deterministic, batch)
                      for x, rng in zip(entry, rngs, strict=True)]
     return tuple(RolloutCounts(successes=k, trials=n, state=x) for x, k in zip(entry, successes, strict=True))
 
 
-def _table_rollouts(policy: StatePolicy, entry: tuple[State, ...], exits: tuple[State, ...], horizon: int,
-                    n: int, rngs: list[np.random.Generator], deterministic: bool,
-                    slip_prob: float | None) -> list[int]:
-    from learning.envs.labyrinth import (
-        N_ACTIONS,
-        N_STATES,
-        SLIP_PROB,
-        check_state,
-        executed_action_probs,
-        index_state,
-        state_index,
-        transition_table,
-    )
-
+def _table_rollouts(layout: GridLayout, policy: StatePolicy, entry: tuple[State, ...],
+                    exits: tuple[State, ...], horizon: int, n: int, rngs: list[np.random.Generator],
+                    deterministic: bool, slip_prob: float | None) -> list[int]:
     slip = SLIP_PROB if slip_prob is None else float(slip_prob)
     executed_action_probs(slip)  # validates slip
-    table = transition_table()
-    entry_idx = [state_index(check_state(x, "entry state")) for x in entry]
+    table = layout.table
+    N_STATES = layout.n_states
+    state_index = layout.state_index
+    entry_idx = [state_index(layout.check_state(x, "entry state")) for x in entry]
     exit_mask = np.zeros(N_STATES, dtype=bool)
-    exit_mask[[state_index(check_state(x, "exit state")) for x in exits]] = True
+    exit_mask[[state_index(layout.check_state(x, "exit state")) for x in exits]] = True
     if policy.n_actions != N_ACTIONS:
-        raise ParameterError(f"the labyrinth has {N_ACTIONS} actions; the policy has {policy.n_actions}")
+        raise ParameterError(f"the gridworld has {N_ACTIONS} actions; the policy has {policy.n_actions}")
     live = np.flatnonzero(table.walkable & ~table.failure)
-    states = [index_state(s) for s in live.tolist()]
+    states = [layout.index_state(s) for s in live.tolist()]
     if deterministic:
         act = np.zeros(N_STATES, dtype=np.int64)
         act[live] = policy.actions(states)
@@ -347,14 +351,7 @@ def _env_rollouts(policy: StatePolicy, env_factory: EnvFactory, start: State, ex
     return successes
 
 
-@lru_cache(maxsize=4)
-def _labyrinth_mdp(slip_prob: float) -> ExplicitMDP:
-    from learning.envs.labyrinth import labyrinth_mdp
-
-    return labyrinth_mdp(slip_prob)
-
-
-def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP | None = None, *,
+def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP, *,
                  deterministic: bool = True, horizon: int | None = None) -> WhiteBoxValue:
     """The exact probability of reaching the exit within the horizon, from every entry state.
 
@@ -364,8 +361,7 @@ def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP
     Args:
         policy: The subsystem's policy.
         subsystem: Entry states, exit states and horizon.
-        mdp: The environment's MDP; default the labyrinth's
-            (:func:`learning.envs.labyrinth.labyrinth_mdp`, cached).
+        mdp: The environment's MDP (e.g. :func:`learning.envs.labyrinth.labyrinth_mdp`).
         deterministic: Evaluate :meth:`StatePolicy.actions` (True) or the
             stochastic policy :meth:`StatePolicy.action_probs` (False).
         horizon: Steps; default the subsystem's horizon.
@@ -377,10 +373,6 @@ def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP
     Complexity: O(horizon x nnz(P_pi)); a few milliseconds on the labyrinth.
     """
     entry, exits, h = _entry_exit(subsystem, horizon)
-    if mdp is None:
-        from learning.envs.labyrinth import SLIP_PROB
-
-        mdp = _labyrinth_mdp(SLIP_PROB)
     model = mdp
     states = [x for x, acts in zip(model.states, model.actions, strict=True) if acts]
     table: dict[State, Any]

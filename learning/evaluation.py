@@ -1,18 +1,26 @@
-"""Evaluation for ICRL: a subsystem policy's estimate, and the composed system's measurement."""
+"""Evaluation for ICRL: a subsystem policy's estimate, and the composed system's measurement.
+
+On a gridworld (:class:`learning.worlds.World`) both run on its transition table; on any other
+:class:`~learning.adapter.EnvAdapter` through :mod:`learning.rollouts` (batched; entry states
+drawn from region conditions give pooled counts).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 
 from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
+from learning.adapter import EnvAdapter
 from learning.config import Estimator
-from learning.envs.labyrinth import N_ACTIONS
-from learning.estimate import TabularPolicy, exact_values, rollout_counts
+from learning.envs.gridworld import N_ACTIONS
+from learning.estimate import StatePolicy, TabularPolicy, exact_values, rollout_counts
+from learning.rollouts import Policy, estimate_counts, run_composed
 from learning.tasks import SubsystemTask, subsystem_tasks
 from learning.worlds import World
 from verification.bounds import lower_bound, upper_bound
@@ -33,17 +41,36 @@ class Evaluation:
     counts: tuple[RolloutCounts, ...] = ()
 
 
-def evaluate(world: World, policy: TabularPolicy, subsystem: SubsystemTask, estimator: Estimator,
+def evaluate(world: EnvAdapter, policy: Policy, subsystem: SubsystemTask, estimator: Estimator,
              n_rollouts: int, seed: int, deterministic: bool = True) -> Evaluation:
-    """Estimate a subsystem policy: exact values on the world's MDP, or rollouts from each entry state."""
+    """Estimate a subsystem policy: exact values on the world's MDP, or rollouts from its entry states.
+
+    With rollouts the value is the minimum success rate over the listed entry states, or, for
+    region entry conditions, the rate over entry states drawn uniformly from them (one pooled
+    count; ``entry_values`` is then empty).
+
+    Raises:
+        ParameterError: An unknown estimator, or exact values on a world without a known MDP.
+    """
     if estimator == "exact":
-        v = exact_values(policy, subsystem, world.mdp(), deterministic=deterministic)
+        mdp = world.explicit_mdp()
+        if mdp is None:
+            raise ParameterError(f"exact values need the environment's MDP, and '{world.name}' has "
+                                 "none; use the rollouts estimator")
+        v = exact_values(cast(StatePolicy, policy), subsystem, mdp, deterministic=deterministic)
         return Evaluation(v.value, v.entry_values)
     if estimator != "rollouts":
         raise ParameterError(f"estimator must be 'exact' or 'rollouts', found {estimator!r}")
-    factory = (lambda: world.make_env("raw")) if world.rollout_env else None
-    counts = rollout_counts(policy, subsystem, n_rollouts, seed, deterministic=deterministic,
-                            env_factory=factory)
+    if isinstance(world, World):
+        grid = world
+        where: dict[str, Any] = ({"env_factory": lambda: grid.make_env("raw")} if grid.rollout_env
+                                 else {"layout": grid.layout})
+        counts = rollout_counts(cast(StatePolicy, policy), subsystem, n_rollouts, seed,
+                                deterministic=deterministic, **where)
+    else:
+        counts = estimate_counts(world, policy, subsystem, n_rollouts, seed, deterministic=deterministic)
+    if len(counts) == 1 and counts[0].state is None:
+        return Evaluation(counts[0].success_rate, (), counts)
     rates: tuple[tuple[State, float], ...] = tuple((c.state, c.success_rate) for c in counts)  # type: ignore[misc]
     return Evaluation(min(r for _, r in rates), rates, counts)
 
@@ -76,8 +103,8 @@ class CompositeCounts:
         return (lower_bound(k, n, side), upper_bound(k, n, side))
 
 
-def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[int | None],
-                       policies: Mapping[str, TabularPolicy], n_rollouts: int, seed: int, *,
+def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequence[int | None],
+                       policies: Mapping[str, Policy], n_rollouts: int, seed: int, *,
                        deterministic: bool = True, max_steps: int | None = None) -> CompositeCounts:
     """Run the composed system: the meta-policy picks a subsystem, whose policy runs to its exit, and so on.
 
@@ -93,10 +120,18 @@ def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[
     one rollout the draws are those of the environment's ``np_random`` seeded
     with ``seed`` (the tests hold the two to the same trajectories).
 
+    On an adapter other than a gridworld the same rules run through
+    :func:`learning.rollouts.run_composed` (batched, with its own random streams).
+
     Complexity: O(total steps) vectorised, plus one table look-up per
     subsystem policy.
     """
     subs = subsystem_tasks(hlm.model)
+    if not isinstance(world, World):
+        ran = run_composed(world, hlm, subs, meta_policy, policies, n_rollouts, seed,
+                           deterministic=deterministic, max_steps=max_steps)
+        return CompositeCounts(ran.successes, ran.trials, ran.steps, ran.route)
+    tables = cast(Mapping[str, TabularPolicy], policies)
     index = world.state_index
     n_states = world.table.next_state.shape[0]
     n_sub = len(subs)
@@ -107,7 +142,7 @@ def composite_rollouts(world: World, hlm: HighLevelModel, meta_policy: Sequence[
     live_idx = np.array([index(x) for x in world.live_states], dtype=np.int64)
     for k, sub in enumerate(subs):
         exit_mask[k, [index(x) for x in sub.exit_states]] = True
-        policy = policies.get(sub.name)
+        policy = tables.get(sub.name)
         if policy is not None:
             act[k, live_idx] = policy.actions(world.live_states)
             cum[k, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)

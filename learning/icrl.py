@@ -58,15 +58,17 @@ import numpy as np
 from hlm.build import build_hlm
 from hlm.io import load_model
 from hlm.model import RolloutCounts
+from learning.adapter import EnvAdapter
 from learning.config import ICRLConfig
 from learning.envs.gridworld import optimal_values
 from learning.estimate import TabularPolicy
-from learning.evaluation import Evaluation, composite_rollouts, evaluate
-from learning.looks import Looks, exact_certificate, rollout_certificate
+from learning.evaluation import CompositeCounts, Evaluation, composite_rollouts, evaluate
+from learning.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
 from learning.progress import SubsystemProgress
 from learning.records import (
     CapRecord,
     CertificateRecord,
+    EndToEndRecord,
     IterationRecord,
     MeasuredPolicy,
     MeasuredRollouts,
@@ -74,9 +76,10 @@ from learning.records import (
     Status,
     SynthesisRecord,
 )
+from learning.rollouts import Policy
 from learning.run_folder import Checkpoint, RunError, RunFolder
 from learning.tasks import subsystem_tasks
-from learning.train import SB3PPOTrainer
+from learning.train import PolicySnapshot, SB3PPOTrainer
 from learning.worlds import World, check_world, get_world, map_world, without_success_figures
 from verification.reachability import max_reach_graph, policy_value
 from verification.rounding import lower_sig, upper_sig
@@ -128,18 +131,22 @@ class ICRLRun:
         elapsed: Seconds the run has spent, over all sessions.
     """
 
-    def __init__(self, folder: RunFolder, world: World, config: ICRLConfig) -> None:
+    def __init__(self, folder: RunFolder, world: EnvAdapter, config: ICRLConfig) -> None:
         self.folder = folder
         self.out = folder.path
         self.world = world
+        self.grid = world if isinstance(world, World) else None
         self.config = config
         spec = load_model(str(folder.model_file))
         self.model_spec = spec
         self.hlm = build_hlm(without_success_figures(spec))
         self.subsystems = subsystem_tasks(spec)
+        self.sampled = tuple(s.name for s in self.subsystems if s.has_regions)
         check_world(world, self.subsystems)
+        if config.optimal_caps and self.grid is None:
+            raise RunError(f"--optimal-caps needs a gridworld's table; '{world.name}' has none")
         self.progress = {s.name: SubsystemProgress(s.name) for s in self.subsystems}
-        self.policies: dict[str, TabularPolicy] = {}
+        self.policies: dict[str, Policy] = {}
         self.history: list[IterationRecord] = []
         self.status: Status = "running"
         self.lower: dict[str, float] = {}
@@ -154,7 +161,7 @@ class ICRLRun:
     # -- construction ----------------------------------------------------------------------
 
     @classmethod
-    def start(cls, out: str | Path, model_path: str, world: World, config: ICRLConfig,
+    def start(cls, out: str | Path, model_path: str, world: EnvAdapter, config: ICRLConfig,
               reporter: Reporter | None = None) -> ICRLRun:
         """Create the run folder, the untrained trainers and the initial evaluation (iteration 0).
 
@@ -164,7 +171,7 @@ class ICRLRun:
         RunFolder(out).check_free()
         # a bad model file, or one that does not fit the world, fails before anything is written
         check_world(world, subsystem_tasks(load_model(model_path)))
-        run = cls(RunFolder.create(out, model_path, world.map_text), world, config)
+        run = cls(RunFolder.create(out, model_path, getattr(world, "map_text", None)), world, config)
         t0 = time.perf_counter()
         run._initialise()
         record = run._record(0, None, None, {}, t0)
@@ -174,7 +181,7 @@ class ICRLRun:
         return run
 
     @classmethod
-    def resume(cls, out: str | Path, *, world: World | None = None,
+    def resume(cls, out: str | Path, *, world: EnvAdapter | None = None,
                max_total_steps: int | None = None) -> ICRLRun:
         """Reopen a run from its last checkpoint; its log is cut back to the checkpoint's records.
 
@@ -192,8 +199,10 @@ class ICRLRun:
         if max_total_steps is not None:
             config = replace(config, max_total_steps=max_total_steps)
         if world is None and saved.map is not None:
-            world = map_world(folder.file(saved.map), load_model(str(folder.model_file)).initial)
-            world = replace(world, name=saved.world)
+            initial = load_model(str(folder.model_file)).initial
+            world = (get_world(f"{saved.world.partition(':')[0]}:{folder.file(saved.map)}", initial)
+                     if saved.world.startswith("point-maze") else
+                     replace(map_world(folder.file(saved.map), initial), name=saved.world))
         run = cls(folder, world or get_world(saved.world), config)
         for name, progress in saved.subsystems.items():
             run.progress[name] = progress
@@ -211,30 +220,52 @@ class ICRLRun:
     # -- files -----------------------------------------------------------------------------
 
     def _trainer(self, name: str) -> SB3PPOTrainer:
-        obs = self.config.ppo.observation
         sub = self.subsystems[self.hlm.index[name]]
-        factory = lambda: self.world.make_env(obs)  # noqa: E731
         progress = self.progress[name]
-        if progress.trainer_file:
-            return SB3PPOTrainer.load(self.folder.file(progress.trainer_file), env_factory=factory,
-                                      observe=self.world.observer(obs))
         keys = (self.hlm.index[name],) + ((progress.restarts,) if progress.restarts else ())
         ppo = replace(self.config.ppo, seed=derive_seed(self.config.seed, _INIT, *keys))
-        return SB3PPOTrainer(sub, ppo, env_factory=factory, observe=self.world.observer(obs))
+        if self.grid is None:
+            if progress.trainer_file:
+                return SB3PPOTrainer.load(self.folder.file(progress.trainer_file), adapter=self.world,
+                                          task=sub)
+            return SB3PPOTrainer.for_adapter(self.world, sub, ppo)
+        grid = self.grid
+        obs = self.config.ppo.observation
+        factory = lambda: grid.make_env(obs)  # noqa: E731
+        if progress.trainer_file:
+            return SB3PPOTrainer.load(self.folder.file(progress.trainer_file), env_factory=factory,
+                                      observe=grid.observer(obs))
+        return SB3PPOTrainer(sub, ppo, env_factory=factory, observe=grid.observer(obs))
 
-    def _save_policy(self, name: str, policy: TabularPolicy, iteration: int) -> str:
+    def _freeze(self, trainer: SB3PPOTrainer) -> tuple[Policy, PolicySnapshot | None]:
+        """The trainer's current policy, frozen: a table on a gridworld, else a network snapshot."""
+        if self.grid is not None:
+            return TabularPolicy.of(trainer.policy, self.grid.live_states), None
+        snapshot = trainer.snapshot()
+        return snapshot.policy, snapshot  # type: ignore[return-value]
+
+    def _save_policy(self, name: str, policy: Policy, iteration: int, trainer: SB3PPOTrainer,
+                     snapshot: PolicySnapshot | None) -> str:
+        if snapshot is not None:
+            return self.folder.save_trainer(name, iteration, _SnapshotSaver(trainer, snapshot),
+                                            folder="policies")
+        assert isinstance(policy, TabularPolicy)  # frozen as a table on a gridworld
         return self.folder.save_policy(name, iteration, policy.probs, np.asarray(policy.modes))
 
-    def _load_policy(self, rel: str) -> TabularPolicy:
+    def _load_policy(self, rel: str) -> Policy:
+        if rel.endswith(".zip"):
+            return SB3PPOTrainer.load_policy(self.folder.file(rel), self.world.observe)
+        assert self.grid is not None  # tables are saved on gridworlds only
         probs, modes = self.folder.load_policy(rel)
-        return TabularPolicy(self.world.live_states, probs, modes)
+        return TabularPolicy(self.grid.live_states, probs, modes)
 
     def _commit(self, record: IterationRecord) -> None:
         """Count the record's look, keep the record, and commit it with the checkpoint."""
         self.looks = self.looks.after(record.certificate)
         self.history.append(record)
+        map_text = getattr(self.world, "map_text", None)
         checkpoint = Checkpoint(
-            world=self.world.name, map=None if self.world.map_text is None else self.folder.map_file.name,
+            world=self.world.name, map=None if map_text is None else self.folder.map_file.name,
             config=self.config, status=self.status, elapsed=self.elapsed, lower=self.lower,
             looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress)
         self.folder.commit(checkpoint, record)
@@ -247,18 +278,19 @@ class ICRLRun:
         for c, sub in enumerate(self.subsystems):
             progress = self.progress[sub.name]
             trainer = self._trainer(sub.name)
-            policy = TabularPolicy.of(trainer.policy, self.world.live_states)
+            policy, snapshot = self._freeze(trainer)
             ev = evaluate(self.world, policy, sub, cfg.estimator, cfg.n_rollouts,
                           derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic)
             self._set_estimate(progress, ev)
             progress.best = ev.value
             progress.trainer_file = self.folder.save_trainer(sub.name, 0, trainer)
-            progress.policy_file = self._save_policy(sub.name, policy, 0)
+            progress.policy_file = self._save_policy(sub.name, policy, 0, trainer, snapshot)
             self.policies[sub.name] = policy
-            if cfg.optimal_caps:
-                opt = optimal_values(self.world.table, [self.world.state_index(x) for x in sub.exit_states],
-                                     sub.horizon, self.world.slip_prob)
-                progress.optimum = float(min(opt[self.world.state_index(x)] for x in sub.entry_states))
+            if cfg.optimal_caps and self.grid is not None:
+                grid = self.grid
+                opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states],
+                                     sub.horizon, grid.slip_prob)
+                progress.optimum = float(min(opt[grid.state_index(x)] for x in sub.entry_states))
                 progress.cap, progress.cap_reason = progress.optimum, "optimal"
             if cfg.start_from_file:
                 fs = file_subs[sub.name]
@@ -303,7 +335,7 @@ class ICRLRun:
             return exact_certificate(self.hlm, measured, cfg.confidence, cfg.bound, cfg.threshold)
         cert = rollout_certificate(self.hlm, self.looks, cfg.confidence, cfg.bound, cfg.threshold,
                                    lambda: self._fresh_counts(_CERT, iteration),
-                                   lambda: self._fresh_counts(_LOOK, iteration))
+                                   lambda: self._fresh_counts(_LOOK, iteration), sampled=self.sampled)
         for name, lower in cert.lower.items():
             cap = self.progress[name].cap
             self.lower[name] = cap if cap is not None else min(lower, est[name])
@@ -348,7 +380,11 @@ class ICRLRun:
                                   deterministic=cfg.deterministic, max_steps=cfg.composite_max_steps)
         timings = {**timings, "composite": time.perf_counter() - t1}
         lo, hi = comp.interval(0.99)
+        e2e = self._end_to_end(iteration, comp)
         met = cert.holds if cert is not None else plan.meets(cfg.threshold)
+        if self.sampled and cfg.confidence is not None:
+            # the HLM certificate is only about averaged successes: stop on the end-to-end one
+            met = e2e is not None and e2e.holds
         if met:
             self.status = "met"
         elif cfg.max_total_steps is not None and self.total_steps() >= cfg.max_total_steps:
@@ -370,7 +406,23 @@ class ICRLRun:
             plan=PlanRecord(plan.route, float(plan.value)),
             measured=MeasuredRollouts(comp.successes, comp.trials, comp.rate, (float(lo), float(hi)),
                                       comp.steps, cfg.composite_max_steps, route_horizon),
-            certificate=cert, status=self.status, timings=timings, wall_time=self.elapsed)
+            certificate=cert, status=self.status, timings=timings, wall_time=self.elapsed,
+            end_to_end=e2e)
+
+    def _end_to_end(self, iteration: int, comp: CompositeCounts) -> EndToEndRecord | None:
+        """The composed system's own certificate from this iteration's measured rollouts, if asked for.
+
+        Each iteration is one look of the run: look k = iteration + 1 gets alpha / (k (k + 1)) of
+        the error (:func:`verification.certify.look_confidence`), so all looks together err with
+        probability <= alpha = 1 - confidence.
+        """
+        level = self.config.end_to_end_confidence
+        if level is None and self.sampled:
+            level = self.config.confidence
+        if level is None:
+            return None
+        return end_to_end_certificate(comp.successes, comp.trials, level, iteration + 1,
+                                      self.config.threshold, comp.route)
 
     def iterate(self, reporter: Reporter | None = None) -> IterationRecord:
         """Run one iteration and commit it; returns its record.
@@ -450,7 +502,7 @@ class ICRLRun:
         progress.since_start += 1
         timings["train"] = time.perf_counter() - t1
         t2 = time.perf_counter()
-        policy = TabularPolicy.of(trainer.policy, self.world.live_states)
+        policy, snapshot = self._freeze(trainer)
         ev = evaluate(self.world, policy, self.subsystems[c], cfg.estimator, cfg.n_rollouts,
                       derive_seed(cfg.seed, _EVAL, iteration, c), cfg.deterministic)
         progress.history.append(ev.value)
@@ -458,7 +510,7 @@ class ICRLRun:
         if not cfg.keep_best or improved:
             self._set_estimate(progress, ev)
             self.policies[name] = policy
-            progress.policy_file = self._save_policy(name, policy, iteration)
+            progress.policy_file = self._save_policy(name, policy, iteration, trainer, snapshot)
         progress.best = ev.value if progress.best is None else max(progress.best, ev.value)
         progress.trainer_file = self.folder.save_trainer(name, iteration, trainer)
         if progress.cap_reason not in ("n_max", "plateau"):  # white-box and file caps give way to these
@@ -494,6 +546,17 @@ class ICRLRun:
             if reporter is not None:
                 reporter.iteration(record)
         return self.status
+
+
+class _SnapshotSaver:
+    """Saves a trainer's snapshot as a zip (:meth:`SB3PPOTrainer.save` with ``snapshot``)."""
+
+    def __init__(self, trainer: SB3PPOTrainer, snapshot: PolicySnapshot) -> None:
+        self.trainer = trainer
+        self.snapshot = snapshot
+
+    def save(self, path: str | Path) -> None:
+        self.trainer.save(path, snapshot=self.snapshot)
 
 
 def _synthesis_record(synthesis: SynthesisResult, names: tuple[str, ...]) -> SynthesisRecord:

@@ -19,6 +19,16 @@ iteration:
 
 The errors of all looks sum to at most alpha, so the certificate a run stops
 on is false with probability <= alpha however many looks it took.
+
+Subsystems whose entry conditions are regions (``sampled``) have counts from
+entry states drawn uniformly from their regions: their bounds are on the
+success probability *averaged over that entry distribution*, not over the worst
+entry state, and a certificate that uses them says so (kind ``sampled``).
+
+:func:`end_to_end_certificate` bounds the composed system itself, from the
+meta-policy's rollouts from the initial state: it needs no per-subsystem
+bound, so it holds for regions too. Every iteration is one look k of it, at
+alpha / (k (k + 1)).
 """
 
 from __future__ import annotations
@@ -28,8 +38,8 @@ from dataclasses import dataclass
 
 from hlm.build import HighLevelModel
 from hlm.model import RolloutCounts
-from learning.records import CertificateKind, CertificateRecord, LookRecord
-from verification.bounds import BoundMethod
+from learning.records import CertificateKind, CertificateRecord, EndToEndRecord, LookRecord
+from verification.bounds import BoundMethod, lower_bound
 from verification.certify import Certificate, certify, look_confidence
 from verification.rounding import lower_sig
 
@@ -83,8 +93,8 @@ def exact_certificate(hlm: HighLevelModel, measured: Mapping[str, float], confid
 
 
 def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bound: BoundMethod,
-                        threshold: float, guide_counts: CountsDraw, look_counts: CountsDraw
-                        ) -> CertificateRecord:
+                        threshold: float, guide_counts: CountsDraw, look_counts: CountsDraw,
+                        sampled: Sequence[str] = ()) -> CertificateRecord:
     """The guiding bound at the next look's level and, when it meets ``threshold``, the look.
 
     Args:
@@ -95,24 +105,48 @@ def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bo
         threshold: The task's threshold T.
         guide_counts: Draws the guide's fresh counts (always called).
         look_counts: Draws the look's fresh counts (called only when the run looks).
+        sampled: Subsystems whose counts come from entry states drawn from regions (pooled): their
+            averaged bounds are used, and the statement says so.
 
     Returns:
         The record of the certificate the run looked at (``look`` set), or of the guide
         (``look`` None, ``holds`` False).
     """
     level = looks.level(confidence)
-    guide = certify(hlm, guide_counts(), level, bound)
+    pooled = bool(sampled)
+    kind: CertificateKind = "sampled" if pooled else "rollouts"
+    what = (f"P(task) with {', '.join(sampled)} averaged over entry states drawn uniformly from their "
+            "entry regions" if pooled else "P(task)")
+    guide = certify(hlm, guide_counts(), level, bound, accept_pooled=pooled)
     if not guide.holds(threshold):
         return certificate_record(
-            guide, confidence=confidence, holds=False, look=None, kind="rollouts",
+            guide, confidence=confidence, holds=False, look=None, kind=kind,
             statement=f"not certified: bounds at the next look's level {level:.6g} give "
-                      f"P(task) >= {lower_sig(guide.value)} < {threshold:g}")
+                      f"{what} >= {lower_sig(guide.value)} < {threshold:g}")
     k = looks.next
-    cert = certify(hlm, look_counts(), level, bound)
+    cert = certify(hlm, look_counts(), level, bound, accept_pooled=pooled)
     holds = cert.holds(threshold)
-    statement = (f"P(task) >= {lower_sig(cert.value)} with confidence >= {confidence:.6g} "
+    statement = (f"{what} >= {lower_sig(cert.value)} with confidence >= {confidence:.6g} "
                  f"(look {k} of the run, at {level:.6g})" if holds else
-                 f"not certified: look {k} at {level:.6g} gave P(task) >= {lower_sig(cert.value)} "
+                 f"not certified: look {k} at {level:.6g} gave {what} >= {lower_sig(cert.value)} "
                  f"< {threshold:g}")
     return certificate_record(cert, confidence=confidence, holds=holds, statement=statement,
-                              look=LookRecord(k, float(level), float(guide.value)), kind="rollouts")
+                              look=LookRecord(k, float(level), float(guide.value)), kind=kind)
+
+
+def end_to_end_certificate(successes: int, trials: int, confidence: float, look: int, threshold: float,
+                           route: Sequence[str]) -> EndToEndRecord:
+    """A one-sided Clopper-Pearson bound on the composed system's success from its initial state.
+
+    The counts are the meta-policy's rollouts of the whole task at this look; look ``look`` gets
+    confidence 1 - alpha / (look (look + 1)), so the bound holds at ``confidence`` at every look of
+    the run at once, whichever look a reader (or the run's stopping rule) picks.
+    """
+    level = look_confidence(confidence, look)
+    value = lower_bound(successes, trials, level) if trials else 0.0
+    holds = trials > 0 and value >= threshold
+    statement = (f"composed system: P(reach target from the initial state) >= {lower_sig(value)} with "
+                 f"confidence >= {confidence:.6g} ({successes}/{trials} rollouts of route "
+                 f"{' -> '.join(route) or 'none'}; look {look} of the run, at {level:.6g})")
+    return EndToEndRecord(value=float(value), confidence=float(confidence), look=look, level=float(level),
+                          successes=successes, trials=trials, holds=bool(holds), statement=statement)

@@ -42,8 +42,10 @@ Status = Literal["running", "met", "infeasible", "budget", "stopped"]
 MeasuredPolicy = Literal["certificate", "estimates", "specification"]
 """Whose meta-policy the composed system ran: the certificate's, the plan at the estimates, or the
 synthesized specification's (while the estimates reach nothing)."""
-CertificateKind = Literal["exact", "rollouts"]
-"""``exact``: Theorem 1 at exact values (no statistics); ``rollouts``: bounds from rollout counts."""
+CertificateKind = Literal["exact", "rollouts", "sampled"]
+"""``exact``: Theorem 1 at exact values (no statistics); ``rollouts``: bounds from rollout counts per
+entry state; ``sampled``: some subsystems' bounds are on their success averaged over entry states
+drawn from regions (not their worst entry state)."""
 
 
 def record_schema(data: Mapping[str, Any]) -> int:
@@ -235,6 +237,42 @@ class CertificateRecord:
 
 
 @dataclass(frozen=True)
+class EndToEndRecord:
+    """The composed system's own certificate at one iteration (:func:`learning.looks.end_to_end_certificate`).
+
+    Attributes:
+        value: The lower bound on the composed system's success from the initial state.
+        confidence: The run's confidence for all its looks together.
+        look: The look's index k (the iteration + 1).
+        level: The confidence of this look alone, 1 - alpha / (k (k + 1)).
+        successes, trials: The measured composed rollouts it rests on.
+        holds: Whether the bound meets the threshold.
+        statement: The certificate in words.
+    """
+
+    value: float
+    confidence: float
+    look: int
+    level: float
+    successes: int
+    trials: int
+    holds: bool
+    statement: str
+
+    def to_json(self) -> dict[str, Any]:
+        """The fields as a JSON object."""
+        return {"value": self.value, "confidence": self.confidence, "look": self.look, "level": self.level,
+                "successes": self.successes, "trials": self.trials, "holds": self.holds,
+                "statement": self.statement}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> EndToEndRecord:
+        """The record of :meth:`to_json`'s data."""
+        return cls(**{k: data[k] for k in ("value", "confidence", "look", "level", "successes", "trials",
+                                           "holds", "statement")})
+
+
+@dataclass(frozen=True)
 class IterationRecord:
     """What one iteration of ICRL did and measured (iteration 0: the initial evaluation).
 
@@ -262,6 +300,8 @@ class IterationRecord:
             and no ``message`` key).
         restarted: For an iteration that trained, whether its trainer restarted from a fresh
             network (None, and no ``restarted`` key, where it trained nothing).
+        end_to_end: The composed system's own certificate, where the run asks for one (else None,
+            and no ``end_to_end`` key).
     """
 
     iteration: int
@@ -285,6 +325,7 @@ class IterationRecord:
     wall_time: float
     message: str | None = None
     restarted: bool | None = None
+    end_to_end: EndToEndRecord | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -306,6 +347,8 @@ class IterationRecord:
             data["message"] = self.message
         if self.restarted is not None:
             data["restarted"] = self.restarted
+        if self.end_to_end is not None:
+            data["end_to_end"] = self.end_to_end.to_json()
         return data
 
     @classmethod
@@ -332,4 +375,5 @@ class IterationRecord:
             measured=MeasuredRollouts.from_json(data["measured"]),
             certificate=None if cert is None else CertificateRecord.from_json(cert),
             status=cast(Status, data["status"]), timings=dict(data["timings"]), wall_time=data["wall_time"],
-            message=data.get("message"), restarted=data.get("restarted"))
+            message=data.get("message"), restarted=data.get("restarted"),
+            end_to_end=EndToEndRecord.from_json(data["end_to_end"]) if data.get("end_to_end") else None)

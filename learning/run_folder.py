@@ -161,10 +161,13 @@ class RunFolder:
 
     # -- trainers and policy tables ------------------------------------------------------------
 
-    def save_trainer(self, name: str, iteration: int, trainer: SavesTo) -> str:
-        """Save a subsystem's trainer after ``iteration``; returns its name relative to the folder."""
-        rel = f"trainers/{name}.{iteration:04d}.zip"
-        tmp = self.path / f"trainers/{name}.{iteration:04d}.tmp.zip"
+    def save_trainer(self, name: str, iteration: int, trainer: SavesTo, folder: str = "trainers") -> str:
+        """Save a subsystem's trainer after ``iteration``; returns its name relative to the folder.
+
+        ``folder="policies"`` keeps a network policy in use (a trainer's snapshot) beside the tables.
+        """
+        rel = f"{folder}/{name}.{iteration:04d}.zip"
+        tmp = self.path / f"{folder}/{name}.{iteration:04d}.tmp.zip"
         trainer.save(tmp)
         os.replace(tmp, self.path / rel)
         return rel

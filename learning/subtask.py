@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from hlm.errors import ParameterError
+from learning.adapter import EnvAdapter, ShapedReward
 from learning.tasks import SubsystemTask
 
 
@@ -81,12 +82,75 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         self._seeded = False
         self._steps: int | None = None
         self._done = False
+        self._adapter: EnvAdapter | None = None
+        self._task: SubsystemTask | None = None
 
     @classmethod
     def from_subsystem(cls, env: gym.Env[Any, Any], subsystem: SubsystemTask,
                        seed: int | None = None) -> SubtaskEnv:
         """The training environment of a subsystem's task (its entry states, exit states, horizon)."""
         return cls(env, subsystem.entry_states, subsystem.exit_states, subsystem.horizon, seed)
+
+    @classmethod
+    def for_adapter(cls, adapter: EnvAdapter, task: SubsystemTask, horizon: int | None = None,
+                    seed: int | None = None) -> SubtaskEnv:
+        """A subsystem's training environment on any :class:`~learning.adapter.EnvAdapter`.
+
+        Episodes start at a state drawn from the task's entry conditions (a condition uniformly,
+        then :meth:`~learning.adapter.EnvAdapter.sample_states`), succeed when the state enters
+        its exit condition and fail at the adapter's failure states. The reward is the adapter's
+        :meth:`~learning.adapter.ShapedReward.subtask_reward` if it has one, else 1.0 at the exit.
+
+        Raises:
+            ParameterError: The task has no conditions or a bad horizon.
+        """
+        if not task.entry_conditions or task.exit_condition is None:
+            raise ParameterError(f"subsystem '{task.name}' needs its conditions (use subsystem_tasks)")
+        h = task.horizon if horizon is None else horizon
+        if isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 1:
+            raise ParameterError(f"horizon must be a positive integer, found {h!r}")
+        env = cls.__new__(cls)
+        gym.Wrapper.__init__(env, adapter.make_env())
+        env.entry_states = task.entry_states
+        env.exit_states = task.exit_states
+        env._exit_set = frozenset(task.exit_states)
+        env.horizon = int(h)
+        env._seed = seed
+        env._entry_rng = _entry_generator(seed)
+        env._seeded = False
+        env._steps = None
+        env._done = False
+        env._adapter = adapter
+        env._task = task
+        return env
+
+    def _draw_entry(self) -> Any:
+        if self._adapter is None:
+            return self.entry_states[int(self._entry_rng.integers(len(self.entry_states)))]
+        assert self._task is not None  # set with the adapter
+        conditions = self._task.entry_conditions
+        condition = conditions[int(self._entry_rng.integers(len(conditions)))]
+        drawn = self._adapter.sample_states(condition, 1, self._entry_rng)
+        first = drawn[0]
+        return tuple(float(v) for v in first) if isinstance(drawn, np.ndarray) else first
+
+    def _outcome(self) -> tuple[Any, bool, bool, float]:
+        """The state after a step, whether it is an exit or a failure, and the reward."""
+        if self._adapter is None:
+            state = self._base.get_state()
+            success = state in self._exit_set
+            failure = not success and self._base.is_failure(state)
+            return state, success, failure, (1.0 if success else 0.0)
+        assert self._task is not None and self._task.exit_condition is not None
+        adapter = self._adapter
+        state = adapter.state_of(self.env)
+        success = bool(adapter.contains(self._task.exit_condition, [state])[0])
+        failure = not success and bool(adapter.is_failure([state])[0])
+        if isinstance(adapter, ShapedReward):
+            reward = float(adapter.subtask_reward(state, self._task.exit_condition, success, failure))
+        else:
+            reward = 1.0 if success else 0.0
+        return state, success, failure, reward
 
     def _problems(self) -> list[str]:
         problems = []
@@ -129,7 +193,12 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         if seed is not None:
             self._entry_rng = _entry_generator(seed)
         self._seeded = True
-        entry = self.entry_states[int(self._entry_rng.integers(len(self.entry_states)))]
+        entry = self._draw_entry()
+        if self._adapter is not None:
+            obs = self._adapter.reset_to(self.env, entry, seed)
+            self._steps = 0
+            self._done = False
+            return obs, {"entry_state": entry}
         obs, info = self.env.reset(seed=seed, options={**(options or {}), "state": entry})
         if self._base.get_state() != entry:
             raise ParameterError(f"the environment ignored options['state']: asked for {entry!r}, "
@@ -152,15 +221,13 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         if self._steps is None or self._done:
             raise ResetNeeded("call reset before step (the episode has not started or has ended)")
         obs, _, _, _, info = self.env.step(action)
-        state = self._base.get_state()
+        state, success, failure, reward = self._outcome()
         self._steps += 1
-        success = state in self._exit_set
-        failure = not success and self._base.is_failure(state)
         terminated = success or failure
         truncated = not terminated and self._steps >= self.horizon
         self._done = terminated or truncated
         info = {**info, "is_success": success, "failure": failure, "state": state, "steps": self._steps}
-        return obs, (1.0 if success else 0.0), terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
 
 def _as_state(state: Hashable) -> Hashable:

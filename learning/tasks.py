@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hlm.model import Model, State
+from hlm.model import Condition, Model, State
 
 
 @dataclass(frozen=True)
@@ -22,15 +22,25 @@ class SubsystemTask:
 
     Attributes:
         name: The subsystem's name.
-        entry_states: Where it starts.
-        exit_states: Where it should end.
+        entry_states: Where it starts (the listed states of its entry conditions; empty for regions).
+        exit_states: Where it should end (the listed states of its exit condition; empty for a region).
         horizon: Steps it may take.
+        entry_conditions: The model file's entry conditions (listed states or regions), if known.
+        exit_condition: The model file's exit condition, if known.
     """
 
     name: str
     entry_states: tuple[State, ...]
     exit_states: tuple[State, ...]
     horizon: int
+    entry_conditions: tuple[Condition, ...] = ()
+    exit_condition: Condition | None = None
+
+    @property
+    def has_regions(self) -> bool:
+        """Whether an entry or exit condition is a region (its states cannot be listed)."""
+        conditions = (*self.entry_conditions, *((self.exit_condition,) if self.exit_condition else ()))
+        return any(getattr(c, "region", None) is not None for c in conditions)
 
 
 def subsystem_tasks(spec: Model) -> tuple[SubsystemTask, ...]:
@@ -38,5 +48,6 @@ def subsystem_tasks(spec: Model) -> tuple[SubsystemTask, ...]:
     out = []
     for sub in spec.subsystems:
         entry = tuple(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
-        out.append(SubsystemTask(sub.name, entry, spec.conditions[sub.exit].states, sub.horizon))
+        out.append(SubsystemTask(sub.name, entry, spec.conditions[sub.exit].states, sub.horizon,
+                                 tuple(spec.conditions[c] for c in sub.entry), spec.conditions[sub.exit]))
     return tuple(out)

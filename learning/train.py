@@ -1,9 +1,12 @@
 """Train a subsystem's policy: a trainer protocol and its Stable-Baselines3 PPO implementation.
 
 :class:`SB3PPOTrainer` trains one subsystem (Neary et al., ICAPS 2022,
-Sec. 6) with PPO on :class:`learning.subtask.SubtaskEnv` over the labyrinth's
-table environment (or any ``env_factory``), ``n_envs`` copies in a
-``DummyVecEnv``. :class:`learning.config.PPOConfig` holds the paper's hyperparameters as its
+Sec. 6) with PPO on :class:`learning.subtask.SubtaskEnv`, ``n_envs`` copies in a
+``DummyVecEnv``: over the environments of an ``env_factory`` (with the policy's
+``observe``), or over an :class:`~learning.adapter.EnvAdapter`
+(:meth:`SB3PPOTrainer.for_adapter`; continuous actions get SB3's Gaussian
+policy). Nothing defaults to a particular environment.
+:class:`learning.config.PPOConfig` holds the paper's hyperparameters as its
 defaults. Training is resumable in chunks (``train(50_000)`` twice is one
 run of 100,000 steps), single-threaded (``torch.set_num_threads(1)``: on a
 2-core machine two threads made PPO several times slower) and reproducible:
@@ -30,54 +33,65 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor, VecNormalize
 
 from hlm.errors import ParameterError
 from hlm.model import State
+from learning.adapter import EnvAdapter
 from learning.config import PPOConfig as PPOConfig  # also importable from here, beside its trainer
-from learning.envs.labyrinth import FastLabyrinthEnv, observation_table, state_index
 from learning.estimate import EnvFactory, StatePolicy
 from learning.subtask import SubtaskEnv
 from learning.tasks import SubsystemTask
 
-Observer = Callable[[Sequence[State]], np.ndarray]
+Observer = Callable[[Any], np.ndarray]
 """Maps a batch of environment states to the batch of the policy's observations."""
 
 _META_KEY = "hlm_trainer"
 """Attribute of the PPO model that carries the configuration and the subsystem into the zip."""
 
 
-def labyrinth_observer(observation: str) -> Observer:
-    """The labyrinth's observation of each (x, y, dir) state in one encoding (no state validation)."""
-    _, table = observation_table(observation)
-
-    def observe(states: Sequence[State]) -> np.ndarray:
-        out: np.ndarray = table[[state_index(s) for s in states]]  # type: ignore[arg-type]
-        return out
-
-    return observe
-
-
 class SB3Policy:
-    """A Stable-Baselines3 actor-critic policy as a :class:`~learning.estimate.StatePolicy`.
+    """A Stable-Baselines3 actor-critic policy as a function of the state.
+
+    With a discrete action space it is a :class:`~learning.estimate.StatePolicy` (action
+    probabilities, modes); with a box action space (a Gaussian policy) its deterministic
+    version is the mean and its stochastic one the Gaussian, both clipped to the box as
+    Stable-Baselines3's ``predict`` does.
 
     Args:
-        net: The policy network (a discrete action space).
+        net: The policy network.
         observe: The observation of each state, as the network was trained on.
     """
 
     def __init__(self, net: ActorCriticPolicy, observe: Observer) -> None:
         n = getattr(net.action_space, "n", None)
-        if n is None:
-            raise ParameterError(f"SB3Policy needs a discrete action space, found {net.action_space}")
         self.net = net
         self.observe = observe
-        self._n_actions = int(n)
+        self.discrete = n is not None
+        self._n_actions = int(n) if n is not None else 0
 
     @property
     def n_actions(self) -> int:
-        """Number of actions."""
+        """Number of actions (discrete action spaces; 0 for a box)."""
         return self._n_actions
+
+    def sample_actions(self, states: Sequence[State], rng: np.random.Generator) -> np.ndarray:
+        """Actions drawn from the stochastic policy with ``rng`` (inverse CDF, or mean + std x normal)."""
+        if self.discrete:
+            cum = np.cumsum(self.action_probs(states), axis=1)
+            u = rng.random(len(states))[:, None]
+            picked: np.ndarray = np.minimum((u >= cum).sum(axis=1), self.n_actions - 1).astype(np.int64)
+            return picked
+        dist = self._distribution(states).distribution
+        mean = dist.mean.cpu().numpy().astype(np.float64)
+        std = dist.stddev.cpu().numpy().astype(np.float64)
+        out: np.ndarray = self._clip(mean + std * rng.standard_normal(mean.shape))
+        return out
+
+    def _clip(self, actions: np.ndarray) -> np.ndarray:
+        space = self.net.action_space
+        out: np.ndarray = np.clip(actions, space.low, space.high)  # type: ignore[attr-defined]
+        return out
 
     def _distribution(self, states: Sequence[State]) -> Any:
         self.net.set_training_mode(False)
@@ -86,7 +100,9 @@ class SB3Policy:
             return self.net.get_distribution(obs)
 
     def action_probs(self, states: Sequence[State]) -> np.ndarray:
-        """Softmax of the network's logits, in float64 (rows sum to 1 within 1e-15)."""
+        """Softmax of the network's logits, in float64 (rows sum to 1 within 1e-15); discrete only."""
+        if not self.discrete:
+            raise ParameterError("action probabilities exist only for a discrete action space")
         if not len(states):
             return np.zeros((0, self.n_actions))
         logits = self._distribution(states).distribution.logits.cpu().numpy().astype(np.float64)
@@ -100,6 +116,11 @@ class SB3Policy:
 
     def actions(self, states: Sequence[State]) -> np.ndarray:
         """The deterministic actions (the mode: what ``predict(deterministic=True)`` returns)."""
+        if not self.discrete:
+            if not len(states):
+                return np.zeros((0, *(self.net.action_space.shape or ())))
+            mean = self._distribution(states).mode().cpu().numpy().astype(np.float64)
+            return self._clip(mean)
         if not len(states):
             return np.zeros(0, dtype=np.int64)
         out: np.ndarray = self._distribution(states).mode().cpu().numpy().astype(np.int64)
@@ -172,20 +193,23 @@ class SB3PPOTrainer:
             ``learning.envs.labyrinth.SUBSYSTEMS["c0"]``); training episodes
             last ``config.train_horizon`` steps (None: the horizon).
         config: PPO settings; default the paper's.
-        env_factory: Returns a new base environment per vectorised copy;
-            default ``FastLabyrinthEnv(observation=config.observation)``.
-        observe: The observation of each state, for :attr:`policy`; default
-            the labyrinth's encoding ``config.observation``, which must then
-            be the environment's (checked at an entry state).
+        env_factory: Returns a new base environment per vectorised copy (its
+            unwrapped environment a :class:`~learning.subtask.StatefulEnv`).
+        observe: The observation of each state, for :attr:`policy`; it must be
+            the environment's (checked at an entry state).
+        adapter: Instead of ``env_factory`` and ``observe``: an
+            :class:`~learning.adapter.EnvAdapter`, whose conditions the
+            subsystem's task names (:meth:`for_adapter`).
 
     Raises:
-        ParameterError: An invalid subsystem or an observer that disagrees
-            with the environment.
+        ParameterError: An invalid subsystem, neither an environment nor an
+            adapter, or an observer that disagrees with the environment.
     """
 
     def __init__(self, subsystem: SubsystemTask, config: PPOConfig | None = None, *,
-                 env_factory: EnvFactory | None = None, observe: Observer | None = None) -> None:
-        self._setup(subsystem, config, env_factory, observe)
+                 env_factory: EnvFactory | None = None, observe: Observer | None = None,
+                 adapter: EnvAdapter | None = None) -> None:
+        self._setup(subsystem, config, env_factory, observe, adapter)
         config = self.config
         self._attach(PPO(
             "MlpPolicy", self.vec_env, learning_rate=config.learning_rate,
@@ -195,26 +219,51 @@ class SB3PPOTrainer:
             max_grad_norm=config.max_grad_norm, policy_kwargs={"net_arch": list(config.net_arch)},
             device=config.device, seed=config.seed, verbose=0))
 
+    @classmethod
+    def for_adapter(cls, adapter: EnvAdapter, task: SubsystemTask, config: PPOConfig | None = None
+                    ) -> SB3PPOTrainer:
+        """A trainer of ``task`` on an adapter's environment.
+
+        Episodes are :meth:`learning.subtask.SubtaskEnv.for_adapter`'s.
+        """
+        return cls(task, config, adapter=adapter)
+
     def _setup(self, subsystem: SubsystemTask, config: PPOConfig | None, env_factory: EnvFactory | None,
-               observe: Observer | None) -> None:
+               observe: Observer | None, adapter: EnvAdapter | None = None) -> None:
         """Validate the subsystem and the observer; build the vectorised training environment."""
         torch.set_num_threads(1)
         self.config = config = PPOConfig() if config is None else config
-        self.subsystem = SubsystemTask(
-            name=str(getattr(subsystem, "name", "")),
-            entry_states=tuple(_tupled(x) for x in subsystem.entry_states),
-            exit_states=tuple(_tupled(x) for x in subsystem.exit_states),
-            horizon=int(subsystem.horizon))
-        obs_encoding = config.observation
-
-        def default_factory() -> FastLabyrinthEnv:
-            return FastLabyrinthEnv(observation=obs_encoding)  # type: ignore[arg-type]
-
-        self.env_factory: EnvFactory = default_factory if env_factory is None else env_factory
-        self.observe = labyrinth_observer(config.observation) if observe is None else observe
+        self.adapter = adapter
+        if adapter is not None:
+            self.subsystem = subsystem
+        else:
+            self.subsystem = SubsystemTask(
+                name=str(getattr(subsystem, "name", "")),
+                entry_states=tuple(_tupled(x) for x in subsystem.entry_states),
+                exit_states=tuple(_tupled(x) for x in subsystem.exit_states),
+                horizon=int(subsystem.horizon))
         horizon = self.subsystem.horizon if config.train_horizon is None else config.train_horizon
-        entry, exits = self.subsystem.entry_states, self.subsystem.exit_states
-        probe = SubtaskEnv(self.env_factory(), entry, exits, horizon)  # validates the subsystem
+        make_subtask: Callable[[int | None], SubtaskEnv]
+        self.observe: Observer
+        if adapter is not None:
+            if env_factory is not None or observe is not None:
+                raise ParameterError("pass an adapter, or env_factory and observe, not both")
+            self.env_factory = adapter.make_env
+            self.observe = adapter.observe
+
+            def make_subtask(seed: int | None) -> SubtaskEnv:
+                return SubtaskEnv.for_adapter(adapter, self.subsystem, horizon, seed=seed)
+        else:
+            if env_factory is None or observe is None:
+                raise ParameterError("SB3PPOTrainer needs an environment: env_factory and observe, or "
+                                     "an adapter")
+            self.env_factory = env_factory
+            self.observe = observe
+            entry, exits = self.subsystem.entry_states, self.subsystem.exit_states
+
+            def make_subtask(seed: int | None) -> SubtaskEnv:
+                return SubtaskEnv(self.env_factory(), entry, exits, horizon, seed=seed)
+        probe = make_subtask(None)  # validates the subsystem
         obs, info = probe.reset(seed=0)
         expected = self.observe([info["entry_state"]])[0]
         if np.shape(obs) != np.shape(expected) or not np.allclose(obs, expected):
@@ -222,14 +271,34 @@ class SB3PPOTrainer:
                                  f"observer {expected!r}, environment {obs!r}; pass observe=")
 
         def make(i: int) -> Callable[[], SubtaskEnv]:
-            return lambda: SubtaskEnv(self.env_factory(), entry, exits, horizon, seed=config.seed + i)
+            return lambda: make_subtask(config.seed + i)
 
-        self.vec_env = VecMonitor(DummyVecEnv([make(i) for i in range(config.n_envs)]))
+        vec: VecEnv = VecMonitor(DummyVecEnv([make(i) for i in range(config.n_envs)]))
+        if config.normalize_reward:
+            vec = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=config.gamma)
+        self.vec_env = vec
 
-    def _attach(self, model: PPO) -> None:
+    def _attach(self, model: PPO, reward_stats: dict[str, Any] | None = None) -> None:
         self.model = model
-        setattr(model, _META_KEY, {"config": asdict(self.config), "subsystem": asdict(self.subsystem)})
+        if reward_stats is not None and isinstance(self.vec_env, VecNormalize):
+            rms = self.vec_env.ret_rms
+            rms.mean = np.asarray(reward_stats["mean"], dtype=np.float64)
+            rms.var = np.asarray(reward_stats["var"], dtype=np.float64)
+            rms.count = float(reward_stats["count"])
+        self._write_meta()
         self._policy = SB3Policy(model.policy, self.observe)
+
+    def _write_meta(self) -> None:
+        """The configuration, the subsystem and the reward normalisation's statistics, for the zip."""
+        task = self.subsystem
+        meta: dict[str, Any] = {
+            "config": asdict(self.config),
+            "subsystem": {"name": task.name, "entry_states": list(task.entry_states),
+                          "exit_states": list(task.exit_states), "horizon": task.horizon}}
+        if isinstance(self.vec_env, VecNormalize):
+            rms = self.vec_env.ret_rms
+            meta["reward_stats"] = {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
+        setattr(self.model, _META_KEY, meta)
 
     @property
     def steps_done(self) -> int:
@@ -284,6 +353,7 @@ class SB3PPOTrainer:
             path: The file (``.zip`` is appended by Stable-Baselines3 if missing).
             snapshot: Save this snapshot's policy instead of the current one.
         """
+        self._write_meta()
         if snapshot is None:
             self.model.save(path)
             return
@@ -296,13 +366,15 @@ class SB3PPOTrainer:
 
     @classmethod
     def load(cls, path: str | Path, *, env_factory: EnvFactory | None = None,
-             observe: Observer | None = None) -> SB3PPOTrainer:
+             observe: Observer | None = None, adapter: EnvAdapter | None = None,
+             task: SubsystemTask | None = None) -> SB3PPOTrainer:
         """A trainer from a zip written by :meth:`save`; training continues from there.
 
-        ``steps_done``, the parameters and the optimizer state are restored;
-        the random streams are not, so continued training is not identical
-        to an uninterrupted run. A custom ``env_factory`` or ``observe``
-        must be passed again.
+        ``steps_done``, the parameters, the optimizer state and the reward
+        normalisation's statistics are restored; the random streams are not,
+        so continued training is not identical to an uninterrupted run. The
+        environment (``env_factory`` and ``observe``, or ``adapter`` with the
+        ``task``, whose conditions the zip does not hold) must be passed again.
 
         Raises:
             ParameterError: A zip that :meth:`save` did not write.
@@ -317,15 +389,21 @@ class SB3PPOTrainer:
         config_data["net_arch"] = tuple(config_data.get("net_arch", (64, 64)))
         config = PPOConfig(**config_data)
         sub = meta["subsystem"]
-        subsystem = SubsystemTask(name=sub["name"],
-                                  entry_states=tuple(_tupled(x) for x in sub["entry_states"]),
-                                  exit_states=tuple(_tupled(x) for x in sub["exit_states"]),
-                                  horizon=int(sub["horizon"]))
+        subsystem = task if task is not None else SubsystemTask(
+            name=sub["name"], entry_states=tuple(_tupled(x) for x in sub["entry_states"]),
+            exit_states=tuple(_tupled(x) for x in sub["exit_states"]), horizon=int(sub["horizon"]))
         trainer = cls.__new__(cls)
-        trainer._setup(subsystem, config, env_factory, observe)
+        trainer._setup(subsystem, config, env_factory, observe, adapter)
         model.set_env(trainer.vec_env)
-        trainer._attach(model)
+        trainer._attach(model, meta.get("reward_stats"))
         return trainer
+
+    @staticmethod
+    def load_policy(path: str | Path, observe: Observer) -> SB3Policy:
+        """The policy saved in a trainer zip (:meth:`save`), as a frozen :class:`SB3Policy`."""
+        torch.set_num_threads(1)
+        model = PPO.load(path, device="cpu")
+        return SB3Policy(model.policy, observe)
 
 
 def _copy_net(net: ActorCriticPolicy) -> ActorCriticPolicy:

@@ -11,6 +11,7 @@ e.g. the 10 x 10 fast scenario) and gridworlds drawn in a map file
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cache
@@ -20,80 +21,131 @@ from typing import Any
 import numpy as np
 
 from hlm.errors import ParameterError, did_you_mean
-from hlm.model import Model, State
-from learning.envs.gridworld import SMALL_LAYOUT, GridLayout
-from learning.envs.labyrinth import SLIP_PROB, TransitionTable
+from hlm.model import Condition, Model, State
+from learning.adapter import EnvAdapter, StateBatch, condition_contains, sample_condition
+from learning.envs.gridworld import SLIP_PROB, SMALL_LAYOUT, GridLayout, TransitionTable
 from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP
 
 
 @dataclass(frozen=True)
 class World:
-    """An environment with a known transition table, as ICRL uses it.
+    """A gridworld (the labyrinth's kind of dynamics) as an :class:`~learning.adapter.EnvAdapter`.
+
+    Its transition table gives ICRL exact values, fast vectorised rollouts and the composed
+    system's measurement; conditions are listed (x, y, dir) states.
 
     Attributes:
         name: The ``--env`` name.
-        table: Successor of every state index under every executed action.
-        state_index: The index of a state.
-        index_state: The state of an index.
-        live_states: Walkable states outside lava, where a policy acts.
+        layout: The map (walls, lava, goal) and its table, MDP and observations.
         slip_prob: Probability that the chosen action is replaced by a uniform one.
-        make_env: A new Gymnasium environment with the given observation encoding.
-        observer: The observation function of an encoding, for the trainer.
-        mdp: The explicit MDP, for exact values (computed once).
-        rollout_env: None: rollouts run on the labyrinth's table
-            (:func:`learning.estimate.rollout_counts`' fast path); otherwise
-            through :class:`learning.subtask.SubtaskEnv` on ``make_env("raw")``.
+        env_maker: A new Gymnasium environment with the given observation encoding.
+        rollout_env: False: rollouts run on the table
+            (:func:`learning.estimate.rollout_counts`' fast path); True: through
+            :class:`learning.subtask.SubtaskEnv` on ``make_env("raw")``.
         train_horizon: The default training episode length (None: each
             subsystem's horizon).
         map_text: For a gridworld drawn in a map file (``--env FILE``), the
             map; a run keeps a copy so that it resumes without the original.
+        observation: The encoding of :meth:`make_env` and :meth:`observe` (the adapter's).
     """
 
     name: str
-    table: TransitionTable = field(repr=False)
-    state_index: Callable[[Any], int] = field(repr=False)
-    index_state: Callable[[int], Any] = field(repr=False)
-    live_states: tuple[State, ...] = field(repr=False)
+    layout: GridLayout = field(repr=False)
     slip_prob: float
-    make_env: Callable[[str], Any] = field(repr=False)
-    observer: Callable[[str], Callable[[Sequence[State]], np.ndarray]] = field(repr=False)
-    mdp: Callable[[], ExplicitMDP] = field(repr=False)
+    env_maker: Callable[[str], Any] = field(repr=False)
     rollout_env: bool = False
     train_horizon: int | None = 1600
     map_text: str | None = field(default=None, repr=False)
+    observation: str = "raw"
+
+    @property
+    def table(self) -> TransitionTable:
+        """Successor of every state index under every executed action."""
+        return self.layout.table
+
+    def state_index(self, state: Any) -> int:
+        """The index of a state."""
+        return self.layout.state_index(state)
+
+    def index_state(self, index: int) -> Any:
+        """The state of an index."""
+        return self.layout.index_state(index)
+
+    @property
+    def live_states(self) -> tuple[State, ...]:
+        """Walkable states outside lava, where a policy acts."""
+        return self.layout.live_states
+
+    def mdp(self) -> ExplicitMDP:
+        """The explicit MDP, for exact values (computed once)."""
+        return _layout_mdp(self.layout, self.slip_prob)
+
+    def observer(self, observation: str) -> Callable[[Sequence[State]], np.ndarray]:
+        """The observation function of an encoding, for the trainer."""
+        observe: Callable[[Sequence[State]], np.ndarray] = self.layout.observer(observation)
+        return observe
+
+    # -- the EnvAdapter protocol -----------------------------------------------------------
+
+    def make_env(self, observation: str | None = None) -> Any:
+        """A new Gymnasium environment (in ``observation``, default the adapter's encoding)."""
+        return self.env_maker(self.observation if observation is None else observation)
+
+    def reset_to(self, env: Any, state: State, seed: int | None = None) -> Any:
+        """Start an episode at ``state`` (``reset(options={"state": ...})``)."""
+        obs, _ = env.reset(seed=seed, options={"state": state})
+        return obs
+
+    def state_of(self, env: Any) -> State:
+        """The current (x, y, dir)."""
+        state: State = env.unwrapped.get_state()
+        return state
+
+    def contains(self, condition: Condition, states: StateBatch) -> np.ndarray:
+        """Membership in a condition's listed states."""
+        return condition_contains(condition, states)
+
+    def is_failure(self, states: StateBatch) -> np.ndarray:
+        """Lava states."""
+        failure = self.layout.table.failure
+        return np.array([bool(failure[self.layout.state_index(x)]) for x in states], dtype=bool)
+
+    def sample_states(self, condition: Condition, n: int, rng: np.random.Generator) -> StateBatch:
+        """Uniform draws from the condition's listed states."""
+        return sample_condition(condition, n, rng)
+
+    def observe(self, states: StateBatch) -> np.ndarray:
+        """The adapter's encoding of each state."""
+        return self.observer(self.observation)(states)  # type: ignore[arg-type]
+
+    def explicit_mdp(self) -> ExplicitMDP:
+        """The gridworld's MDP."""
+        return self.mdp()
+
+
+@cache
+def _layout_mdp(layout: GridLayout, slip_prob: float) -> ExplicitMDP:
+    return layout.mdp(slip_prob)
 
 
 @cache
 def labyrinth_world() -> World:
     """The 20 x 20 cross-labyrinth (``learning.envs.labyrinth``, table implementation)."""
-    from learning.envs.labyrinth import (
-        FastLabyrinthEnv,
-        index_state,
-        labyrinth_mdp,
-        state_index,
-        transition_table,
-    )
-    from learning.train import labyrinth_observer
+    from learning.envs.labyrinth import LAYOUT, FastLabyrinthEnv
 
-    table = transition_table()
-    live = tuple(index_state(s) for s in np.flatnonzero(table.walkable & ~table.failure).tolist())
-    return World(name="labyrinth", table=table, state_index=state_index, index_state=index_state,
-                 live_states=live, slip_prob=SLIP_PROB,
-                 make_env=lambda obs: FastLabyrinthEnv(observation=obs),  # type: ignore[arg-type]
-                 observer=labyrinth_observer, mdp=cache(labyrinth_mdp), rollout_env=False,
-                 train_horizon=1600)
+    return World(name="labyrinth", layout=LAYOUT, slip_prob=SLIP_PROB,
+                 env_maker=lambda obs: FastLabyrinthEnv(observation=obs),  # type: ignore[arg-type]
+                 rollout_env=False, train_horizon=1600)
 
 
 def layout_world(layout: GridLayout, name: str | None = None, train_horizon: int | None = None) -> World:
     """A gridworld of ``layout`` (:mod:`learning.envs.gridworld`)."""
     from learning.envs.gridworld import GridWorldEnv
 
-    return World(name=name or layout.name, table=layout.table, state_index=layout.state_index,
-                 index_state=layout.index_state, live_states=layout.live_states, slip_prob=SLIP_PROB,
-                 make_env=lambda obs: GridWorldEnv(layout, observation=obs, max_steps=10_000),
-                 observer=layout.observer, mdp=cache(layout.mdp), rollout_env=True,
-                 train_horizon=train_horizon)
+    return World(name=name or layout.name, layout=layout, slip_prob=SLIP_PROB,
+                 env_maker=lambda obs: GridWorldEnv(layout, observation=obs, max_steps=10_000),
+                 rollout_env=True, train_horizon=train_horizon)
 
 
 def map_world(path: str | Path, initial_state: object) -> World:
@@ -113,6 +165,199 @@ def map_world(path: str | Path, initial_state: object) -> World:
     return replace(world, map_text="\n".join(layout.rows) + "\n")
 
 
+POINT_MAZE = "point-maze"
+"""The ``--env`` name of the continuous labyrinth (``point-maze`` or ``point-maze:MAP.txt``)."""
+SPEED_BOUND = 5.0
+"""Bound of the velocity coordinates that a region leaves free, for drawing entry states
+(PointMaze clips each velocity component to [-5, 5] m/s)."""
+CONTINUOUS_REWARDS = ("paper", "sparse")
+"""Subsystem rewards on the continuous labyrinth: ``paper`` (minus the distance to the exit per step,
++100 on reaching it, -10,000 in lava; ``docs/labyrinth.md``) or ``sparse`` (1 at the exit)."""
+
+
+@dataclass(frozen=True)
+class ContinuousWorld:
+    """The continuous labyrinth (or any map) on PointMaze, as an :class:`~learning.adapter.EnvAdapter`.
+
+    States are (x, y, vx, vy) in the map frame (metres, origin at the map's top-left corner, y
+    down; :mod:`learning.envs.point_maze` converts to and from MuJoCo's frame); conditions are
+    regions (or listed points). Lava cells are failures. Entry states are drawn uniformly from a
+    region intersected with the floor (rejection sampling; the velocity coordinates a region leaves
+    free uniformly in [-5, 5]). The policy observes the state scaled to about [-1, 1]: the
+    position relative to the map's centre over half its size, the velocity as it is.
+
+    Attributes:
+        name: ``point-maze`` or ``point-maze:FILE``.
+        rows: The map (1 m cells).
+        reward: A scheme of :data:`CONTINUOUS_REWARDS`.
+        map_text: For a map file, the map (a run keeps a copy).
+        train_horizon: The default training episode length (None: each subsystem's horizon).
+    """
+
+    name: str
+    rows: tuple[str, ...] = field(repr=False)
+    reward: str = "paper"
+    map_text: str | None = field(default=None, repr=False)
+    train_horizon: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.reward not in CONTINUOUS_REWARDS:
+            raise ParameterError(f"reward must be one of {', '.join(CONTINUOUS_REWARDS)}, "
+                                 f"found {self.reward!r}")
+
+    @property
+    def _geometry(self) -> Any:
+        return _maze_geometry(self.rows)
+
+    def make_env(self) -> Any:
+        """A new :class:`~learning.envs.point_maze.ContinuousMazeEnv` (no time limit of its own)."""
+        from learning.envs.point_maze import ContinuousMazeEnv
+
+        return ContinuousMazeEnv(rows=self.rows, max_steps=10**9, reward="none")
+
+    def reset_to(self, env: Any, state: State, seed: int | None = None) -> Any:
+        """Start at ``state`` exactly."""
+        obs, _ = env.reset(seed=seed, options={"state": tuple(state)})  # type: ignore[arg-type]
+        return self.observe(np.asarray([obs]))[0]
+
+    def state_of(self, env: Any) -> State:
+        """The ball's (x, y, vx, vy)."""
+        return tuple(float(v) for v in env.unwrapped.get_state())
+
+    def contains(self, condition: Condition, states: StateBatch) -> np.ndarray:
+        """Membership in the condition's region (or its listed points)."""
+        return condition_contains(condition, np.asarray(states, dtype=np.float64).reshape(-1, 4))
+
+    def is_failure(self, states: StateBatch) -> np.ndarray:
+        """Whether the ball's centre is in a lava cell."""
+        return np.asarray(self._geometry.in_lava(np.asarray(states, dtype=np.float64).reshape(-1, 4)),
+                          dtype=bool)
+
+    def sample_states(self, condition: Condition, n: int, rng: np.random.Generator) -> StateBatch:
+        """``n`` states uniform in the condition's region on the floor (outside walls and lava)."""
+        geometry = self._geometry
+        low = np.array([0.0, 0.0, -SPEED_BOUND, -SPEED_BOUND])
+        high = np.array([float(geometry.width), float(geometry.height), SPEED_BOUND, SPEED_BOUND])
+        out = np.zeros((0, 4))
+        for _ in range(1000):
+            if out.shape[0] >= n:
+                break
+            draw = np.asarray(sample_condition(condition, max(n - out.shape[0], 1) * 2, rng, low, high),
+                              dtype=np.float64).reshape(-1, 4)
+            ok = geometry.on_floor(draw) & ~geometry.in_lava(draw) & np.isfinite(draw).all(axis=1)
+            out = np.concatenate([out, draw[ok]])
+        if out.shape[0] < n:
+            raise ParameterError(f"condition '{condition.name}' has (almost) no floor outside lava in "
+                                 f"'{self.name}' to start from")
+        return out[:n]
+
+    def observe(self, states: StateBatch) -> np.ndarray:
+        """((x - W/2) / (W/2), (y - H/2) / (H/2), vx, vy) as float32 rows."""
+        s = np.asarray(states, dtype=np.float64).reshape(-1, 4)
+        geometry = self._geometry
+        half = np.array([geometry.width / 2.0, geometry.height / 2.0])
+        out = s.copy()
+        out[:, :2] = (s[:, :2] - half) / half
+        return out.astype(np.float32)
+
+    def explicit_mdp(self) -> None:
+        """Unknown (a physics simulator)."""
+        return None
+
+    def simulator(self, n: int, seed: int) -> _MazeSimulator:
+        """``n`` balls on one MuJoCo model (:class:`~learning.envs.point_maze.PointMazeBatch`)."""
+        from learning.envs.point_maze import PointMazeBatch
+
+        return _MazeSimulator(PointMazeBatch(self.rows, n))
+
+    def subtask_reward(self, state: State, exit_condition: Condition, success: bool, failure: bool
+                       ) -> float:
+        """The paper's reward: minus the distance to the exit's centre, +100 there, -10,000 in lava."""
+        if self.reward == "sparse":
+            return 1.0 if success else 0.0
+        if success:
+            return 100.0
+        if failure:
+            return -10_000.0
+        x, y = float(state[0]), float(state[1])  # type: ignore[index]
+        cx, cy = _position_centre(exit_condition)
+        return -math.hypot(x - cx, y - cy)
+
+    def check_model(self, subsystems: Sequence[SubsystemTask]) -> None:
+        """Every condition must be over (x, y, vx, vy) (a region, or listed 4-vectors).
+
+        Raises:
+            ParameterError: Conditions that are not, together.
+        """
+        problems = []
+        for sub in subsystems:
+            for c in (*sub.entry_conditions, *((sub.exit_condition,) if sub.exit_condition else ())):
+                region = getattr(c, "region", None)
+                if region is None and any(not (isinstance(x, tuple) and len(x) == 4) for x in c.states):
+                    problems.append(f"condition '{c.name}' of '{sub.name}' is neither a region nor a list "
+                                    "of (x, y, vx, vy) states")
+                elif region is not None and region.dim != 4:
+                    problems.append(f"condition '{c.name}' of '{sub.name}' is a region over {region.dim} "
+                                    "coordinates; the continuous labyrinth has 4 (x, y, vx, vy)")
+        if problems:
+            raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(problems))
+
+
+class _MazeSimulator:
+    """:class:`~learning.envs.point_maze.PointMazeBatch` as a :class:`~learning.adapter.BatchSimulator`."""
+
+    def __init__(self, batch: Any) -> None:
+        self.batch = batch
+
+    def reset(self, states: StateBatch) -> None:
+        s = np.asarray(states, dtype=np.float64).reshape(-1, 4)
+        self.batch.set_states(s, active=np.arange(s.shape[0]))
+
+    def step(self, actions: np.ndarray, rows: np.ndarray) -> StateBatch:
+        out: np.ndarray = self.batch.step(np.asarray(actions, dtype=np.float64).reshape(-1, 2),
+                                          active=rows)[rows]
+        return out
+
+
+@cache
+def _maze_geometry(rows: tuple[str, ...]) -> Any:
+    from learning.envs.point_maze import MazeGeometry
+
+    return MazeGeometry(rows)
+
+
+def _position_centre(condition: Condition) -> tuple[float, float]:
+    """The centre of a condition's constraint on (x, y) (its first listed point's position if listed)."""
+    region = getattr(condition, "region", None)
+    if region is None:
+        first = condition.states[0]
+        return float(first[0]), float(first[1])  # type: ignore[index]
+    for constraint in region.constraints:
+        if tuple(constraint.coords) == (0, 1):
+            centre = getattr(constraint, "center", None)
+            if centre is None:
+                centre = [(lo + hi) / 2.0 for lo, hi in zip(constraint.low, constraint.high, strict=True)]
+            return float(centre[0]), float(centre[1])
+    raise ParameterError(f"condition '{condition.name}' has no constraint on the position [x, y] "
+                         "(the paper's reward needs the exit's centre)")
+
+
+def continuous_world(spec: str = POINT_MAZE, reward: str = "paper") -> ContinuousWorld:
+    """The continuous labyrinth (``point-maze``) or a map file's maze (``point-maze:FILE``).
+
+    Raises:
+        ParameterError: The map file cannot be read or is invalid.
+    """
+    from learning.envs.point_maze import labyrinth_rows, read_map
+
+    _, _, path = spec.partition(":")
+    if not path:
+        return ContinuousWorld(POINT_MAZE, labyrinth_rows(), reward)
+    rows = read_map(path)
+    return ContinuousWorld(f"{POINT_MAZE}:{Path(path).name}", rows, reward,
+                           map_text="\n".join(rows) + "\n")
+
+
 WORLDS: Mapping[str, Callable[[], World]] = {
     "labyrinth": labyrinth_world,
     "small": cache(lambda: layout_world(SMALL_LAYOUT, "small")),
@@ -120,7 +365,7 @@ WORLDS: Mapping[str, Callable[[], World]] = {
 """The ``--env`` choices."""
 
 
-def get_world(name: str, initial_state: State | None = None) -> World:
+def get_world(name: str, initial_state: State | None = None) -> World | ContinuousWorld:
     """The world called ``name``, or the gridworld drawn in the map file ``name``
     (:func:`map_world`, starting at ``initial_state``: the model file's initial state).
 
@@ -129,10 +374,13 @@ def get_world(name: str, initial_state: State | None = None) -> World:
     """
     if name in WORLDS:
         return WORLDS[name]()
+    if name == POINT_MAZE or name.startswith(POINT_MAZE + ":"):
+        return continuous_world(name)
     if Path(name).is_file():
         return map_world(name, initial_state)
-    raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(WORLDS)}, or a "
-                         f"map file){did_you_mean(name, tuple(WORLDS))}")
+    choices = (*WORLDS, POINT_MAZE)
+    raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(choices)}, a map "
+                         f"file, or {POINT_MAZE}:MAP){did_you_mean(name, choices)}")
 
 
 def without_success_figures(spec: Model) -> Model:
@@ -141,12 +389,19 @@ def without_success_figures(spec: Model) -> Model:
     return replace(spec, subsystems=subs)
 
 
-def check_world(world: World, subsystems: Sequence[SubsystemTask]) -> None:
-    """Every entry and exit state of the model must be a live state of the world.
+def check_world(world: EnvAdapter, subsystems: Sequence[SubsystemTask]) -> None:
+    """On a gridworld, every entry and exit state of the model must be a live state of it.
+
+    Other adapters check the model themselves where they can (``check_model``, if they have one).
 
     Raises:
         ParameterError: Every unknown, wall or lava state, together.
     """
+    if not isinstance(world, World):
+        check = getattr(world, "check_model", None)
+        if check is not None:
+            check(subsystems)
+        return
     live = set(world.live_states)
     problems = [f"subsystem '{s.name}': {what} state {x!r} is not a walkable, lava-free state of "
                 f"'{world.name}'"

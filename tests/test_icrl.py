@@ -159,7 +159,7 @@ def test_optimal_values_bound_every_policy_and_the_small_nook_caps_route_a() -> 
         sub = lab.SUBSYSTEMS[name]
         best = optimal_values(world.table, [world.state_index(x) for x in sub.exit_states], sub.horizon)
         shortest = TabularPolicy.from_actions(lab.shortest_path_policy(sub.exit_states), 3)
-        value = exact_values(shortest, sub).values
+        value = exact_values(shortest, sub, world.mdp()).values
         index = np.array([world.mdp().index[x] for x in world.live_states])
         assert np.all(value[index] <= best[[world.state_index(x) for x in world.live_states]] + 1e-12)
     small = get_world("small")
@@ -310,7 +310,8 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
     with pytest.raises(ParameterError, match=re.escape("unknown ICRL settings: colour")):
         ICRLConfig.from_dict({"colour": 1})
     with pytest.raises(ParameterError, match=re.escape(
-            "unknown environment 'labyrinht' (expected one of labyrinth, small, or a map file); "
+            "unknown environment 'labyrinht' (expected one of labyrinth, small, point-maze, a map file, or "
+            "point-maze:MAP); "
             "did you mean 'labyrinth'?")):
         get_world("labyrinht")
 

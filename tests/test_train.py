@@ -10,6 +10,7 @@ import math
 import re
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,10 +25,13 @@ from stable_baselines3 import PPO
 
 from hlm.errors import ParameterError
 from learning.envs.labyrinth import (
+    LAYOUT,
     SUBSYSTEMS,
     FastLabyrinthEnv,
     LabyrinthEnv,
     index_state,
+    labyrinth_mdp,
+    labyrinth_observer,
     observation_table,
     transition_table,
 )
@@ -39,12 +43,25 @@ from learning.train import (
     SB3Policy,
     SB3PPOTrainer,
     Trainer,
-    labyrinth_observer,
 )
 
 NEAR = SubsystemTask("near", ((1, 1, 0),), ((3, 1, 0),), horizon=8)
 """Two steps east of the start; the untrained policy succeeds with probability about 0.23."""
 LIVE = [index_state(s) for s in np.flatnonzero(transition_table().walkable & ~transition_table().failure)]
+
+LABYRINTH_MDP = labyrinth_mdp()
+"""The labyrinth's MDP, built once for the module."""
+
+
+def on_labyrinth(observation: str = "raw", env: Any = FastLabyrinthEnv) -> dict[str, Any]:
+    """The labyrinth (table implementation unless ``env``) in one encoding, for the trainer."""
+    return {"env_factory": lambda: env(observation=observation), "observe": labyrinth_observer(observation)}
+
+
+def labyrinth_trainer(task: SubsystemTask, config: PPOConfig | None = None, **env: Any) -> SB3PPOTrainer:
+    """A trainer on the labyrinth in the configuration's encoding."""
+    config = PPOConfig() if config is None else config
+    return SB3PPOTrainer(task, config, **{**on_labyrinth(config.observation), **env})
 
 
 def params(trainer: SB3PPOTrainer) -> list[torch.Tensor]:
@@ -65,7 +82,7 @@ def test_defaults_are_the_papers_hyperparameters() -> None:
 
 
 def test_the_model_gets_the_configuration() -> None:
-    trainer = SB3PPOTrainer(SUBSYSTEMS["c0"], PPOConfig(seed=3))
+    trainer = labyrinth_trainer(SUBSYSTEMS["c0"], PPOConfig(seed=3))
     model = trainer.model
     assert torch.get_num_threads() == 1
     assert model.n_envs == 4 and model.n_steps == 128 and model.n_steps * model.n_envs == 512
@@ -78,7 +95,8 @@ def test_the_model_gets_the_configuration() -> None:
     horizons = trainer.vec_env.get_attr("horizon")
     assert horizons == [1600] * 4
     assert trainer.vec_env.get_attr("entry_states") == [((1, 1, 0),)] * 4
-    assert SB3PPOTrainer(NEAR, PPOConfig(train_horizon=None, n_envs=2)).vec_env.get_attr("horizon") == [8, 8]
+    trainer = labyrinth_trainer(NEAR, PPOConfig(train_horizon=None, n_envs=2))
+    assert trainer.vec_env.get_attr("horizon") == [8, 8]
 
 
 def test_config_validation_reports_every_problem() -> None:
@@ -96,7 +114,7 @@ def test_config_validation_reports_every_problem() -> None:
 
 
 def test_train_counts_steps_and_rounds_up_to_whole_updates() -> None:
-    trainer = SB3PPOTrainer(NEAR, PPOConfig(seed=0, n_envs=2))
+    trainer = labyrinth_trainer(NEAR, PPOConfig(seed=0, n_envs=2))
     assert trainer.steps_done == 0
     trainer.train(600)
     assert trainer.steps_done == 1024
@@ -109,7 +127,7 @@ def test_train_counts_steps_and_rounds_up_to_whole_updates() -> None:
 def test_same_seed_same_parameters_and_other_seed_other_parameters() -> None:
     runs = []
     for seed in (5, 5, 6):
-        trainer = SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig(seed=seed))
+        trainer = labyrinth_trainer(SUBSYSTEMS["c9"], PPOConfig(seed=seed))
         trainer.train(512)
         trainer.train(512)  # two chunks: the continuation is reproducible too
         runs.append(params(trainer))
@@ -119,7 +137,7 @@ def test_same_seed_same_parameters_and_other_seed_other_parameters() -> None:
 
 def test_policy_agrees_with_sb3_predict_and_is_a_state_policy() -> None:
     for observation in ("raw", "onehot", "multidiscrete"):
-        trainer = SB3PPOTrainer(SUBSYSTEMS["c4"], PPOConfig(seed=1, observation=observation, n_envs=1))
+        trainer = labyrinth_trainer(SUBSYSTEMS["c4"], PPOConfig(seed=1, observation=observation, n_envs=1))
         trainer.train(512)
         policy = trainer.policy
         assert isinstance(policy, StatePolicy) and policy.n_actions == 3
@@ -138,33 +156,34 @@ def test_policy_agrees_with_sb3_predict_and_is_a_state_policy() -> None:
 
 
 def test_a_short_run_learns_a_short_subtask() -> None:
-    trainer = SB3PPOTrainer(NEAR, PPOConfig(seed=0, train_horizon=None))
-    before = exact_values(trainer.policy, NEAR, deterministic=False).value
+    trainer = labyrinth_trainer(NEAR, PPOConfig(seed=0, train_horizon=None))
+    before = exact_values(trainer.policy, NEAR, LABYRINTH_MDP, deterministic=False).value
     trainer.train(3072)
-    after = exact_values(trainer.policy, NEAR, deterministic=False).value
+    after = exact_values(trainer.policy, NEAR, LABYRINTH_MDP, deterministic=False).value
     assert before < 0.3 and after > 0.8, (before, after)
-    assert exact_values(trainer.policy, NEAR).value > 0.9
+    assert exact_values(trainer.policy, NEAR, LABYRINTH_MDP).value > 0.9
     assert trainer.recent_success_rate is not None and trainer.recent_success_rate > 0.5
 
 
 def test_rollouts_of_a_trained_policy_match_its_exact_values() -> None:
-    trainer = SB3PPOTrainer(NEAR, PPOConfig(seed=2, train_horizon=None))
+    trainer = labyrinth_trainer(NEAR, PPOConfig(seed=2, train_horizon=None))
     trainer.train(1024)
     for deterministic in (True, False):
-        value = exact_values(trainer.policy, NEAR, deterministic=deterministic).value
-        (counts,) = rollout_counts(trainer.policy, NEAR, 3000, seed=9, deterministic=deterministic)
+        value = exact_values(trainer.policy, NEAR, LABYRINTH_MDP, deterministic=deterministic).value
+        (counts,) = rollout_counts(trainer.policy, NEAR, 3000, seed=9, deterministic=deterministic,
+                                   layout=LAYOUT)
         se = math.sqrt(max(value * (1 - value), 1e-4) / counts.trials)
         assert abs(counts.success_rate - value) <= 4 * se, (deterministic, counts, value)
 
 
 def test_save_and_load_round_trip(tmp_path: Path) -> None:
     config = PPOConfig(seed=4, observation="onehot", n_envs=2, train_horizon=50, net_arch=(32,))
-    trainer = SB3PPOTrainer(SUBSYSTEMS["c5"], config)
+    trainer = labyrinth_trainer(SUBSYSTEMS["c5"], config)
     trainer.train(512)
     path = tmp_path / "c5.zip"
     trainer.save(path)
     assert zipfile.is_zipfile(path)
-    loaded = SB3PPOTrainer.load(path)
+    loaded = SB3PPOTrainer.load(path, **on_labyrinth("onehot"))
     assert loaded.config == config
     assert loaded.subsystem == SubsystemTask("c5", ((5, 10, 1),), ((3, 15, 1),), 100)
     assert loaded.steps_done == 512
@@ -179,11 +198,11 @@ def test_save_and_load_round_trip(tmp_path: Path) -> None:
 def test_load_rejects_a_zip_it_did_not_write(tmp_path: Path) -> None:
     PPO("MlpPolicy", FastLabyrinthEnv(), n_steps=64, batch_size=64, device="cpu").save(tmp_path / "plain.zip")
     with pytest.raises(ParameterError, match=re.escape("not a zip written by SB3PPOTrainer.save")):
-        SB3PPOTrainer.load(tmp_path / "plain.zip")
+        SB3PPOTrainer.load(tmp_path / "plain.zip", **on_labyrinth())
 
 
 def test_snapshots_are_frozen_and_restorable(tmp_path: Path) -> None:
-    trainer: Trainer = SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig(seed=7))
+    trainer: Trainer = labyrinth_trainer(SUBSYSTEMS["c9"], PPOConfig(seed=7))
     assert isinstance(trainer, SB3PPOTrainer)
     trainer.train(512)
     snap = trainer.snapshot()
@@ -196,7 +215,7 @@ def test_snapshots_are_frozen_and_restorable(tmp_path: Path) -> None:
     latest = params(trainer)
     trainer.save(tmp_path / "best.zip", snapshot=snap)
     assert same(params(trainer), latest)  # saving a snapshot leaves the trainer as it was
-    assert same(params(SB3PPOTrainer.load(tmp_path / "best.zip")), at_snap)
+    assert same(params(SB3PPOTrainer.load(tmp_path / "best.zip", **on_labyrinth())), at_snap)
     trainer.restore(snap)
     assert same(params(trainer), at_snap) and trainer.steps_done == 1536
     opt = trainer.model.policy.optimizer.state_dict()["state"]
@@ -205,7 +224,7 @@ def test_snapshots_are_frozen_and_restorable(tmp_path: Path) -> None:
 
 
 def test_best_snapshot_keeps_the_best_offer() -> None:
-    trainer = SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig(seed=0, n_envs=1))
+    trainer = labyrinth_trainer(SUBSYSTEMS["c9"], PPOConfig(seed=0, n_envs=1))
     best = BestSnapshot()
     assert best.offer(trainer, 0.5) and best.snapshot is not None and best.snapshot.steps == 0
     trainer.train(512)
@@ -214,27 +233,30 @@ def test_best_snapshot_keeps_the_best_offer() -> None:
 
 
 def test_other_environments_and_observers() -> None:
-    trainer = SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig(seed=0, n_envs=2), env_factory=LabyrinthEnv)
+    trainer = labyrinth_trainer(SUBSYSTEMS["c9"], PPOConfig(seed=0, n_envs=2), env_factory=LabyrinthEnv)
     trainer.train(256)
     assert trainer.steps_done == 512
     assert isinstance(trainer.policy, SB3Policy)
     message = "the observer disagrees with the environment at (3, 15, 1)"
     with pytest.raises(ParameterError, match=re.escape(message)):
-        SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig(observation="raw"), observe=labyrinth_observer("onehot"))
+        labyrinth_trainer(SUBSYSTEMS["c9"], PPOConfig(observation="raw"),
+                          observe=labyrinth_observer("onehot"))
     with pytest.raises(ParameterError, match="invalid subtask"):
-        SB3PPOTrainer(SubsystemTask("bad", ((3, 7, 0),), ((3, 5, 0),), 10))
+        labyrinth_trainer(SubsystemTask("bad", ((3, 7, 0),), ((3, 5, 0),), 10))
+    with pytest.raises(ParameterError, match="SB3PPOTrainer needs an environment"):
+        SB3PPOTrainer(SUBSYSTEMS["c9"], PPOConfig())
 
 
 @pytest.mark.slow
 def test_c0_reaches_the_papers_095_within_60k_steps() -> None:
     """The issue measured 40-50 k steps; this seed reached 0.97 at 36 k (about 40 s here)."""
     c0 = SUBSYSTEMS["c0"]
-    trainer = SB3PPOTrainer(c0, PPOConfig(seed=0))
+    trainer = labyrinth_trainer(c0, PPOConfig(seed=0))
     best = BestSnapshot()
     while trainer.steps_done < 60_000 and (best.value or 0.0) < 0.95:
         trainer.train(5120)
-        best.offer(trainer, exact_values(trainer.policy, c0).value)
+        best.offer(trainer, exact_values(trainer.policy, c0, LABYRINTH_MDP).value)
     assert best.snapshot is not None and best.value is not None
     assert best.value >= 0.95, (best.value, trainer.steps_done)
-    (counts,) = rollout_counts(best.snapshot.policy, c0, 300, seed=0)
+    (counts,) = rollout_counts(best.snapshot.policy, c0, 300, seed=0, layout=LAYOUT)
     assert counts.success_rate > 0.9

@@ -1,14 +1,13 @@
 """Gridworlds of any layout with the labyrinth's dynamics, on a transition table.
 
-The labyrinth of :mod:`learning.envs.labyrinth` is fixed to its 20 x 20 map;
-this module builds the same kind of world from any map drawn as text
-(``#`` wall, ``.`` floor, ``L`` lava, ``G`` goal), with the labyrinth's
-state (x, y, dir), actions (turn left, turn right, forward), slip
-(:func:`learning.envs.labyrinth.slip_action`) and the labyrinth's
-:class:`~learning.envs.labyrinth.TransitionTable` type. The labyrinth's own
-layout, built here from its public constants, gives back its transition
-table and observations exactly (the tests check it), so everything written
-for one runs on the other.
+This module builds a world from any map drawn as text (``#`` wall, ``.``
+floor, ``L`` lava, ``G`` goal), with the labyrinth's state (x, y, dir),
+actions (turn left, turn right, forward), slip (:func:`slip_action`) and
+dynamics (:class:`TransitionTable`), its MDP and its observations. The
+labyrinth of :mod:`learning.envs.labyrinth` is one such layout
+(``learning.envs.labyrinth.LAYOUT``, drawn from its constants): its table,
+MDP and observations are this module's, so everything written for one runs
+on the other.
 
 :data:`SMALL_LAYOUT` is the 10 x 10 scenario of ``models/small_labyrinth.yaml``
 (the fast ICRL scenario): the short route west passes an L-shaped lava nook
@@ -32,19 +31,73 @@ from gymnasium import spaces
 
 from hlm.errors import ParameterError
 from learning.config import OBSERVATIONS
-from learning.envs.labyrinth import (
-    DIR_TO_VEC,
-    N_ACTIONS,
-    N_DIRECTIONS,
-    SLIP_PROB,
-    TransitionTable,
-    executed_action_probs,
-    slip_action,
-)
 from verification.whitebox import ExplicitMDP, explicit_mdp
 
 GridState = tuple[int, int, int]
 _CELLS = {"#": "wall", ".": "floor", "L": "lava", "G": "goal"}
+
+N_DIRECTIONS = 4
+N_ACTIONS = 3
+TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
+DIR_TO_VEC: tuple[tuple[int, int], ...] = ((1, 0), (0, 1), (-1, 0), (0, -1))
+"""dir 0 east (+x), 1 south (+y), 2 west (-x), 3 north (-y)."""
+SLIP_PROB = 0.1
+"""The probability that the chosen action is replaced by one drawn uniformly (docs/labyrinth.md)."""
+
+
+def slip_action(action: int, u: float, slip_prob: float) -> int:
+    """The executed action for the chosen ``action`` and one uniform draw ``u`` in [0, 1).
+
+    With ``u < slip_prob`` (probability slip_prob) the action is replaced by
+    ``floor(3 u / slip_prob)``, uniform over the three actions; otherwise the
+    chosen action runs. Hence P(executed = a) = 1 - slip_prob + slip_prob / 3
+    and P(executed = b) = slip_prob / 3 for each other b.
+    """
+    if u < slip_prob:
+        return min(int(u * N_ACTIONS / slip_prob), N_ACTIONS - 1)
+    return action
+
+
+def executed_action_probs(slip_prob: float = SLIP_PROB) -> np.ndarray:
+    """The 3 x 3 matrix P(executed = column | chosen = row) of :func:`slip_action`."""
+    _check_slip(slip_prob)
+    return (1.0 - slip_prob) * np.eye(N_ACTIONS) + slip_prob / N_ACTIONS
+
+
+def _check_slip(slip_prob: float) -> None:
+    if not (np.isfinite(slip_prob) and 0.0 <= slip_prob <= 1.0):
+        raise ParameterError(f"slip_prob must be in [0, 1], found {slip_prob}")
+
+
+@dataclass(frozen=True)
+class TransitionTable:
+    """A gridworld's deterministic dynamics given the executed action (the labyrinth's kind).
+
+    Attributes:
+        next_state: (n_states, N_ACTIONS) successor index of each state under
+            each executed action. From a wall state every action stays.
+        walkable: (n_states,) True where the state's cell is not a wall.
+        failure: (n_states,) True where the state's cell is lava.
+        goal: (n_states,) True where the state's cell is the goal.
+    """
+
+    next_state: np.ndarray
+    walkable: np.ndarray
+    failure: np.ndarray
+    goal: np.ndarray
+    next_list: tuple[tuple[int, ...], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for array in (self.next_state, self.walkable, self.failure, self.goal):
+            array.setflags(write=False)
+        object.__setattr__(self, "next_list", tuple(map(tuple, self.next_state.tolist())))
+
+    def step(self, states: np.ndarray, executed: np.ndarray) -> np.ndarray:
+        """Successor indices of a batch of state indices under executed actions."""
+        out: np.ndarray = self.next_state[states, executed]
+        return out
+
+
 
 
 @dataclass(frozen=True)

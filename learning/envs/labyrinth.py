@@ -31,9 +31,7 @@ States are indexed ``(y * WIDTH + x) * N_DIRECTIONS + dir``.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
-from functools import lru_cache
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from types import MappingProxyType
 from typing import Any, SupportsFloat
 
@@ -47,17 +45,25 @@ from minigrid.core.world_object import Goal, Lava
 from minigrid.minigrid_env import MiniGridEnv
 
 from hlm.errors import ParameterError
-from learning.config import OBSERVATIONS, Observation
+from learning.config import OBSERVATIONS as OBSERVATIONS
+from learning.config import Observation
+from learning.envs.gridworld import DIR_TO_VEC as DIR_TO_VEC  # the labyrinth's, re-exported
+from learning.envs.gridworld import FORWARD as FORWARD
+from learning.envs.gridworld import N_ACTIONS as N_ACTIONS
+from learning.envs.gridworld import N_DIRECTIONS as N_DIRECTIONS
+from learning.envs.gridworld import SLIP_PROB as SLIP_PROB
+from learning.envs.gridworld import TURN_LEFT as TURN_LEFT
+from learning.envs.gridworld import TURN_RIGHT as TURN_RIGHT
+from learning.envs.gridworld import GridLayout, _check_slip
+from learning.envs.gridworld import TransitionTable as TransitionTable
+from learning.envs.gridworld import executed_action_probs as executed_action_probs
+from learning.envs.gridworld import slip_action as slip_action
 from learning.tasks import SubsystemTask
-from verification.whitebox import ExplicitMDP, explicit_mdp
+from verification.whitebox import ExplicitMDP
 
 WIDTH = 20
 HEIGHT = 20
-N_DIRECTIONS = 4
-N_ACTIONS = 3
 N_STATES = WIDTH * HEIGHT * N_DIRECTIONS
-TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
-DIR_TO_VEC: tuple[tuple[int, int], ...] = ((1, 0), (0, 1), (-1, 0), (0, -1))
 
 WALL_RECTS: tuple[tuple[int, int, int, int], ...] = (
     (0, 0, 20, 20), (0, 0, 6, 6), (5, 0, 15, 6), (8, 5, 6, 11), (13, 5, 7, 11),
@@ -71,7 +77,6 @@ LAVA_CELLS: tuple[tuple[int, int], ...] = (
 )
 GOAL_CELL = (1, 18)
 INITIAL_STATE = (1, 1, 0)
-SLIP_PROB = 0.1
 DEFAULT_MAX_STEPS = 200
 """Episode limit of the whole task (the paper's composite rollouts)."""
 SUBSYSTEM_HORIZON = 100
@@ -109,113 +114,56 @@ def _as_xyd(state: object) -> LabyrinthState | None:
 def check_state(state: object, what: str = "state") -> LabyrinthState:
     """``state`` as a tuple of ints, if an episode can be in it (walkable, not lava).
 
-    Lists and arrays are accepted (model files give lists).
+    Lists and arrays are accepted (model files give lists); ``LAYOUT.check_state``.
 
     Raises:
         ParameterError: A malformed state, a wall or a lava state.
     """
-    xyd = _as_xyd(state)
-    if xyd is None:
-        raise ParameterError(f"{what}: expected (x, y, dir) with 0 <= x < {WIDTH}, 0 <= y < {HEIGHT}, "
-                             f"0 <= dir < {N_DIRECTIONS}; found {state!r}")
-    table = transition_table()
-    s = state_index(xyd)
-    if not table.walkable[s]:
-        raise ParameterError(f"{what}: {xyd!r} is in a wall")
-    if table.failure[s]:
-        raise ParameterError(f"{what}: {xyd!r} is in lava (a failure state)")
-    return xyd
+    return LAYOUT.check_state(state, what)
 
 
-def slip_action(action: int, u: float, slip_prob: float) -> int:
-    """The executed action for the chosen ``action`` and one uniform draw ``u`` in [0, 1).
-
-    With ``u < slip_prob`` (probability slip_prob) the action is replaced by
-    ``floor(3 u / slip_prob)``, uniform over the three actions; otherwise the
-    chosen action runs. Hence P(executed = a) = 1 - slip_prob + slip_prob / 3
-    and P(executed = b) = slip_prob / 3 for each other b.
-    """
-    if u < slip_prob:
-        return min(int(u * N_ACTIONS / slip_prob), N_ACTIONS - 1)
-    return action
+LAYOUT = GridLayout.from_rects("labyrinth", WIDTH, HEIGHT, WALL_RECTS, DOORS, LAVA_CELLS, [GOAL_CELL],
+                               INITIAL_STATE)
+"""The labyrinth as a :class:`~learning.envs.gridworld.GridLayout`: its table, MDP and observations
+are the generic gridworld's (one implementation for every map)."""
 
 
-def executed_action_probs(slip_prob: float = SLIP_PROB) -> np.ndarray:
-    """The 3 x 3 matrix P(executed = column | chosen = row) of :func:`slip_action`."""
-    _check_slip(slip_prob)
-    return (1.0 - slip_prob) * np.eye(N_ACTIONS) + slip_prob / N_ACTIONS
-
-
-def _check_slip(slip_prob: float) -> None:
-    if not (np.isfinite(slip_prob) and 0.0 <= slip_prob <= 1.0):
-        raise ParameterError(f"slip_prob must be in [0, 1], found {slip_prob}")
-
-
-def _cell_masks() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Boolean (WIDTH, HEIGHT) masks, indexed [x, y], of walls, lava and the goal."""
-    walls = np.zeros((WIDTH, HEIGHT), dtype=bool)
-    for x0, y0, w, h in WALL_RECTS:
-        walls[x0:x0 + w, [y0, y0 + h - 1]] = True
-        walls[[x0, x0 + w - 1], y0:y0 + h] = True
-    for x, y in DOORS:
-        walls[x, y] = False
-    lava = np.zeros_like(walls)
-    lava[tuple(np.array(LAVA_CELLS).T)] = True
-    goal = np.zeros_like(walls)
-    goal[GOAL_CELL] = True
-    return walls, lava, goal
-
-
-@dataclass(frozen=True)
-class TransitionTable:
-    """The labyrinth's deterministic dynamics given the executed action.
-
-    Attributes:
-        next_state: (N_STATES, N_ACTIONS) successor index of each state under
-            each executed action. From a wall state every action stays.
-        walkable: (N_STATES,) True where the state's cell is not a wall.
-        failure: (N_STATES,) True where the state's cell is lava.
-        goal: (N_STATES,) True where the state's cell is the goal.
-    """
-
-    next_state: np.ndarray
-    walkable: np.ndarray
-    failure: np.ndarray
-    goal: np.ndarray
-    next_list: tuple[tuple[int, ...], ...] = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        for array in (self.next_state, self.walkable, self.failure, self.goal):
-            array.setflags(write=False)
-        object.__setattr__(self, "next_list", tuple(map(tuple, self.next_state.tolist())))
-
-    def step(self, states: np.ndarray, executed: np.ndarray) -> np.ndarray:
-        """Successor indices of a batch of state indices under executed actions."""
-        out: np.ndarray = self.next_state[states, executed]
-        return out
-
-
-@lru_cache(maxsize=1)
 def transition_table() -> TransitionTable:
-    """The labyrinth's :class:`TransitionTable` (computed once, read-only).
+    """The labyrinth's :class:`~learning.envs.gridworld.TransitionTable` (``LAYOUT.table``, computed once)."""
+    return LAYOUT.table
 
-    Complexity: O(N_STATES) vectorised numpy.
+
+def labyrinth_mdp(slip_prob: float = SLIP_PROB) -> ExplicitMDP:
+    """The labyrinth as an :class:`~verification.whitebox.ExplicitMDP` (``LAYOUT.mdp``).
+
+    States are the 1,600 minus the wall states, as ``(x, y, dir)`` tuples in
+    index order; actions are 0, 1, 2; P(s' | s, a) is the slip mixture of
+    :func:`executed_action_probs` over the table's successors. Lava states
+    are the absorbing failure states. The goal states keep their actions
+    (the dynamics go on; make them exit states to stop there).
     """
-    walls, lava, goal = _cell_masks()
-    idx = np.arange(N_STATES)
-    d = idx % N_DIRECTIONS
-    cell = idx // N_DIRECTIONS
-    x, y = cell % WIDTH, cell // WIDTH
-    base = idx - d
-    vec = np.array(DIR_TO_VEC)
-    fx = np.clip(x + vec[d, 0], 0, WIDTH - 1)
-    fy = np.clip(y + vec[d, 1], 0, HEIGHT - 1)
-    forward = np.where(walls[fx, fy], idx, (fy * WIDTH + fx) * N_DIRECTIONS + d)
-    next_state = np.stack([base + (d - 1) % N_DIRECTIONS, base + (d + 1) % N_DIRECTIONS, forward], axis=1)
-    walkable = ~walls[x, y]
-    next_state[~walkable] = idx[~walkable, None]
-    return TransitionTable(next_state=next_state.astype(np.int64), walkable=walkable,
-                           failure=lava[x, y], goal=goal[x, y])
+    return LAYOUT.mdp(slip_prob)
+
+
+def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
+    """The observation space of an encoding and the observation of every state index (``LAYOUT``'s).
+
+    Encodings:
+        ``raw``: float32 ``[x, y, dir]`` (the paper's observation);
+        ``onehot``: float32 one-hot x (20) + one-hot y (20) + one-hot dir (4);
+        ``multidiscrete``: int64 ``[x, y, dir]`` in ``MultiDiscrete([20, 20, 4])``
+        (Stable-Baselines3 one-hot encodes each component itself).
+
+    Raises:
+        ParameterError: Unknown encoding.
+    """
+    return LAYOUT.observation_table(observation)
+
+
+def labyrinth_observer(observation: str) -> Callable[[Sequence[Any]], np.ndarray]:
+    """The labyrinth's observation of each (x, y, dir) state in one encoding (``LAYOUT.observer``)."""
+    observe: Callable[[Sequence[Any]], np.ndarray] = LAYOUT.observer(observation)
+    return observe
 
 
 def labyrinth_grid() -> Grid:
@@ -229,34 +177,6 @@ def labyrinth_grid() -> Grid:
         grid.set(x, y, Lava())  # type: ignore[no-untyped-call]
     grid.set(*GOAL_CELL, Goal())
     return grid
-
-
-def labyrinth_mdp(slip_prob: float = SLIP_PROB) -> ExplicitMDP:
-    """The labyrinth as an :class:`~verification.whitebox.ExplicitMDP`.
-
-    States are the 1,600 minus the wall states, as ``(x, y, dir)`` tuples in
-    index order; actions are 0, 1, 2; P(s' | s, a) is the slip mixture of
-    :func:`executed_action_probs` over the table's successors. Lava states
-    are the absorbing failure states. The goal states keep their actions
-    (the dynamics go on; make them exit states to stop there).
-
-    Complexity: O(N_STATES x N_ACTIONS^2).
-    """
-    probs = executed_action_probs(slip_prob)
-    table = transition_table()
-    transitions: dict[LabyrinthState, dict[int, dict[LabyrinthState, float]]] = {}
-    for s in np.flatnonzero(table.walkable).tolist():
-        acts: dict[int, dict[LabyrinthState, float]] = {}
-        if not table.failure[s]:
-            for a in range(N_ACTIONS):
-                dist: dict[LabyrinthState, float] = {}
-                for e in range(N_ACTIONS):
-                    t = index_state(table.next_list[s][e])
-                    dist[t] = dist.get(t, 0.0) + float(probs[a, e])
-                acts[a] = dist
-        transitions[index_state(s)] = acts
-    failure = [index_state(s) for s in np.flatnonzero(table.failure).tolist()]
-    return explicit_mdp(transitions, failure=failure)  # type: ignore[arg-type]
 
 
 def shortest_path_lengths(exit_states: Iterable[LabyrinthState]) -> np.ndarray:
@@ -305,42 +225,6 @@ def shortest_path_policy(exit_states: Iterable[LabyrinthState]) -> dict[Labyrint
             action = next(a for a in range(N_ACTIONS) if dist[table.next_list[s][a]] == dist[s] - 1)
         policy[index_state(s)] = action
     return policy
-
-
-def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
-    """The observation space of an encoding and the observation of every state index.
-
-    Encodings:
-        ``raw``: float32 ``[x, y, dir]`` (the paper's observation);
-        ``onehot``: float32 one-hot x (20) + one-hot y (20) + one-hot dir (4);
-        ``multidiscrete``: int64 ``[x, y, dir]`` in ``MultiDiscrete([20, 20, 4])``
-        (Stable-Baselines3 one-hot encodes each component itself).
-
-    Raises:
-        ParameterError: Unknown encoding.
-    """
-    xyd = np.array([index_state(s) for s in range(N_STATES)], dtype=np.int64)
-    space: spaces.Space[Any]
-    table: np.ndarray
-    if observation == "raw":
-        space = spaces.Box(low=0.0, high=np.array([WIDTH - 1, HEIGHT - 1, N_DIRECTIONS - 1], np.float32),
-                           shape=(3,), dtype=np.float32)
-        table = xyd.astype(np.float32)
-    elif observation == "onehot":
-        size = WIDTH + HEIGHT + N_DIRECTIONS
-        space = spaces.Box(low=0.0, high=1.0, shape=(size,), dtype=np.float32)
-        table = np.zeros((N_STATES, size), dtype=np.float32)
-        rows = np.arange(N_STATES)
-        table[rows, xyd[:, 0]] = 1.0
-        table[rows, WIDTH + xyd[:, 1]] = 1.0
-        table[rows, WIDTH + HEIGHT + xyd[:, 2]] = 1.0
-    elif observation == "multidiscrete":
-        space = spaces.MultiDiscrete([WIDTH, HEIGHT, N_DIRECTIONS], dtype=np.int64)
-        table = xyd
-    else:
-        raise ParameterError(f"observation must be one of {', '.join(OBSERVATIONS)}, found {observation!r}")
-    table.setflags(write=False)
-    return space, table
 
 
 def _subsystems() -> Mapping[str, SubsystemTask]:
