@@ -75,6 +75,35 @@ class AssumptionError(ModelFileError):
     """Raised when a model breaks one of the paper's standing assumptions."""
 
 
+class RegionError(HLMError):
+    """Raised when a region is malformed or an operation on it is impossible.
+
+    For example a ball of radius 0, points of the wrong dimension, or
+    sampling a coordinate that no constraint bounds and no caller's bound covers.
+    """
+
+
+class UndecidableRelationError(RegionError):
+    """Raised when the relation of two region conditions cannot be decided exactly.
+
+    :meth:`hlm.regions.Region.relation` decides with rational arithmetic. It
+    raises this error, naming both conditions and saying why, rather than guess.
+
+    Attributes:
+        first, second: The two conditions' names ("" when unnamed).
+        reason: Why the decision is out of reach.
+    """
+
+    def __init__(self, first: str, second: str, reason: str) -> None:
+        self.first = first
+        self.second = second
+        self.reason = reason
+        a = f"'{first}'" if first else "the first region"
+        b = f"'{second}'" if second else "the second region"
+        super().__init__(f"cannot decide exactly how {a} and {b} relate (subset, disjoint or "
+                         f"partly overlapping): {reason}")
+
+
 class ParameterError(HLMError):
     """Raised when success probabilities are missing, unknown or outside [0, 1]."""
 
