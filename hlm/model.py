@@ -2,10 +2,13 @@
 
 A *state* of the environment is a scalar or a tuple of scalars; YAML lists
 become tuples, so ``[1, 1, 0]`` is the state ``(1, 1, 0)``. A *condition* is a
-named, non-empty set of states. A *subsystem* has entry conditions (their
-union is its entry set), one exit condition, a horizon and optional success
-figures: a point probability, rollout counts (pooled or per entry state) and a
-cap (its training budget is spent).
+named, non-empty set of states: listed one by one, or, in a model that names
+its state's coordinates (``state: [x, y, vx, vy]``), a *region*
+(:class:`hlm.regions.Region`: a product of closed balls and boxes over those
+coordinates). A *subsystem* has entry conditions (their union is its entry
+set), one exit condition, a horizon and optional success figures: a point
+probability, rollout counts (pooled or per entry state) and a cap (its
+training budget is spent).
 
 These records hold no derived structure beyond name indexes; the high-level
 model built from them lives in :mod:`hlm.build`.
@@ -13,9 +16,14 @@ model built from them lives in :mod:`hlm.build`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import cast
+
+import numpy as np
+
+from hlm.regions import Region, Relation
 
 Scalar = int | float | str | bool
 State = Scalar | tuple[Scalar, ...]
@@ -23,19 +31,109 @@ State = Scalar | tuple[Scalar, ...]
 
 @dataclass(frozen=True)
 class Condition:
-    """A named set of environment states.
+    """A named set of environment states: listed, or a region.
 
     Attributes:
         name: The condition's name in the model file.
-        states: The states, in file order, without repeats.
+        states: The listed states, in file order, without repeats (``()`` for a region).
+        region: The region, for a region condition; None for listed states.
     """
 
     name: str
     states: tuple[State, ...]
+    region: Region | None = None
     state_set: frozenset[State] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "state_set", frozenset(self.states))
+
+    def contains(self, points: np.ndarray | Sequence[float] | Sequence[Sequence[float]] | State
+                 ) -> np.ndarray:
+        """Which points lie in the condition.
+
+        A region decides in floating point (:meth:`Region.contains`, closed sets); listed
+        states decide by equality (``1 == 1.0``), row by row.
+
+        Args:
+            points: An (n, d) array or sequence of points, or one point (a sequence of
+                numbers, or any single state of a listed condition).
+
+        Returns:
+            A boolean array of shape (n,) ((1,) for one point).
+        """
+        if self.region is not None:
+            return self.region.contains(cast(np.ndarray, points))
+        rows: list[State]
+        if isinstance(points, np.ndarray):
+            values = points.tolist()
+            rows = ([tuple(r) for r in values] if points.ndim == 2
+                    else [tuple(values)] if points.ndim == 1 else [values])
+        elif isinstance(points, list | tuple) and points and isinstance(points[0], list | tuple | np.ndarray):
+            rows = [tuple(np.asarray(p).tolist()) for p in points]
+        else:
+            rows = [tuple(points) if isinstance(points, list | tuple) else cast(State, points)]
+        return np.fromiter((x in self.state_set for x in rows), dtype=bool, count=len(rows))
+
+    def contains_state(self, state: State) -> bool:
+        """Whether one state lies in the condition, decided exactly (rational arithmetic for a region).
+
+        A state that is not a tuple of numbers of the region's dimension lies in no region.
+        """
+        if self.region is None:
+            return state in self.state_set
+        point = as_point(state, self.region.dim)
+        return point is not None and self.region.contains_exact(point)
+
+    def relation(self, other: Condition) -> Relation:
+        """How this condition's set relates to ``other``'s, decided exactly.
+
+        Two regions: :meth:`Region.relation`; a region and listed states: by exact
+        membership of each listed state (:meth:`Region.relation_to_points`; a state that is
+        no point of the region's space lies outside it); two lists: set comparison.
+
+        Raises:
+            hlm.errors.UndecidableRelationError: Two regions whose relation the exact
+                tests cannot decide.
+        """
+        if self.region is not None and other.region is not None:
+            return self.region.relation(other.region)
+        if self.region is not None:
+            return _region_vs_states(self.region, other.states)
+        if other.region is not None:
+            return _FLIP[_region_vs_states(other.region, self.states)]
+        a, b = self.state_set, other.state_set
+        if a == b:
+            return "equal"
+        if a < b:
+            return "subset"
+        if a > b:
+            return "superset"
+        return "overlap" if a & b else "disjoint"
+
+
+_FLIP: dict[Relation, Relation] = {"equal": "equal", "subset": "superset", "superset": "subset",
+                                   "disjoint": "disjoint", "overlap": "overlap"}
+
+
+def as_point(state: State, dim: int) -> tuple[float, ...] | None:
+    """The state as a point of R^dim (a tuple of dim numbers, booleans excluded), else None."""
+    if isinstance(state, tuple) and len(state) == dim and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in state):
+        return tuple(float(v) for v in state)
+    return None
+
+
+def _region_vs_states(region: Region, states: Sequence[State]) -> Relation:
+    """How a region relates to a non-empty list of states (states that are no points lie outside)."""
+    points = [p for p in (as_point(x, region.dim) for x in states) if p is not None]
+    if not points:
+        return "disjoint"
+    rel = region.relation_to_points(points)
+    if len(points) == len(states):
+        return rel
+    # Some states lie outside the region's space: the list is larger than its points.
+    larger: dict[Relation, Relation] = {"equal": "subset", "superset": "overlap"}
+    return larger.get(rel, rel)
 
 
 @dataclass(frozen=True)
@@ -107,6 +205,9 @@ class Model:
         threshold: The task's required probability, if the file gives one.
         source: Where the model came from (a path or ``<string>``).
         lines: Line of each dotted path in the file, for messages.
+        coordinates: The names of the state's coordinates (the file's ``state:``), or
+            None; a model with region conditions has them, and its states are tuples
+            of that many numbers.
     """
 
     name: str
@@ -117,6 +218,7 @@ class Model:
     threshold: float | None = None
     source: str = "<string>"
     lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
+    coordinates: tuple[str, ...] | None = None
     subsystem_index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -131,12 +233,30 @@ class Model:
         """The subsystem called ``name`` (KeyError if there is none)."""
         return self.subsystems[self.subsystem_index[name]]
 
+    @property
+    def has_regions(self) -> bool:
+        """Whether some condition is a region."""
+        return any(c.region is not None for c in self.conditions.values())
+
     def entry_set(self, subsystem: Subsystem) -> frozenset[State]:
-        """The union of the subsystem's entry conditions."""
+        """The listed states of the subsystem's entry conditions (their union).
+
+        This is the whole entry set when every entry condition lists its states. A region
+        entry condition holds uncountably many states and contributes none here: use
+        :meth:`in_entry_set` (or :meth:`entry_has_region`) for those.
+        """
         out: set[State] = set()
         for name in subsystem.entry:
             out |= self.conditions[name].state_set
         return frozenset(out)
+
+    def entry_has_region(self, subsystem: Subsystem) -> bool:
+        """Whether some entry condition of the subsystem is a region."""
+        return any(self.conditions[name].region is not None for name in subsystem.entry)
+
+    def in_entry_set(self, subsystem: Subsystem, state: State) -> bool:
+        """Whether ``state`` lies in the subsystem's entry set (any entry condition), decided exactly."""
+        return any(self.conditions[name].contains_state(state) for name in subsystem.entry)
 
     def line_of(self, path: str) -> int | None:
         """Line of ``path`` in the source file, or of its nearest recorded parent."""
