@@ -30,18 +30,25 @@ for error.
 
 Complexity: O(sum of condition sizes + number of (state, subsystem) pairs),
 plus a sort of the pairs.
+
+Models with region conditions (:mod:`hlm.regions`) hold uncountably many
+states; :func:`_build_region_hlm` builds their HLM from the sets the task
+can be in when a subsystem starts: the initial state and each exit
+condition's set, each related exactly to every entry condition and to the
+target (:meth:`hlm.model.Condition.relation`). Both :func:`build_hlm` and
+:func:`_build_hlm_reference` hand such models to it.
 """
 
 from __future__ import annotations
 
 import gc
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Container, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import InitVar, dataclass, field
 from itertools import chain, pairwise, repeat
 from operator import attrgetter, itemgetter
 from types import MappingProxyType
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -51,10 +58,12 @@ from hlm.errors import (
     ModelValidationError,
     NotComposableError,
     ParameterError,
+    UndecidableRelationError,
     did_you_mean,
 )
 from hlm.io import format_state
-from hlm.model import Condition, Model, State, Subsystem
+from hlm.model import Condition, Model, State, Subsystem, as_point
+from hlm.regions import Relation
 
 StateKind = Literal["inner", "goal", "fail"]
 ParamValues = Mapping[str, float] | Sequence[float] | np.ndarray
@@ -68,8 +77,14 @@ class HLMState:
         index: Position in :attr:`HighLevelModel.states`.
         kind: ``inner`` (some subsystem may start here), ``goal`` or ``fail``.
         available: Indices of the subsystems that may start here, in file order.
-        env_states: The environment states of the class that the model names.
+        env_states: The environment states of the class that the model names. In a
+            model with region conditions: the initial state, if it is in this class,
+            then the listed states of the exit conditions in it (a region's states
+            cannot be listed; see ``conditions``).
         label: A short human name: ``{c0,c1}``, ``goal`` or ``fail``.
+        conditions: In a model with region conditions, the exit conditions whose sets
+            make up the class (the sets the task is in when a subsystem starts), in
+            file order of the subsystems; ``()`` in models without regions.
     """
 
     index: int
@@ -77,6 +92,7 @@ class HLMState:
     available: tuple[int, ...]
     env_states: tuple[State, ...]
     label: str
+    conditions: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -340,10 +356,14 @@ def build_hlm(spec: Model) -> HighLevelModel:
     those ids. :func:`_build_hlm_reference` is the plain construction it
     must equal.
 
+    A model with region conditions is built by :func:`_build_region_hlm`.
+
     Raises:
         ModelValidationError: Every violated check, each naming the subsystems
             and a state involved.
     """
+    if spec.coordinates is not None and spec.has_regions:
+        return _build_region_hlm(spec)
     with _gc_paused():
         return _build(spec)
 
@@ -401,7 +421,7 @@ def _build(spec: Model) -> HighLevelModel:
     ent_c, exit_c, target_c = relabel[ent_p], relabel[exit_p], int(relabel[target_p])
 
     m = _condition_members(conditions, spec.initial)
-    if not m.size.all():  # an empty condition (the loader rejects them): the reference's behaviour
+    if not m.size.all():  # an empty condition (the loader rejects them) or a region: the reference
         return _build_hlm_reference(spec)
     n_states = len(m.states)
 
@@ -560,7 +580,7 @@ def _labels(names: Sequence[str], subs: np.ndarray, lengths: np.ndarray) -> list
 
 
 def _exit_problems(spec: Model, sub: Subsystem, key_of: Callable[[State], tuple[int, ...]],
-                   target: frozenset[State]) -> list[ModelFileError]:
+                   target: Container[State]) -> list[ModelFileError]:
     """The composability problems of one subsystem's exit set (none if it is fine)."""
     problems: list[ModelFileError] = []
     path = f"subsystems.{sub.name}.exit"
@@ -614,8 +634,11 @@ def _build_hlm_reference(spec: Model) -> HighLevelModel:
     Dictionaries and sets of states, one subsystem and one state at a time:
     O(sum of condition sizes + number of (state, subsystem) pairs) dictionary
     operations. Tests compare the two; the messages of both come from
-    :func:`_exit_problems` and :func:`_assumption_problems`.
+    :func:`_exit_problems` and :func:`_assumption_problems`. A model with region
+    conditions goes to :func:`_build_region_hlm`, as in :func:`build_hlm`.
     """
+    if spec.has_regions:
+        return _build_region_hlm(spec)
     # M(x): the subsystems whose entry set contains x, in file order.
     members: dict[State, list[int]] = {}
     for c, sub in enumerate(spec.subsystems):
@@ -680,3 +703,243 @@ def _build_hlm_reference(spec: Model) -> HighLevelModel:
                           states=tuple(states), initial=initial, goal=goal, fail=fail,
                           succ=tuple(succ))
 
+
+
+# -- models with region conditions ------------------------------------------------------------
+
+_INSIDE: frozenset[Relation] = frozenset({"equal", "subset"})
+
+
+def _format_point(point: Sequence[float]) -> str:
+    """A witness point for a message, six significant digits per coordinate."""
+    return "[" + ", ".join(f"{float(v):.6g}" for v in point) + "]"
+
+
+class _TargetMembership:
+    """``x in target`` for one state, decided exactly (the target may be a region)."""
+
+    def __init__(self, target: Condition) -> None:
+        self.target = target
+
+    def __contains__(self, x: object) -> bool:
+        return self.target.contains_state(cast(State, x))
+
+
+@dataclass
+class _RegionCheck:
+    """Relations of a region model's conditions, each decided once; and the problems found."""
+
+    spec: Model
+    relations: dict[tuple[str, str], Relation | UndecidableRelationError] = field(default_factory=dict)
+
+    def relation(self, a: str, b: str) -> Relation | UndecidableRelationError:
+        """How condition a relates to condition b, or the error saying it cannot be decided."""
+        key = (a, b)
+        if key not in self.relations:
+            conds = self.spec.conditions
+            try:
+                self.relations[key] = conds[a].relation(conds[b])
+            except UndecidableRelationError as exc:
+                self.relations[key] = exc
+        return self.relations[key]
+
+    def entry_relation(self, exit_name: str, sub: Subsystem, path: str, owner: str
+                       ) -> bool | ModelFileError:
+        """Whether a region exit set lies in (True) or misses (False) ``sub``'s entry set.
+
+        The entry set is the union of its conditions: the exit set lies in it if it lies
+        in one of them, misses it if it misses each; otherwise the message names a point
+        of the exit set in the entry set and one in no entry condition, or says why
+        neither was found.
+        """
+        spec = self.spec
+        rels = [(name, self.relation(exit_name, name)) for name in sub.entry]
+        if any(r in _INSIDE for _, r in rels):
+            return True
+        undecided = [(n, r) for n, r in rels if isinstance(r, UndecidableRelationError)]
+
+        def problem(msg: str) -> ModelFileError:
+            return NotComposableError(msg, file=spec.source, path=path, line=spec.line_of(path))
+
+        if undecided:
+            exc = undecided[0][1]
+            return problem(f"whether '{owner}' and '{sub.name}' are composable cannot be decided: {exc}")
+        partial = [n for n, r in rels if r != "disjoint"]
+        if not partial:
+            return False
+        exit_cond = spec.conditions[exit_name]
+        inside = self._common_point(exit_cond, spec.conditions[partial[0]])
+        outside = self._point_outside(exit_cond, [spec.conditions[n] for n in sub.entry])
+        where = (f"'{sub.name}'" if len(sub.entry) == 1
+                 else f"'{sub.name}' (its condition '{partial[0]}')")
+        if outside is None:
+            return problem(
+                f"whether '{owner}' and '{sub.name}' are composable cannot be decided: the exit set of "
+                f"'{owner}' ('{exit_name}') partly overlaps the entry conditions "
+                f"{', '.join(repr(n) for n in partial)} of '{sub.name}' and no point of it outside "
+                f"all of them was found (it may lie in their union); make it lie in one of them or "
+                "miss them all")
+        return problem(
+            f"'{owner}' and '{sub.name}' are not composable: the exit set of '{owner}' ('{exit_name}') "
+            f"partly overlaps the entry set of {where} (state {_format_point(inside)} is in both, "
+            f"{_format_point(outside)} only in the exit set)")
+
+    def _common_point(self, a: Condition, b: Condition) -> tuple[float, ...]:
+        """A point of two intersecting conditions (a is a region)."""
+        assert a.region is not None
+        if b.region is not None:
+            point = a.region.witness_intersection(b.region)
+            assert point is not None
+            return point
+        for x in b.states:
+            if a.contains_state(x):
+                found = as_point(x, a.region.dim)
+                assert found is not None
+                return found
+        raise AssertionError("the conditions were found to intersect")  # pragma: no cover
+
+    @staticmethod
+    def _point_outside(a: Condition, others: Sequence[Condition]) -> tuple[float, ...] | None:
+        """A point of region condition a in none of ``others``, checked exactly, or None."""
+        region = a.region
+        assert region is not None
+        candidates = [region.witness_difference(c.region) for c in others if c.region is not None]
+        base = region.point()
+        candidates.append(tuple(float(v) for v in base))
+        low, high = base - 1.0, base + 1.0  # the free coordinates: near the region's point
+        candidates.extend(tuple(float(v) for v in row)
+                          for row in region.sample(32, np.random.default_rng(0), low, high))
+        for point in candidates:
+            if point is not None and region.contains_exact(point) and not any(
+                    c.contains_state(point) for c in others):
+                return point
+        return None
+
+
+def _build_region_hlm(spec: Model) -> HighLevelModel:
+    """The HLM of a model with region conditions.
+
+    The sets the task can be in when a subsystem starts are the initial state and
+    each exit condition's set (*cells*). Each cell is related exactly to every entry
+    condition and to the target: it lies in a subsystem's entry set if it lies in
+    one of its entry conditions and misses it if it misses all of them; it is in the
+    target if it is a subset of it (or equal). Anything else breaks composability
+    (an exit set partly overlapping an entry set, or the target, or a relation
+    that cannot be decided exactly). A listed-state exit condition is checked state
+    by state, as in the discrete construction (:func:`_exit_problems`), membership
+    in a region decided exactly. Cells with the same subsystems and target
+    membership form one class (the initial one first, then in order of first
+    appearance); cells in the target form the goal class; the rest (no subsystem
+    starts there) the failure class. The paper's assumptions: the target equals some
+    exit set (relation ``equal``), and some entry set contains the initial state.
+
+    Each class's :attr:`HLMState.conditions` names the exit conditions in it and its
+    :attr:`HLMState.env_states` holds the initial state (in its class) and the listed
+    states of listed exit conditions in it.
+
+    Raises:
+        ModelValidationError: Every violated check.
+    """
+    subs = spec.subsystems
+    conds = spec.conditions
+    target = conds[spec.target]
+    check = _RegionCheck(spec)
+    problems: list[ModelFileError] = []
+    n = len(subs)
+
+    def key_of(x: State) -> tuple[int, ...]:
+        return tuple(c for c in range(n) if spec.in_entry_set(subs[c], x))
+
+    cells: dict[str, tuple[tuple[int, ...], bool] | None] = {}  # exit name -> (key, in target)
+    for sub in subs:
+        name = sub.exit
+        path = f"subsystems.{sub.name}.exit"
+        exit_cond = conds[name]
+        if exit_cond.region is None:
+            found = _exit_problems(spec, sub, key_of, _TargetMembership(target))
+            problems.extend(found)
+            if name not in cells:
+                first = exit_cond.states[0]
+                cells[name] = None if found else (key_of(first), target.contains_state(first))
+            continue
+        own: list[ModelFileError] = []
+        key: list[int] = []
+        for c, other in enumerate(subs):
+            inside = check.entry_relation(name, other, path, sub.name)
+            if isinstance(inside, ModelFileError):
+                own.append(inside)
+                break
+            if inside:
+                key.append(c)
+        rel = check.relation(name, spec.target)
+        if isinstance(rel, UndecidableRelationError):
+            own.append(NotComposableError(
+                f"whether the exit set of '{sub.name}' ('{name}') lies in the target '{spec.target}' "
+                f"cannot be decided: {rel}", file=spec.source, path=path, line=spec.line_of(path)))
+        elif rel not in _INSIDE and rel != "disjoint":
+            inside_pt = check._common_point(exit_cond, target)
+            outside_pt = check._point_outside(exit_cond, [target])
+            shown = "" if outside_pt is None else f", {_format_point(outside_pt)} only in the exit set"
+            own.append(NotComposableError(
+                f"the exit set of '{sub.name}' ('{name}') partly overlaps the target '{spec.target}' "
+                f"(state {_format_point(inside_pt)} is in both{shown}); it must lie in the target "
+                "or be disjoint from it", file=spec.source, path=path, line=spec.line_of(path)))
+        problems.extend(own)
+        if name not in cells:
+            cells[name] = None if own else (tuple(key), rel in _INSIDE)
+
+    target_is_exit = False
+    for name in dict.fromkeys(s.exit for s in subs):
+        if name == spec.target or check.relation(name, spec.target) == "equal":
+            target_is_exit = True
+            break
+    initial_key = key_of(spec.initial)
+    problems.extend(_assumption_problems(spec, target_is_exit, bool(initial_key)))
+    if problems:
+        raise ModelValidationError(problems)
+
+    # Classes: the initial cell, then the exit cells in order of first appearance.
+    order: dict[tuple[int, ...], tuple[list[State], list[str]]] = {}
+    goal_members: tuple[list[State], list[str]] = ([], [])
+    fail_members: tuple[list[State], list[str]] = ([], [])
+    initial_in_target = target.contains_state(spec.initial)
+
+    def place(key: tuple[int, ...], in_target: bool) -> tuple[list[State], list[str]]:
+        if in_target:
+            return goal_members
+        if key:
+            return order.setdefault(key, ([], []))
+        return fail_members
+
+    place(initial_key, initial_in_target)[0].append(spec.initial)
+    for name, cell in cells.items():
+        assert cell is not None
+        members = place(*cell)
+        members[1].append(name)
+        for x in conds[name].states:
+            if x not in members[0]:
+                members[0].append(x)
+
+    states: list[HLMState] = []
+    class_of_key: dict[tuple[int, ...], int] = {}
+    for k, (xs, names) in order.items():
+        class_of_key[k] = len(states)
+        states.append(HLMState(len(states), "inner", k, tuple(xs), _key_label([subs[c].name for c in k]),
+                               tuple(names)))
+    goal = len(states)
+    states.append(HLMState(goal, "goal", (), tuple(goal_members[0]), "goal", tuple(goal_members[1])))
+    fail = len(states)
+    states.append(HLMState(fail, "fail", (), tuple(fail_members[0]), "fail", tuple(fail_members[1])))
+
+    def class_of(cell: tuple[tuple[int, ...], bool]) -> int:
+        key, in_target = cell
+        return goal if in_target else class_of_key.get(key, fail)
+
+    succ = []
+    for sub in subs:
+        cell = cells[sub.exit]
+        assert cell is not None
+        succ.append(class_of(cell))
+    initial = class_of((initial_key, initial_in_target))
+    return HighLevelModel(model=spec, subsystems=tuple(s.name for s in subs), states=tuple(states),
+                          initial=initial, goal=goal, fail=fail, succ=tuple(succ))

@@ -5,7 +5,10 @@ states (the numbering of :attr:`hlm.build.HighLevelModel.states`, listed in
 the header), one labelled command ``[<subsystem>]`` per (state, available
 subsystem), a constant ``p_<subsystem>`` per subsystem (left undefined, so
 the model is a pMDP, or given a value), explicit self-loops on the absorbing
-goal and failure states, and the labels ``"goal"`` and ``"fail"``. PRISM and
+goal and failure states, and the labels ``"goal"`` and ``"fail"``. The header
+lists, per HLM state, the environment states of its class that the model
+names and, for a model with region conditions, the exit conditions whose
+sets make up the class (:attr:`hlm.build.HLMState.conditions`). PRISM and
 Storm read it; the properties file beside it asks ``Pmax=? [ F "goal" ]``
 and, given a threshold, ``Pmax>=T [ F "goal" ]``.
 
@@ -142,7 +145,7 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
             constant undefined (a parametric model).
         threshold: If given, the properties file also holds
             ``Pmax>=threshold [ F "goal" ]``.
-        max_listed_states: Environment states listed per HLM state in the header.
+        max_listed_states: Environment states (and conditions) listed per HLM state in the header.
     """
     ids = prism_identifiers(hlm.subsystems)
     p = None if params is None else hlm.params(params)
@@ -158,6 +161,11 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
         more = len(st.env_states) - max_listed_states
         if more > 0:
             shown += f", ... ({more} more)"
+        if st.conditions:  # a region model: the exit conditions whose sets make up the class
+            regions = ", ".join(st.conditions[:max_listed_states])
+            if len(st.conditions) > max_listed_states:
+                regions += f", ... ({len(st.conditions) - max_listed_states} more)"
+            shown = "; ".join(filter(None, [shown, f"conditions {regions}"]))
         line = f"//   {v}={st.index}: {st.label}" + (f"  {shown}" if shown else "")
         lines.append(line.replace("\r", "\\r").replace("\n", "\\n"))
     renamed = [(n, i) for n, i in ids.items() if n != i]
