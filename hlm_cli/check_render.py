@@ -67,7 +67,8 @@ def _certificate_json(report: CheckReport) -> dict[str, Any] | None:
     rows = [{"name": b.name, "scope": b.scope, "successes": b.successes, "trials": b.trials,
              "alpha": b.alpha, "lower": b.lower, "upper": b.upper,
              "worst_state": None if b.worst_state is None else format_state(b.worst_state),
-             "used": b.name in cert.route, "note": b.note} for b in cert.subsystems]
+             "used": b.name in cert.route, "note": b.note, "entry_regions": list(b.entry_regions)}
+            for b in cert.subsystems]
     needed = None
     if report.successes_needed is not None:
         needed = {name: {"spec": spec,
@@ -171,21 +172,33 @@ def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> Non
     w(f"\ncertified: {cert['statement'].replace('P(task)', target)} "
       f"(meta-policy optimal for the lower bounds, route: {route})\n")
     if rejected:
-        names = ", ".join(cert["pooled"])
-        w(f"pooled counts ({names}) certify nothing: they bound a success rate averaged over the "
-          "distribution the rollouts' entry states were drawn from, not the minimum over entry states "
-          "that Theorem 1 needs (lower bound 0); per-state counts certify the minimum, and "
-          f"--accept-pooled would state {target} >= {lower_sig(cert['value_with_pooled'])} for entry "
-          "with that distribution only\n")
+        regional = {r["name"] for r in rows if r["entry_regions"]}
+        accepting = (f"--accept-pooled would state {target} >= {lower_sig(cert['value_with_pooled'])} for "
+                     "entry with that distribution only")
+        listed = [n for n in cert["pooled"] if n not in regional]
+        if listed:
+            w(f"pooled counts ({', '.join(listed)}) certify nothing: they bound a success rate averaged "
+              "over the distribution the rollouts' entry states were drawn from, not the minimum over "
+              f"entry states that Theorem 1 needs (lower bound 0); per-state counts certify the minimum, "
+              f"and {accepting}\n")
+        region_names = [n for n in cert["pooled"] if n in regional]
+        if region_names:
+            w(f"counts from region entry sets ({', '.join(region_names)}) certify nothing: they bound "
+              "the success rate averaged over the sampled entry distribution, not the minimum over the "
+              "region's states that Theorem 1 needs (lower bound 0), and no counts cover a region's "
+              f"uncountably many states; {accepting}\n")
     if cert["certified"] is not None:
         verdict = "certified" if cert["certified"] else "not certified"
         w(f"specification P(reach {doc['target']}) >= {doc['threshold']:g}: {verdict}\n")
     if cert["successes_needed"]:
         w("\nmore consecutive successful rollouts to certify each used subsystem's specification, "
           "then certify all the counts with --bound anytime (valid however you decided to go on):\n")
+        regional = {r["name"] for r in rows if r["entry_regions"]}
         for name, need in cert["successes_needed"].items():
+            never = ("impossible without --accept-pooled (a region entry set)" if name in regional
+                     else "impossible")
             parts = [("" if st["state"] is None else f"from {st['state']}: ")
-                     + ("impossible" if st["more"] is None else str(st["more"])) for st in need["states"]]
+                     + (never if st["more"] is None else str(st["more"])) for st in need["states"]]
             w(f"  {name} (p >= {upper_fixed(need['spec'])}): {'; '.join(parts)}\n")
 
 

@@ -15,7 +15,9 @@ module turns counts into a statement "P(task) >= x with confidence >= 1 - alpha"
    minimum over the entry states the task may start it in, with no split of
    its error over the states; pooled counts over several entry states give
    lower bound 0 unless the weaker statement about their average is
-   accepted (``accept_pooled``).
+   accepted (``accept_pooled``). Counts of a subsystem with a region entry
+   condition are pooled the same way: they bound the success rate averaged
+   over the sampled entry distribution, never the infimum over the region.
 
 3. **The certificate** (:func:`certify_hlm`, :func:`certify`). The meta-policy
    is chosen *after* seeing the counts (optimal for the lower bounds), so the
@@ -174,9 +176,13 @@ class Certificate:
             return f"{value} (no rollout counts on any route to the target)"
         text = f"{value} with confidence >= {self.confidence:.6g}"
         if self.kind == "pooled":
-            names = ", ".join(n for n in self.pooled if n in self.route)
-            text += (f", if the task enters {names} with the entry-state distribution(s) their "
+            used = [n for n in self.pooled if n in self.route]
+            text += (f", if the task enters {', '.join(used)} with the entry-state distribution(s) their "
                      "rollouts were drawn from (pooled counts)")
+            regional = [n for n in used if self.bound_of(n).entry_regions]
+            if regional:
+                text += (f"; for {', '.join(regional)} (region entry sets) the bounds are on success rates "
+                         "averaged over the sampled entry distribution, not on their minimum")
         return text
 
 
@@ -293,6 +299,7 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
                                          note="exact white-box value"))
             continue
         rs = tuple(rollouts.get(sub.name, ()))
+        regions = tuple(c for c in sub.entry if spec.conditions[c].region is not None)
         if sub.name not in covered:
             n = sum(r.trials for r in rs)
             if n == 0:
@@ -302,12 +309,12 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
             else:
                 why = "cannot lie on a route to the goal, so not in the union bound: lower bound 0"
             bounds.append(SubsystemBound(sub.name, i, 0.0, 1.0, sum(r.successes for r in rs), n,
-                                         "none", 0.0, bound, note=why))
+                                         "none", 0.0, bound, note=why, entry_regions=regions))
             continue
         ordered = list(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
         bounds.append(subsystem_bound(sub.name, rs, share, bound, entry_states=ordered,
                                       start_states=[x for x in ordered if x in starts], index=i,
-                                      accept_pooled=accept_pooled))
+                                      accept_pooled=accept_pooled, entry_regions=regions))
     lower = np.array([b.lower for b in bounds])
     value, pol, result = _solve(hlm, lower, policy)
     route = tuple(hlm.subsystems[c] for c in hlm.route(pol))
@@ -387,7 +394,9 @@ def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | 
     Per-state bounds need every start state to clear the spec, so the answer
     is per state (the worst one decides); a state without counts starts from
     0 of 0. Pooled counts give one figure (state None) when the certificate
-    accepts them, else each start state starts from 0 of 0. The confidence is
+    accepts them, else each start state starts from 0 of 0; a subsystem with a
+    region entry condition gets (None, None) unless the certificate accepts
+    pooled counts (no counts bound its infimum). The confidence is
     the share every subsystem gets once all of ``cert.candidates`` have
     rollouts (alpha / len(candidates) for Bonferroni), so that the figures
     for different subsystems hold together. See
@@ -412,6 +421,8 @@ def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | 
 
     if b.scope == "pooled" and cert.accept_pooled:
         return ((None, need(b.successes, b.trials)),)
+    if b.entry_regions:
+        return ((None, need(0, 0) if cert.accept_pooled else None),)
     counted = [(r.state, need(r.successes, r.trials)) for r in b.states if r.counted and r.state is not None]
     missing: list[State | None] = list(b.missing)
     if b.scope in ("none", "pooled") and cert.hlm is not None:  # pooled: per-state counts from scratch

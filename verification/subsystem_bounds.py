@@ -21,6 +21,14 @@ over the distribution the rollouts' entry states were drawn from*, not the
 infimum. By default they give lower bound 0 (scope ``pooled``, with a note
 saying why); with ``accept_pooled`` they give the bound on that average,
 and every certificate built on it says whose distribution it assumes.
+
+A region entry condition (:mod:`hlm.regions`) holds uncountably many
+states: counts at finitely many of its points, or from points drawn from
+it, cannot bound the infimum over it. All the counts of a subsystem with a
+region entry condition, pooled or at single points, are therefore pooled
+into one bound on the success rate *averaged over the sampled entry
+distribution* and flagged exactly as pooled counts are (scope ``pooled``,
+lower bound 0 unless ``accept_pooled``).
 """
 
 from __future__ import annotations
@@ -85,6 +93,9 @@ class SubsystemBound:
         average_lower: Pooled counts only: the lower bound on the success
             rate averaged over the rollouts' entry distribution (``lower``
             is 0 unless that weaker statement was accepted).
+        entry_regions: The subsystem's region entry conditions (their counts
+            are pooled: a bound averaged over the sampled entry
+            distribution); ``()`` when every entry condition lists its states.
     """
 
     name: str
@@ -101,6 +112,7 @@ class SubsystemBound:
     missing: tuple[State, ...] = ()
     note: str = ""
     average_lower: float | None = None
+    entry_regions: tuple[str, ...] = ()
 
     @property
     def confidence(self) -> float:
@@ -121,7 +133,7 @@ def _split_note(states: Sequence[State]) -> str:
 def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
                     bound: BoundMethod = "clopper-pearson", *, entry_states: Iterable[State] = (),
                     start_states: Iterable[State] | None = None, index: int = 0,
-                    accept_pooled: bool = False) -> SubsystemBound:
+                    accept_pooled: bool = False, entry_regions: Sequence[str] = ()) -> SubsystemBound:
     """Bounds on a subsystem's success probability from its rollout counts.
 
     Per-state counts: ``lower`` = min over the counted states of L_x at level
@@ -130,7 +142,10 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
     no counts) are handled as described in :class:`SubsystemBound`; pooled
     counts of a subsystem with a single entry state are per-state counts.
     Pooled counts over several entry states give lower bound 0 (the bound on
-    the average is kept in ``average_lower``) unless ``accept_pooled``.
+    the average is kept in ``average_lower``) unless ``accept_pooled``. With
+    ``entry_regions`` every count (pooled or at single points) is pooled the
+    same way: the bound is on the success rate averaged over the sampled
+    entry distribution, never on the infimum over the regions' states.
 
     Args:
         name: The subsystem's name.
@@ -143,10 +158,12 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
         index: The subsystem's index, recorded in the result.
         accept_pooled: Use pooled counts' bound on the average success rate
             as the lower bound (a weaker statement; see the module docstring).
+        entry_regions: Names of the subsystem's region entry conditions, if any.
 
     Raises:
-        ParameterError: Pooled and per-state counts mixed, two records for
-            one state, counts out of range, or alpha outside (0, 1).
+        ParameterError: Pooled and per-state counts mixed (allowed with
+            ``entry_regions``, where all are pooled), two records for one
+            state, counts out of range, or alpha outside (0, 1).
     """
     confidence = 1.0 - alpha
     confidence_delta(confidence)
@@ -154,7 +171,8 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
     entry = tuple(dict.fromkeys(entry_states))
     starts = entry if start_states is None else tuple(dict.fromkeys(start_states))
     pooled = [r for r in rollouts if r.state is None]
-    if pooled and len(pooled) != len(rollouts):
+    regions = tuple(entry_regions)
+    if pooled and len(pooled) != len(rollouts) and not regions:
         raise ParameterError(f"'{name}': rollout counts mix pooled and per-state records")
     seen: set[State] = set()
     for r in rollouts:
@@ -170,7 +188,9 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
     n = sum(r.trials for r in rollouts)
     if n == 0:
         return SubsystemBound(name, index, 0.0, 1.0, k, n, "none", 0.0, bound,
-                              note="no rollouts: lower bound 0")
+                              note="no rollouts: lower bound 0", entry_regions=regions)
+    if regions:
+        return _region_bound(name, index, k, n, alpha, bound, regions, accept_pooled)
     if pooled and len(entry) != 1:
         average = lower_bound(k, n, confidence, bound)
         up = upper_bound(k, n, confidence, bound)  # the infimum is at most the average
@@ -220,10 +240,41 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
                           note="; ".join(notes))
 
 
+def _region_bound(name: str, index: int, k: int, n: int, alpha: float, bound: BoundMethod,
+                  regions: tuple[str, ...], accept_pooled: bool) -> SubsystemBound:
+    """The pooled bound of a subsystem with region entry conditions (see the module docstring).
+
+    ``upper`` bounds the average, hence also the infimum (which is at most the average).
+    """
+    confidence = 1.0 - alpha
+    average = lower_bound(k, n, confidence, bound)
+    up = upper_bound(k, n, confidence, bound)
+    shown = ", ".join(f"'{r}'" for r in regions)
+    what = f"region entry condition{'s' if len(regions) > 1 else ''} {shown}"
+    if accept_pooled:
+        note = (f"counts from the {what}: lower bound on the success rate averaged over the sampled "
+                "entry distribution, not on the minimum over the region's states")
+    else:
+        note = (f"counts from the {what} bound the success rate averaged over the sampled entry "
+                "distribution; no counts cover a region's uncountably many states, so they give no "
+                "bound on the minimum over entry states that Theorem 1 needs: lower bound 0")
+    return SubsystemBound(name, index, average if accept_pooled else 0.0, up, k, n, "pooled", alpha, bound,
+                          states=(StateBound(None, k, n, average, up),), note=note,
+                          average_lower=average, entry_regions=regions)
+
+
 def start_states(spec: Model) -> frozenset[State]:
-    """States where the task may start a subsystem: the initial state and every exit state."""
+    """States where the task may start a subsystem: the initial state and every listed exit state.
+
+    A region exit condition adds its point if it is a single point; otherwise it holds
+    no listed states (and, in a composable model, misses every listed entry set).
+    """
     out: set[State] = {spec.initial}
     for sub in spec.subsystems:
-        out |= spec.conditions[sub.exit].state_set
+        cond = spec.conditions[sub.exit]
+        out |= cond.state_set
+        only = cond.region.single_point() if cond.region is not None else None
+        if only is not None:
+            out.add(only)
     return frozenset(out)
 
