@@ -7,6 +7,7 @@ from hlm.build import HighLevelModel, HLMState, build_hlm
 from hlm.errors import HLMError, ModelFileError, ModelValidationError
 from hlm.io import load_model, parse_model
 from hlm.model import Condition, Model, RolloutCounts, State, Subsystem
+from hlm.regions import Ball, Box, Region
 
 __version__ = "0.1.0"
 
@@ -17,6 +18,8 @@ def load_hlm(path: str) -> HighLevelModel:
 
 
 __all__ = [
+    "Ball",
+    "Box",
     "Condition",
     "HLMError",
     "HLMState",
@@ -24,6 +27,7 @@ __all__ = [
     "Model",
     "ModelFileError",
     "ModelValidationError",
+    "Region",
     "RolloutCounts",
     "State",
     "Subsystem",

@@ -168,6 +168,10 @@ def _coordinates(doc: _Doc, value: Any) -> tuple[str, ...]:
     return names
 
 
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def _state_list(coords: Sequence[str]) -> str:
     return "state: [" + ", ".join(coords) + "]"
 
@@ -182,7 +186,7 @@ def _number(doc: _Doc, value: Any, path: str, what: str) -> float:
 
 def _point(doc: _Doc, value: Any, path: str, coords: Sequence[str]) -> State:
     """A state of a model with ``state:``: a list of one number per coordinate."""
-    want = (f"expected a state of {len(coords)} numbers (one per coordinate of "
+    want = (f"expected a state of {_count(len(coords), 'number')} (one per coordinate of "
             f"{_state_list(coords)})")
     if not isinstance(value, list):
         raise doc.error(f"{want}, found {_describe(value)}", path)
@@ -205,11 +209,11 @@ def _numbers(doc: _Doc, value: Any, path: str, key: str, names: Sequence[str]) -
     elif isinstance(value, list):
         items = [(f"{path}[{i}]", v) for i, v in enumerate(value)]
     else:
-        raise doc.error(f"expected {key}: a list of {len(names)} numbers (one per coordinate of {shown}), "
-                        f"found {_describe(value)}", path)
+        raise doc.error(f"expected {key}: a list of {_count(len(names), 'number')} (one per coordinate of "
+                        f"{shown}), found {_describe(value)}", path)
     if len(items) != len(names):
-        raise doc.error(f"expected {len(names)} numbers for {key} (one per coordinate of {shown}), "
-                        f"found {len(items)}", path)
+        raise doc.error(f"expected {_count(len(names), 'number')} for {key} (one per coordinate of "
+                        f"{shown}), found {len(items)}", path)
     return tuple(_number(doc, v, p, f"{key} of coordinate '{n}'")
                  for (p, v), n in zip(items, names, strict=True))
 

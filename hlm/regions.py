@@ -32,13 +32,16 @@ coordinates, then constrain disjoint groups of them): for a box a, each
 projection must meet a's; for a ball a (centre m, radius r),
 sum_j dist(m, b_j)^2 <= r^2, with a box's clamped distance and a ball's
 max(0, |m - c_j| - R_j). Both tests come down to the sign of
-sum_i c_i sqrt(x_i) - q over rationals, decided by squaring for up to two
-irrational square roots. Where neither side has a single constraint in a
-component, two regions are disjoint if some pair of constraints has
-disjoint projections onto their shared coordinates, and overlap if
-alternating projections find a common point that the rational test
-confirms; otherwise, as with three or more irrational square roots,
-:class:`~hlm.errors.UndecidableRelationError` names both regions and says why.
+sum_i c_i sqrt(x_i) - q over rationals (c_i > 0), decided by squaring for
+up to two irrational square roots; with more, the sum is irrational (never
+equal to q) and rational bounds on the roots of growing precision decide.
+Where neither side has a single constraint in a component, two regions are
+disjoint if some pair of constraints has disjoint projections onto their
+shared coordinates, and overlap if alternating projections find a common
+point that the rational test confirms; otherwise
+:class:`~hlm.errors.UndecidableRelationError` names both regions and says
+why (for example two balls of one region touching two of the other's at a
+single point).
 
 Sampling, distances and membership of many points (:meth:`Region.sample`,
 :meth:`Region.distance`, :meth:`Region.contains`) work in floating point,
@@ -197,10 +200,11 @@ def _sign(terms: Sequence[tuple[Fraction, Fraction]], q: Fraction) -> int:
     Rational square roots are folded into q. With S the sum of the irrational ones
     (S > 0): if q <= 0 the sign is +1; else sign(S - q) = sign(S^2 - q^2), which for one
     term is sign(c^2 x - q^2) and for two is the sign of
-    2 c_1 c_2 sqrt(x_1 x_2) - (q^2 - c_1^2 x_1 - c_2^2 x_2), one root fewer.
+    2 c_1 c_2 sqrt(x_1 x_2) - (q^2 - c_1^2 x_1 - c_2^2 x_2), one root fewer. For three
+    or more, S is irrational and rational bounds on it decide.
 
     Raises:
-        _Undecided: Three or more irrational square roots.
+        _Undecided: Three or more square roots whose sum agrees with q to 4096 bits.
     """
     irrational: list[tuple[Fraction, Fraction]] = []
     for c, x in terms:
@@ -222,8 +226,28 @@ def _sign(terms: Sequence[tuple[Fraction, Fraction]], q: Fraction) -> int:
     if len(irrational) == 2:
         (c1, x1), (c2, x2) = irrational
         return _sign([(2 * c1 * c2, x1 * x2)], q * q - c1 * c1 * x1 - c2 * c2 * x2)
-    raise _Undecided(f"the decision compares a sum of {len(irrational)} irrational square roots "
-                     "with a number, which these exact tests do only for up to two")
+    # Three or more: S is irrational (grouped by square-free part, the square roots of distinct
+    # square-free integers are linearly independent over the rationals, and every coefficient
+    # is positive), so S != q, and rational bounds on S of growing precision separate them.
+    for bits in (64, 256, 1024, 4096):
+        lo = hi = Fraction(0)
+        for c, x in irrational:
+            r_lo, r_hi = _sqrt_bounds(x, bits)
+            lo += c * r_lo
+            hi += c * r_hi
+        if lo > q:
+            return 1
+        if hi < q:
+            return -1
+    raise _Undecided(f"a sum of {len(irrational)} square roots agrees with a number to 4096 bits")
+
+
+def _sqrt_bounds(x: Fraction, bits: int) -> tuple[Fraction, Fraction]:
+    """Rationals lo <= sqrt(x) <= hi, hi - lo = 2^-bits / denominator(x)."""
+    n, d = x.numerator, x.denominator
+    scale = 1 << bits
+    r = math.isqrt(n * d * scale * scale)  # r <= sqrt(n d) scale < r + 1
+    return Fraction(r, d * scale), Fraction(r + 1, d * scale)
 
 
 def _gap(y: Fraction, lo: Fraction, hi: Fraction) -> Fraction:

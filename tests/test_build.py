@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import re
 from collections.abc import Callable
 
 import numpy as np
@@ -358,3 +359,185 @@ def test_labels_equal_the_plain_join(names: list[str]) -> None:
     expected = [_key_label([names[c] for c in subs[j - k:j]]) for j, k in zip(ends, lengths, strict=True)]
     assert _labels(names, subs, lengths) == expected
     assert _labels(names, subs[:0], lengths[:0]) == []
+
+
+# Models with region conditions (issue 8): classes of the initial state and the exit sets,
+# composability and the paper's assumptions decided exactly.
+
+REGION_MODEL = """\
+version: 1
+name: regions
+state: [x, y]
+initial: [0, 0]
+target: goal
+conditions:
+  home:
+    region:
+      - {{ball: [x, y], center: [0, 0], radius: 1}}
+  pad:
+    region:
+      - {pad}
+  wide:
+    region:
+      - {{box: [x, y], low: [2, -2], high: [6, 2]}}
+  goal:
+    region:
+      - {{ball: [x, y], center: [10, 0], radius: 1}}
+  goal_too:
+    region:
+      - {{box: [x], low: [9], high: [11]}}
+      - {{box: [y], low: [-1], high: [1]}}
+subsystems:
+  out: {{entry: home, exit: pad, horizon: 5, success_prob: 0.9}}
+  hop: {{entry: wide, exit: {hop_exit}, horizon: 5, success_prob: 0.8}}
+  skip: {{entry: home, exit: {skip_exit}, horizon: 5, success_prob: 0.5}}
+"""
+
+
+def _region_model(pad: str = "{ball: [x, y], center: [4, 0], radius: 1}", hop_exit: str = "goal",
+                  skip_exit: str = "goal") -> Model:
+    return parse_model(REGION_MODEL.format(pad=pad, hop_exit=hop_exit, skip_exit=skip_exit), "r.yaml")
+
+
+def _problems(spec: Model) -> list[tuple[str, str, int | None, str]]:
+    with pytest.raises(ModelValidationError) as info:
+        build_hlm(spec)
+    return [(type(p).__name__, p.path, p.line, p.problem) for p in info.value.problems]
+
+
+def test_region_hlm_classes_and_succ() -> None:
+    hlm = build_hlm(_region_model())
+    assert [s.label for s in hlm.states] == ["{out,skip}", "{hop}", "goal", "fail"]
+    assert hlm.states[0].env_states == ((0, 0),) and hlm.states[0].conditions == ()
+    assert hlm.states[1].conditions == ("pad",) and hlm.states[1].env_states == ()
+    assert hlm.states[2].conditions == ("goal",)
+    assert hlm.succ == (1, 2, 2) and hlm.initial == 0
+    assert hlm.choice_state.tolist() == [0, 0, 1] and hlm.choice_subsystem.tolist() == [0, 2, 1]
+    # the reference construction hands region models to the same function
+    _assert_same_hlm(build_hlm(hlm.model), _build_hlm_reference(hlm.model))
+    assert max_reach_graph_value(hlm) == pytest.approx(0.9 * 0.8)
+
+
+def max_reach_graph_value(hlm: HighLevelModel) -> float:
+    from verification.reachability import max_reach_graph
+
+    return max_reach_graph(hlm, hlm.estimates()).value
+
+
+def test_target_equal_to_an_exit_set_under_another_name() -> None:
+    # goal_too is the box [9, 11] x [-1, 1]: not the ball 'goal', so not the target's set
+    spec = _region_model(hop_exit="goal_too", skip_exit="goal_too")
+    problems = _problems(spec)
+    assert problems[-1][:3] == ("AssumptionError", "target", 5)
+    assert "the target 'goal' is no subsystem's exit set" in problems[-1][3]
+    # the box is no subset of the ball (its corners stick out) and overlaps it: not composable either
+    assert problems[0][0] == "NotComposableError" and problems[0][1] == "subsystems.hop.exit"
+    assert "partly overlaps the target 'goal'" in problems[0][3]
+    # a second condition equal to the target (the same ball, constraints written apart) is fine
+    text = REGION_MODEL.format(pad="{ball: [x, y], center: [4, 0], radius: 1}", hop_exit="goal_ball",
+                               skip_exit="goal").replace(
+        "  goal_too:\n", "  goal_ball:\n    region:\n      - {ball: [y, x], center: [0, 10], radius: 1}\n"
+        "  goal_too:\n")
+    hlm = build_hlm(parse_model(text))
+    assert hlm.succ[hlm.index["hop"]] == hlm.goal
+    assert hlm.states[hlm.goal].conditions == ("goal_ball", "goal")
+
+
+def test_exit_region_partly_overlapping_an_entry_region() -> None:
+    # the pad ball around (2.5, 0) crosses the face x = 2 of 'wide' (and misses 'home')
+    problems = _problems(_region_model(pad="{ball: [x, y], center: [2.5, 0], radius: 1}"))
+    assert len(problems) == 1
+    kind, path, line, text = problems[0]
+    assert (kind, path, line) == ("NotComposableError", "subsystems.out.exit", 24)
+    assert re.fullmatch(re.escape("'out' and 'hop' are not composable: the exit set of 'out' ('pad') partly "
+                                  "overlaps the entry set of 'hop' (state [") + r"[-0-9., e]+" +
+                        re.escape("] is in both, [") + r"[-0-9., e]+" + re.escape("] only in the exit set)"),
+                        text), text
+    both, only = (tuple(float(v) for v in p.split(", ")) for p in re.findall(r"\[([^\]]+)\]", text))
+    spec = _region_model(pad="{ball: [x, y], center: [2.5, 0], radius: 1}")
+    pad, wide = spec.conditions["pad"], spec.conditions["wide"]
+    assert pad.contains_state(both) and wide.contains_state(both)
+    assert pad.contains_state(only) and not wide.contains_state(only)
+
+
+def test_exit_region_containing_an_entry_region() -> None:
+    # a pad larger than 'wide' is a superset of it (not equal): not composable
+    problems = _problems(_region_model(pad="{box: [x, y], low: [1.5, -3], high: [7, 3]}"))
+    assert [p[:2] for p in problems] == [("NotComposableError", "subsystems.out.exit")]
+    assert "partly overlaps the entry set of 'hop'" in problems[0][3]
+
+
+def test_exit_region_partly_in_the_target_and_the_initial_state_nowhere() -> None:
+    text = REGION_MODEL.format(pad="{ball: [x, y], center: [4, 0], radius: 1}", hop_exit="goal",
+                               skip_exit="big").replace(
+        "  goal_too:\n", "  big:\n    region:\n      - {ball: [x, y], center: [10, 0], radius: 2}\n"
+        "  goal_too:\n").replace("initial: [0, 0]", "initial: [0, 1.5]")
+    problems = _problems(parse_model(text, "r.yaml"))
+    assert [p[:2] for p in problems] == [("NotComposableError", "subsystems.skip.exit"),
+                                         ("AssumptionError", "initial")]
+    assert problems[0][3].startswith("the exit set of 'skip' ('big') partly overlaps the target 'goal' "
+                                     "(state [")
+    assert problems[0][3].endswith("only in the exit set); it must lie in the target or be disjoint from it")
+    assert problems[1][3].startswith("no subsystem is available at the initial state [0, 1.5]")
+
+
+def test_listed_exit_states_against_a_region_entry() -> None:
+    # listed states are checked one by one, as in the discrete construction, membership exact
+    text = REGION_MODEL.format(pad="{ball: [x, y], center: [4, 0], radius: 1}", hop_exit="goal",
+                               skip_exit="goal").replace(
+        "  out: {entry: home, exit: pad,", "  out: {entry: home, exit: spots,").replace(
+        "  goal_too:\n", "  spots: [[3, 0], [1.5, 0]]\n  goal_too:\n")
+    problems = _problems(parse_model(text, "r.yaml"))
+    assert problems == [("NotComposableError", "subsystems.out.exit", 25,
+                         "'out' and 'hop' are not composable: the exit set of 'out' ('spots') partly "
+                         "overlaps the entry set of 'hop' (state [3, 0] is in both, [1.5, 0] only in the "
+                         "exit set)")]
+    fine = parse_model(text.replace("[[3, 0], [1.5, 0]]", "[[3, 0], [6, 2]]"))  # (6, 2): a corner of 'wide'
+    hlm = build_hlm(fine)
+    assert hlm.states[hlm.succ[0]].label == "{hop}" and hlm.states[hlm.succ[0]].env_states == ((3, 0), (6, 2))
+
+
+def test_exit_region_covered_only_by_a_union_cannot_be_decided() -> None:
+    # 'hop' enters 'wide' ([2, 6] x [-2, 2]) or 'left' ([1.2, 2.5] x [-2, 2]); the pad
+    # [1.5, 3] x [-1, 1] lies in their union but in neither
+    text = REGION_MODEL.format(pad="{box: [x, y], low: [1.5, -1], high: [3, 1]}", hop_exit="goal",
+                               skip_exit="goal").replace(
+        "entry: wide,", "entry: [wide, left],").replace(
+        "  goal_too:\n", "  left:\n    region:\n      - {box: [x, y], low: [1.2, -2], high: [2.5, 2]}\n"
+        "  goal_too:\n")
+    problems = _problems(parse_model(text, "r.yaml"))
+    assert [p[:2] for p in problems] == [("NotComposableError", "subsystems.out.exit")]
+    assert problems[0][3] == (
+        "whether 'out' and 'hop' are composable cannot be decided: the exit set of 'out' ('pad') partly "
+        "overlaps the entry conditions 'wide', 'left' of 'hop' and no point of it outside all of them "
+        "was found (it may lie in their union); make it lie in one of them or miss them all")
+    # with a gap between them, a point of the pad in neither is found: not composable
+    gap = parse_model(text.replace("low: [1.2, -2], high: [2.5, 2]", "low: [1.2, -2], high: [1.6, 2]"))
+    assert "'out' and 'hop' are not composable" in _problems(gap)[0][3]
+
+
+def test_undecidable_relation_in_a_model_is_a_located_problem() -> None:
+    text = """\
+version: 1
+state: [x, y, z, w]
+initial: [0, 0, 0, 0]
+target: goal
+conditions:
+  a:
+    region:
+      - {ball: [x, y], center: [0, 0], radius: 1}
+      - {ball: [z, w], center: [0, 0], radius: 1}
+  b:
+    region:
+      - {ball: [y, z], center: [2, 1], radius: 1}
+      - {ball: [w, x], center: [0, 0], radius: 1}
+  goal: [[5, 5, 5, 5]]
+subsystems:
+  s: {entry: a, exit: goal, horizon: 5}
+  t: {entry: b, exit: a, horizon: 5}
+"""
+    problems = _problems(parse_model(text, "u.yaml"))
+    assert [p[:3] for p in problems] == [("NotComposableError", "subsystems.t.exit", 17)]
+    assert problems[0][3].startswith(
+        "whether 't' and 't' are composable cannot be decided: cannot decide exactly how 'a' and 'b' "
+        "relate (subset, disjoint or partly overlapping): over the coordinates [x, y, z, w]")

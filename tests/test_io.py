@@ -206,3 +206,204 @@ def test_unreadable_file_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main([str(tmp_path / "missing.yaml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot read the model file" in err
+
+
+# Region conditions (issue 8): the coordinates' names, regions, and every bad input's message.
+
+REGION_BASE = """\
+version: 1
+state: [x, y, vx, vy]
+initial: [1.5, 1.5, 0.0, 0.0]
+target: goal
+conditions:
+  start:
+    region:
+      - {ball: [x, y], center: [1.5, 1.5], radius: 0.5}
+      - {ball: [vx, vy], center: [0, 0], radius: 0.5}
+  door: [[5.5, 2.5, 0, 0]]
+  goal:
+    region:
+      - {box: [x, y], low: [9.0, 16.0], high: [11.0, 18.0]}
+subsystems:
+  s1: {entry: start, exit: door, horizon: 10, success_prob: 0.9}
+  s2: {entry: door, exit: goal, horizon: 10, success_prob: 0.8}
+"""
+
+
+def _region(old: str, new: str) -> str:
+    assert old in REGION_BASE, old
+    return REGION_BASE.replace(old, new, 1)
+
+
+def test_region_model_loads() -> None:
+    spec = parse_model(REGION_BASE, "r.yaml")
+    assert spec.coordinates == ("x", "y", "vx", "vy")
+    assert spec.initial == (1.5, 1.5, 0.0, 0.0)
+    start = spec.conditions["start"]
+    assert start.states == () and start.region is not None and start.region.name == "start"
+    assert start.region.describe() == ("ball [x, y] center [1.5, 1.5] radius 0.5 and "
+                                       "ball [vx, vy] center [0, 0] radius 0.5")
+    assert spec.conditions["door"].states == ((5.5, 2.5, 0, 0),)
+    assert spec.conditions["goal"].region is not None
+    inside = spec.conditions["goal"].contains([[10.0, 17.0, 5.0, -5.0], [8.9, 17.0, 0, 0]])
+    assert inside.tolist() == [True, False]
+    assert spec.has_regions and spec.entry_has_region(spec.subsystem("s1"))
+    assert spec.in_entry_set(spec.subsystem("s1"), (1.5, 1.9, 0.3, 0.3))
+    assert not spec.in_entry_set(spec.subsystem("s1"), (1.5, 2.1, 0.0, 0.0))
+    assert spec.entry_set(spec.subsystem("s1")) == frozenset()  # a region lists no states
+    # one coordinate may go without a list
+    one = parse_model(_region("{box: [x, y], low: [9.0, 16.0], high: [11.0, 18.0]}",
+                              "{box: x, low: 9, high: 11}"))
+    goal = one.conditions["goal"].region
+    assert goal is not None and goal.describe() == "box [x] low [9] high [11]" and goal.free == (1, 2, 3)
+
+
+def test_discrete_models_are_unchanged_by_state() -> None:
+    spec = parse_model(BASE, "m.yaml")
+    assert spec.coordinates is None and not spec.has_regions
+    assert spec.conditions["a"].region is None and spec.conditions["a"].contains("a").tolist() == [True]
+
+
+REGION_CASES = {
+    "unknown coordinate": (
+        _region("ball: [vx, vy]", "ball: [vxx, vy]"), ModelSchemaError,
+        "conditions.start.region[1].ball[0]: unknown coordinate 'vxx'; did you mean 'vx'? "
+        "(state: [x, y, vx, vy])", 9),
+    "coordinate in two constraints": (
+        _region("ball: [vx, vy]", "ball: [x, vy]"), ModelSchemaError,
+        "conditions.start.region[1].ball[0]: coordinate 'x' is already constrained by region[0]; a "
+        "coordinate may appear in at most one constraint of a region", 9),
+    "coordinate twice in a constraint": (
+        _region("ball: [vx, vy]", "ball: [vx, vx]"), ModelSchemaError,
+        "conditions.start.region[1].ball[1]: coordinate 'vx' is named twice in this constraint", 9),
+    "radius zero": (
+        _region("radius: 0.5}", "radius: 0}"), ModelSchemaError,
+        "conditions.start.region[0].radius: expected a radius > 0, found 0", 8),
+    "negative radius": (
+        _region("radius: 0.5}", "radius: -1}"), ModelSchemaError,
+        "conditions.start.region[0].radius: expected a radius > 0, found -1", 8),
+    "radius not a number": (
+        _region("radius: 0.5}", "radius: big}"), ModelSchemaError,
+        "conditions.start.region[0].radius: expected a number (a radius > 0), found the text 'big'", 8),
+    "low above high": (
+        _region("low: [9.0, 16.0]", "low: [12.0, 16.0]"), ModelSchemaError,
+        "conditions.goal.region[0].low[0]: low 12.0 exceeds high 11.0 for coordinate 'x'", 13),
+    "center of the wrong length": (
+        _region("center: [1.5, 1.5]", "center: [1.5, 1.5, 0]"), ModelSchemaError,
+        "conditions.start.region[0].center: expected 2 numbers for center (one per coordinate of [x, y]), "
+        "found 3", 8),
+    "low of the wrong length": (
+        _region("low: [9.0, 16.0]", "low: [9.0]"), ModelSchemaError,
+        "conditions.goal.region[0].low: expected 2 numbers for low (one per coordinate of [x, y]), found 1",
+        13),
+    "high of the wrong length": (
+        _region("high: [11.0, 18.0]", "high: [11.0, 18.0, 1.0]"), ModelSchemaError,
+        "conditions.goal.region[0].high: expected 2 numbers for high (one per coordinate of [x, y]), "
+        "found 3", 13),
+    "center not finite": (
+        _region("center: [1.5, 1.5]", "center: [.nan, 1.5]"), ModelSchemaError,
+        "conditions.start.region[0].center[0]: expected a finite number (center of coordinate 'x'), "
+        "found nan", 8),
+    "both ball and box": (
+        _region("{ball: [vx, vy],", "{ball: [vx, vy], box: [vx, vy],"), ModelSchemaError,
+        "conditions.start.region[1]: a constraint is a ball or a box, found both 'ball' and 'box'", 9),
+    "neither ball nor box": (
+        _region("{ball: [vx, vy], center: [0, 0]", "{center: [0, 0]"), ModelSchemaError,
+        "conditions.start.region[1]: a constraint needs 'ball' (with center and radius) or 'box' (with "
+        "low and high), found neither", 9),
+    "box key in a ball": (
+        _region("{ball: [vx, vy], center: [0, 0]", "{ball: [vx, vy], low: [0, 0]"), ModelSchemaError,
+        "conditions.start.region[1].low: unknown key 'low' (allowed: ball, center, radius)", 9),
+    "missing radius": (
+        _region("{ball: [vx, vy], center: [0, 0], radius: 0.5}", "{ball: [vx, vy], center: [0, 0]}"),
+        ModelSchemaError,
+        "conditions.start.region[1]: missing required key 'radius' in a ball constraint", 9),
+    "constraint not a mapping": (
+        _region("      - {ball: [vx, vy], center: [0, 0], radius: 0.5}\n", "      - vx\n"), ModelSchemaError,
+        "conditions.start.region[1]: expected a constraint (a mapping such as {ball: [x, y], center: "
+        "[0, 0], radius: 1} or {box: [x], low: [0], high: [1]}), found the text 'vx'", 9),
+    "no coordinates named": (
+        _region("ball: [x, y]", "ball: []"), ModelSchemaError,
+        "conditions.start.region[0].ball: expected a coordinate name or a non-empty list of names "
+        "(state: [x, y, vx, vy]), found a list", 8),
+    "empty region": (
+        _region("    region:\n      - {ball: [x, y], center: [1.5, 1.5], radius: 0.5}\n"
+                "      - {ball: [vx, vy], center: [0, 0], radius: 0.5}\n", "    region: []\n"),
+        ModelSchemaError,
+        "conditions.start.region: expected a region (a non-empty list of ball and box constraints), "
+        "found a list", 7),
+    "misspelt region": (  # the line of the key's value, as for every key
+        _region("    region:\n      - {ball: [x, y]", "    regions:\n      - {ball: [x, y]"),
+        ModelSchemaError,
+        "conditions.start.regions: unknown key 'regions'; did you mean 'region'? (allowed: region)", 8),
+    "region without state": (
+        _region("state: [x, y, vx, vy]\n", ""), ModelSchemaError,
+        "conditions.start.region: condition 'start' is a region, but the model names no coordinates; "
+        "add state: [x, y, ...] listing them", 7),
+    "empty state": (
+        _region("state: [x, y, vx, vy]", "state: []"), ModelSchemaError,
+        "state: expected a non-empty list of coordinate names (state: [x, y, ...]), found a list", 2),
+    "coordinate named twice": (
+        _region("state: [x, y, vx, vy]", "state: [x, y, vx, x]"), ModelSchemaError,
+        "state[3]: coordinate 'x' is named twice", 2),
+    "coordinate not a name": (
+        _region("state: [x, y, vx, vy]", "state: [x, y, vx, 4]"), ModelSchemaError,
+        "state[3]: expected a non-empty name, found the int 4", 2),
+    "initial of the wrong length": (
+        _region("initial: [1.5, 1.5, 0.0, 0.0]", "initial: [1.5, 1.5, 0.0]"), ModelSchemaError,
+        "initial: expected a state of 4 numbers (one per coordinate of state: [x, y, vx, vy]), found 3", 3),
+    "initial not a list": (
+        _region("initial: [1.5, 1.5, 0.0, 0.0]", "initial: start"), ModelSchemaError,
+        "initial: expected a state of 4 numbers (one per coordinate of state: [x, y, vx, vy]), found the "
+        "text 'start'", 3),
+    "initial with text": (
+        _region("initial: [1.5, 1.5, 0.0, 0.0]", "initial: [1.5, a, 0.0, 0.0]"), ModelSchemaError,
+        "initial[1]: expected a number (coordinate 'y'), found the text 'a'", 3),
+    "listed state of the wrong length": (
+        _region("door: [[5.5, 2.5, 0, 0]]", "door: [[5.5, 2.5]]"), ModelSchemaError,
+        "conditions.door[0]: expected a state of 4 numbers (one per coordinate of state: [x, y, vx, vy]), "
+        "found 2", 10),
+    "listed state with a boolean": (
+        _region("door: [[5.5, 2.5, 0, 0]]", "door: [[5.5, 2.5, 0, true]]"), ModelSchemaError,
+        "conditions.door[0][3]: expected a number (coordinate 'vy'), found the boolean true", 10),
+    "condition neither list nor region": (
+        _region("door: [[5.5, 2.5, 0, 0]]", "door: 7"), ModelSchemaError,
+        "conditions.door: expected a list of states or {region: [...]}, found the int 7", 10),
+    "rollout state of the wrong length": (
+        _region("success_prob: 0.9}", "rollouts: [{state: [1.5, 1.5], successes: 1, trials: 2}]}"),
+        ModelSchemaError,
+        "subsystems.s1.rollouts[0].state: expected a state of 4 numbers (one per coordinate of state: "
+        "[x, y, vx, vy]), found 2", 15),
+    "rollout state outside the region": (
+        _region("success_prob: 0.9}", "rollouts: [{state: [3.0, 1.5, 0, 0], successes: 1, trials: 2}]}"),
+        ModelValidationError,
+        "subsystems.s1.rollouts[0].state: state [3.0, 1.5, 0, 0] is not in the entry set of 's1'", 15),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REGION_CASES))
+def test_bad_region_input_message(case: str) -> None:
+    text, cls, fragment, line = REGION_CASES[case]
+    with pytest.raises((ModelFileError, ModelValidationError)) as info:
+        _load(text)
+    exc = info.value
+    problems = exc.problems if isinstance(exc, ModelValidationError) else (exc,)
+    if cls is not ModelValidationError:
+        assert isinstance(problems[0], cls)
+    first = problems[0]
+    assert re.search(re.escape(fragment), str(first)), str(first)
+    assert first.file == "bad.yaml" and first.line == line
+    assert str(first).startswith(f"bad.yaml:{line}: ")
+
+
+@pytest.mark.parametrize("case", sorted(REGION_CASES))
+def test_bad_region_input_cli_exit_2_one_message(case: str, tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    text, _, fragment, line = REGION_CASES[case]
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    assert main([str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.count("\n") == 1
+    assert err.startswith(f"hlm-check: error: {path}:{line}: ")
+    assert fragment in err
