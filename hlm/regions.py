@@ -736,19 +736,23 @@ class Region:
 
     def _alternating(self, mine: Sequence[int], other: Region, theirs: Sequence[int]) -> np.ndarray | None:
         """A common point of the component's parts found by alternating projections and confirmed
-        exactly, or None."""
+        exactly, or None.
+
+        Both regions' points are tried as starts, each projected first onto either side, so
+        that the answer does not depend on which region asks.
+        """
         a = [self.constraints[k] for k in mine]
         b = [other.constraints[j] for j in theirs]
-        x = self.point()
-        for _ in range(200):
-            for con in b:
-                x = _con_project(con, x)
-            if _all_in(a, x.tolist()) and _all_in(b, x.tolist()):
-                return x
-            for con in a:
-                x = _con_project(con, x)
-            if _all_in(a, x.tolist()) and _all_in(b, x.tolist()):
-                return x
+        for start in (self.point(), other.point()):
+            for first, second in ((b, a), (a, b)):
+                x = start
+                for _ in range(100):
+                    for cons in (first, second):
+                        for con in cons:
+                            x = _con_project(con, x)
+                        values = x.tolist()
+                        if _all_in(a, values) and _all_in(b, values):
+                            return x
         return None
 
     def _undecidable(self, other: Region, exc: _Undecided) -> UndecidableRelationError:

@@ -517,6 +517,8 @@ def test_exit_region_covered_only_by_a_union_cannot_be_decided() -> None:
 
 
 def test_undecidable_relation_in_a_model_is_a_located_problem() -> None:
+    # a and b meet only where x = 0, y = 1, z = 0.5, each with two balls over the other's
+    # coordinates (tests/test_regions.py, test_undecidable_relation_names_both_conditions)
     text = """\
 version: 1
 state: [x, y, z, w]
@@ -529,8 +531,8 @@ conditions:
       - {ball: [z, w], center: [0, 0], radius: 1}
   b:
     region:
-      - {ball: [y, z], center: [2, 1], radius: 1}
-      - {ball: [w, x], center: [0, 0], radius: 1}
+      - {ball: [y, z], center: [2, 0.5], radius: 1}
+      - {ball: [w, x], center: [0, 0.5], radius: 1}
   goal: [[5, 5, 5, 5]]
 subsystems:
   s: {entry: a, exit: goal, horizon: 5}

@@ -14,6 +14,7 @@ from scipy import stats
 
 from hlm import build_hlm, load_hlm, load_model, parse_model
 from hlm.errors import RegionError, UndecidableRelationError
+from hlm.model import RolloutCounts
 from hlm.regions import Ball, Box, Region
 from hlm_cli.check import main
 from tests.conftest import MODELS, requires_storm
@@ -172,12 +173,13 @@ def test_unbounded_coordinate() -> None:
 
 
 def test_undecidable_relation_names_both_conditions() -> None:
-    # A = {x^2 + y^2 <= 1, z^2 + w^2 <= 1}, B = {(y - 2)^2 + (z - 1)^2 <= 1, w^2 + x^2 <= 1} meet
-    # only at (0, 1, 1, 0): each has two balls over the other's coordinates, no projections
-    # are disjoint and alternating projections only approach the point.
+    # A = {x^2 + y^2 <= 1, z^2 + w^2 <= 1} and B = {(y - 2)^2 + (z - 0.5)^2 <= 1,
+    # w^2 + (x - 0.5)^2 <= 1} meet only where y = 1, x = 0, z = 0.5: each has two balls over the
+    # other's coordinates, no pair of projections is disjoint, and alternating projections only
+    # approach the common points.
     a = Region((ball((0.0, 0.0), 1.0, (0, 1)), ball((0.0, 0.0), 1.0, (2, 3))), 4, name="left")
-    b = Region((ball((2.0, 1.0), 1.0, (1, 2)), ball((0.0, 0.0), 1.0, (3, 0))), 4, name="right")
-    assert a.contains_exact((0.0, 1.0, 1.0, 0.0)) and b.contains_exact((0.0, 1.0, 1.0, 0.0))
+    b = Region((ball((2.0, 0.5), 1.0, (1, 2)), ball((0.0, 0.5), 1.0, (3, 0))), 4, name="right")
+    assert a.contains_exact((0.0, 1.0, 0.5, 0.0)) and b.contains_exact((0.0, 1.0, 0.5, 0.0))
     with pytest.raises(UndecidableRelationError, match=re.escape(
             "cannot decide exactly how 'left' and 'right' relate (subset, disjoint or partly "
             "overlapping): over the coordinates [x0, x1, x2, x3] both regions have several "
@@ -185,7 +187,7 @@ def test_undecidable_relation_names_both_conditions() -> None:
         a.relation(b)
     assert info.value.first == "left" and info.value.second == "right"
     # moved apart in x (B's second ball), the projections onto x are disjoint: decided
-    c = Region((ball((2.0, 1.0), 1.0, (1, 2)), ball((0.0, 3.0), 1.0, (3, 0))), 4)
+    c = Region((ball((2.0, 0.5), 1.0, (1, 2)), ball((0.0, 3.0), 1.0, (3, 0))), 4)
     assert a.relation(c) == "disjoint"
 
 
@@ -197,6 +199,52 @@ def test_points_relation_and_single_points() -> None:
     assert dot.single_point() == (1.0, 2.0) and UNIT.single_point() is None
     assert dot.relation_to_points([(1, 2)]) == "equal"
     assert dot.relation_to_points([(1, 2), (0, 0)]) == "subset"
+
+
+def _random_region(rng: np.random.Generator, dim: int) -> Region:
+    """Balls and boxes (two-decimal data) over a random grouping of some of the coordinates."""
+    order = [int(i) for i in rng.permutation(dim)]
+    used = order[:max(1, dim - int(rng.integers(0, dim + 1)))]
+    cons: list[Ball | Box] = []
+    i = 0
+    while i < len(used):
+        size = int(rng.integers(1, len(used) - i + 1))
+        coords, i = tuple(used[i:i + size]), i + size
+        if rng.random() < 0.5:
+            cons.append(Ball(coords, tuple(np.round(rng.uniform(-2, 2, size), 2)),
+                             float(np.round(rng.uniform(0.2, 2), 2))))
+        else:
+            low = np.round(rng.uniform(-2, 2, size), 2)
+            cons.append(Box(coords, tuple(low), tuple(low + np.round(rng.uniform(0, 3, size), 2))))
+    return Region(tuple(cons), dim)
+
+
+def test_relations_agree_with_samples_and_witnesses() -> None:
+    """Random pairs: the exact relation is symmetric, samples of A never contradict it, and the
+    witnesses lie where they should (up to rounding)."""
+    rng = np.random.default_rng(0)
+    seen: dict[str, int] = {}
+    flip = {"subset": "superset", "superset": "subset"}
+    for t in range(1000):
+        dim = int(rng.integers(1, 5))
+        a, b = _random_region(rng, dim), _random_region(rng, dim)
+        try:
+            rel = a.relation(b)
+        except UndecidableRelationError:
+            continue
+        seen[rel] = seen.get(rel, 0) + 1
+        assert b.relation(a) == flip.get(rel, rel)
+        in_b = b.contains(a.sample(200, np.random.default_rng(t), [-6.0] * dim, [6.0] * dim))
+        both, only = a.witness_intersection(b), a.witness_difference(b)
+        if rel == "disjoint":
+            assert not in_b.any() and both is None
+        elif rel in ("subset", "equal"):
+            assert in_b.all() and only is None
+        else:
+            assert both is not None and only is not None
+            assert a.distance(both)[0] <= 1e-9 and b.distance(both)[0] <= 1e-9
+            assert a.distance(only)[0] <= 1e-9 and b.distance(only)[0] > 0
+    assert set(seen) == {"overlap", "disjoint", "subset", "superset"} and min(seen.values()) >= 50
 
 
 # -- membership, distance, description, sampling ---------------------------------------------
@@ -266,6 +314,33 @@ def test_malformed_regions() -> None:
         Region((ball((0.0, 0.0), 1.0), box((0.0,), (1.0,), (0,))), 2)
     with pytest.raises(RegionError, match=re.escape("regions of dimensions 2 and 3 cannot be compared")):
         UNIT.relation(Region((ball((0.0,), 1.0),), 3))
+
+
+# -- bounds from counts at region entry sets --------------------------------------------------
+
+
+def test_region_entry_counts_bound_an_average_only() -> None:
+    from verification.bounds import lower_bound, upper_bound
+    from verification.subsystem_bounds import subsystem_bound
+
+    rs = (RolloutCounts(95, 100, (1.5, 1.5, 0.0, 0.0)), RolloutCounts(190, 200))  # a point and pooled
+    b = subsystem_bound("c1", rs, 0.01, entry_regions=["start"])
+    assert b.scope == "pooled" and b.lower == 0.0 and b.entry_regions == ("start",)
+    assert b.average_lower == pytest.approx(lower_bound(285, 300, 0.99))
+    assert b.upper == pytest.approx(upper_bound(285, 300, 0.99))
+    assert "averaged over the sampled entry distribution" in b.note and "lower bound 0" in b.note
+    ok = subsystem_bound("c1", rs, 0.01, entry_regions=["start"], accept_pooled=True)
+    assert ok.lower == pytest.approx(lower_bound(285, 300, 0.99)) and "not on the minimum" in ok.note
+
+
+def test_successes_needed_at_a_region_entry(tmp_path: Path) -> None:
+    from verification.certify import certify_hlm, successes_needed
+
+    path = _with(tmp_path, {n: "rollouts: {successes: 300, trials: 300}" for n in PAPER})
+    hlm = load_hlm(str(path))
+    assert successes_needed(certify_hlm(hlm, 0.99), "c1", 0.99) == ((None, None),)
+    accepted = successes_needed(certify_hlm(hlm, 0.99, accept_pooled=True), "c1", 0.99)
+    assert len(accepted) == 1 and accepted[0][0] is None and isinstance(accepted[0][1], int)
 
 
 # -- region models: the continuous labyrinth and hlm-check ------------------------------------
