@@ -113,8 +113,10 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                         "best value below --plateau-min")
     g.add_argument("--optimal-caps", action="store_true", default=d.optimal_caps,
                    help="cap every subsystem at the best value any policy attains on the known MDP")
-    g.add_argument("--stochastic", action="store_true", default=not d.deterministic,
-                   help="evaluate and run sampled actions instead of the policies' modes")
+    g.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=None,
+                   help="evaluate and run sampled actions instead of the policies' modes (default: off; on "
+                        "for point-maze, whose physics is deterministic: composed rollouts of a "
+                        "deterministic policy from one initial state would all be one trajectory)")
     g.add_argument("--start-from-file", action="store_true", default=d.start_from_file,
                    help="start from the model file's success figures instead of measuring the untrained "
                         "policies")
@@ -132,8 +134,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--reward", choices=("paper", "sparse"), default="paper",
                    help="subsystem reward on point-maze: the paper's (minus the distance to the exit per "
                         "step, +100 at the exit, -10,000 in lava; default) or 1 at the exit")
-    t.add_argument("--normalize-reward", action=argparse.BooleanOptionalAction, default=None,
-                   help="scale training rewards by a running return estimate (default: on for point-maze)")
+    t.add_argument("--normalize", dest="normalize_reward", action=argparse.BooleanOptionalAction,
+                   default=None, help="standardise observations and scale rewards by running estimates "
+                                      "while training (VecNormalize; default: on for point-maze)")
     t.add_argument("--train-horizon", type=_horizon, default=None, metavar="N|horizon",
                    help="steps per training episode (default: 1600 on the labyrinth, as the paper; the "
                         "subsystem's horizon on the small scenario)")
@@ -151,6 +154,7 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
         observation=args.observation or (ppo.observation if paper else OUR_OBSERVATION),
         n_envs=args.n_envs or (1 if paper else ppo.n_envs),
         normalize_reward=continuous if args.normalize_reward is None else args.normalize_reward,
+        normalize_observation=continuous if args.normalize_reward is None else args.normalize_reward,
         train_horizon=world.train_horizon if horizon is None else (None if horizon == 0 else horizon))
     threshold = args.threshold if args.threshold is not None else (
         file_threshold if file_threshold is not None else DEFAULTS.threshold)
@@ -163,7 +167,8 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
         keep_best=(False if paper else DEFAULTS.keep_best) if args.keep_best is None else args.keep_best,
         plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
         restart_patience=args.restart, optimal_caps=args.optimal_caps,
-        deterministic=not args.stochastic, start_from_file=args.start_from_file,
+        deterministic=not (continuous if args.stochastic is None else args.stochastic),
+        start_from_file=args.start_from_file,
         max_total_steps=args.max_steps, seed=args.seed, ppo=ppo)
 
 

@@ -67,6 +67,10 @@ class PPOConfig:
     """Scale the training rewards by a running estimate of the discounted return's standard deviation
     (Stable-Baselines3's ``VecNormalize``, rewards only; the policy's observations are left as they are).
     The continuous labyrinth's shaped reward (``docs/labyrinth.md``, "Continuous version") needs it."""
+    normalize_observation: bool = False
+    """Standardise the policy's observations by their running mean and variance during training
+    (``VecNormalize``); every policy kept or saved carries the statistics of its time, frozen. The
+    continuous labyrinth learns with it (``docs/labyrinth.md``) and hardly without."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the policy and of the value network (Stable-Baselines3's default)."""
     device: str = "cpu"

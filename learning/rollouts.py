@@ -230,7 +230,7 @@ def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[Subsy
                         ok = c2 >= 0 and bool(has_policy[c2])
                         cur[ex] = c2 if ok else -1
                         t[ex] = 0
-                        gone = ~ok | (runs[ex] > hlm.n_states)
+                        gone = (runs[ex] > hlm.n_states) | (not ok)
                         why[ex[gone]] = "no subsystem" if not ok else "cycle"
                         done[sel[exited][gone]] = True
                 why[rows[failed]] = "failure"

@@ -24,7 +24,7 @@ travel inside the zip.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Protocol, cast
@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor, VecNormalize
 
 from hlm.errors import ParameterError
@@ -274,19 +275,34 @@ class SB3PPOTrainer:
             return lambda: make_subtask(config.seed + i)
 
         vec: VecEnv = VecMonitor(DummyVecEnv([make(i) for i in range(config.n_envs)]))
-        if config.normalize_reward:
-            vec = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=config.gamma)
+        if config.normalize_reward or config.normalize_observation:
+            vec = VecNormalize(vec, norm_obs=config.normalize_observation,
+                               norm_reward=config.normalize_reward, gamma=config.gamma)
         self.vec_env = vec
 
-    def _attach(self, model: PPO, reward_stats: dict[str, Any] | None = None) -> None:
+    def _attach(self, model: PPO, stats: Mapping[str, Any] | None = None) -> None:
         self.model = model
-        if reward_stats is not None and isinstance(self.vec_env, VecNormalize):
-            rms = self.vec_env.ret_rms
-            rms.mean = np.asarray(reward_stats["mean"], dtype=np.float64)
-            rms.var = np.asarray(reward_stats["var"], dtype=np.float64)
-            rms.count = float(reward_stats["count"])
+        if stats is not None and isinstance(self.vec_env, VecNormalize):
+            for key, rms in (("reward_stats", self.vec_env.ret_rms), ("obs_stats", self.vec_env.obs_rms)):
+                if key in stats and isinstance(rms, RunningMeanStd):
+                    _set_stats(rms, stats[key])
         self._write_meta()
-        self._policy = SB3Policy(model.policy, self.observe)
+        self._policy = SB3Policy(model.policy, self._observer(frozen=False))
+
+    def _observer(self, frozen: bool) -> Observer:
+        """The policy's observation of states: the environment's, normalised as in training.
+
+        ``frozen``: with the normalisation's statistics of now (a snapshot's); else a live view.
+        """
+        vec = self.vec_env
+        if not (isinstance(vec, VecNormalize) and vec.norm_obs):
+            return self.observe
+        rms = vec.obs_rms
+        assert isinstance(rms, RunningMeanStd)  # a box observation
+        clip, eps = float(vec.clip_obs), float(vec.epsilon)
+        if not frozen:
+            return lambda states: _normalizer(self.observe, _stats(rms), clip, eps)(states)
+        return _normalizer(self.observe, _stats(rms), clip, eps)
 
     def _write_meta(self) -> None:
         """The configuration, the subsystem and the reward normalisation's statistics, for the zip."""
@@ -295,9 +311,12 @@ class SB3PPOTrainer:
             "config": asdict(self.config),
             "subsystem": {"name": task.name, "entry_states": list(task.entry_states),
                           "exit_states": list(task.exit_states), "horizon": task.horizon}}
-        if isinstance(self.vec_env, VecNormalize):
-            rms = self.vec_env.ret_rms
-            meta["reward_stats"] = {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
+        vec = self.vec_env
+        if isinstance(vec, VecNormalize):
+            meta["reward_stats"] = _stats(vec.ret_rms)
+            if vec.norm_obs and isinstance(vec.obs_rms, RunningMeanStd):
+                meta["obs_stats"] = {**_stats(vec.obs_rms), "clip": float(vec.clip_obs),
+                                     "epsilon": float(vec.epsilon)}
         setattr(self.model, _META_KEY, meta)
 
     @property
@@ -332,7 +351,7 @@ class SB3PPOTrainer:
     def snapshot(self) -> PolicySnapshot:
         """A deep copy of the current policy network (and its optimizer state)."""
         net = _copy_net(self.model.policy)
-        return PolicySnapshot(steps=self.steps_done, policy=SB3Policy(net, self.observe))
+        return PolicySnapshot(steps=self.steps_done, policy=SB3Policy(net, self._observer(frozen=True)))
 
     def restore(self, snapshot: PolicySnapshot) -> None:
         """Load a snapshot's network and optimizer state; ``steps_done`` keeps counting.
@@ -395,15 +414,47 @@ class SB3PPOTrainer:
         trainer = cls.__new__(cls)
         trainer._setup(subsystem, config, env_factory, observe, adapter)
         model.set_env(trainer.vec_env)
-        trainer._attach(model, meta.get("reward_stats"))
+        trainer._attach(model, meta)
         return trainer
 
     @staticmethod
     def load_policy(path: str | Path, observe: Observer) -> SB3Policy:
-        """The policy saved in a trainer zip (:meth:`save`), as a frozen :class:`SB3Policy`."""
+        """The policy saved in a trainer zip (:meth:`save`), as a frozen :class:`SB3Policy`.
+
+        ``observe`` is the environment's observation; the observation normalisation saved with the
+        policy (if any) is applied on top of it, frozen.
+        """
         torch.set_num_threads(1)
         model = PPO.load(path, device="cpu")
+        stats = (getattr(model, _META_KEY, None) or {}).get("obs_stats")
+        if stats is not None:
+            observe = _normalizer(observe, stats, float(stats["clip"]), float(stats["epsilon"]))
         return SB3Policy(model.policy, observe)
+
+
+def _stats(rms: RunningMeanStd) -> dict[str, Any]:
+    """A running mean and variance as JSON data."""
+    return {"mean": np.asarray(rms.mean, dtype=np.float64).tolist(),
+            "var": np.asarray(rms.var, dtype=np.float64).tolist(), "count": float(rms.count)}
+
+
+def _set_stats(rms: RunningMeanStd, stats: Mapping[str, Any]) -> None:
+    rms.mean = np.asarray(stats["mean"], dtype=np.float64)
+    rms.var = np.asarray(stats["var"], dtype=np.float64)
+    rms.count = float(stats["count"])
+
+
+def _normalizer(observe: Observer, stats: Mapping[str, Any], clip: float, epsilon: float) -> Observer:
+    """``observe`` followed by VecNormalize's observation normalisation at fixed statistics."""
+    mean = np.asarray(stats["mean"], dtype=np.float64)
+    scale = np.sqrt(np.asarray(stats["var"], dtype=np.float64) + epsilon)
+
+    def normalized(states: Any) -> np.ndarray:
+        obs = np.asarray(observe(states), dtype=np.float64)
+        out: np.ndarray = np.clip((obs - mean) / scale, -clip, clip).astype(np.float32)
+        return out
+
+    return normalized
 
 
 def _copy_net(net: ActorCriticPolicy) -> ActorCriticPolicy:

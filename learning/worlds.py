@@ -210,15 +210,20 @@ class ContinuousWorld:
         return _maze_geometry(self.rows)
 
     def make_env(self) -> Any:
-        """A new :class:`~learning.envs.point_maze.ContinuousMazeEnv` (no time limit of its own)."""
+        """A new :class:`~learning.envs.point_maze.ContinuousMazeEnv` (no time limit of its own) that
+        observes :meth:`observe`'s scaled state."""
+        import gymnasium as gym
+
         from learning.envs.point_maze import ContinuousMazeEnv
 
-        return ContinuousMazeEnv(rows=self.rows, max_steps=10**9, reward="none")
+        env = ContinuousMazeEnv(rows=self.rows, max_steps=10**9, reward="none")
+        space = gym.spaces.Box(low=-np.inf, high=np.inf, shape=(4,), dtype=np.float32)
+        return gym.wrappers.TransformObservation(env, lambda obs: self.observe(np.asarray([obs]))[0], space)
 
     def reset_to(self, env: Any, state: State, seed: int | None = None) -> Any:
-        """Start at ``state`` exactly."""
+        """Start at ``state`` exactly; the scaled observation."""
         obs, _ = env.reset(seed=seed, options={"state": tuple(state)})  # type: ignore[arg-type]
-        return self.observe(np.asarray([obs]))[0]
+        return obs
 
     def state_of(self, env: Any) -> State:
         """The ball's (x, y, vx, vy)."""
