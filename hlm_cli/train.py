@@ -206,6 +206,11 @@ def build_plot_parser() -> argparse.ArgumentParser:
                    help="total steps at which to show the specification table (default: the first "
                         "iteration and the iterations where the synthesized route changes)")
     p.add_argument("--out", default=None, metavar="DIR", help="where to write (default: the run folder)")
+    p.add_argument("--trajectories", type=int, default=20, metavar="N",
+                   help="a continuous run's maze.png: composed rollouts of the final meta-policy to draw "
+                        "(default 20; 0: no maze picture)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="the seed of those rollouts (default: the run's seed)")
     return p
 
 
@@ -335,7 +340,10 @@ def _plot(argv: Sequence[str]) -> int:
             at = [int(float(x)) for x in args.at.split(",") if x.strip()]
         except ValueError:
             raise UsageError(f"--at: expected step counts separated by commas, found '{args.at}'") from None
-    for path in plot_run(args.run, out=args.out, at=at):
+    for flag, value in (("--trajectories", args.trajectories), ("--seed", args.seed)):
+        if value is not None and value < 0:
+            raise UsageError(f"{flag}: expected an integer >= 0, found {value}")
+    for path in plot_run(args.run, out=args.out, at=at, trajectories=args.trajectories, seed=args.seed):
         print(path)
     return EXIT_MET
 

@@ -1,6 +1,6 @@
 """Figures of an ICRL run, drawn from its ``log.jsonl`` (:func:`learning.run_folder.read_log`).
 
-:func:`plot_run` writes three PNGs into the run folder:
+:func:`plot_run` writes these PNGs into the run folder:
 
 - ``task_success.png``: the HLM's predicted task success and the measured
   success of the composed system (with its 99% Clopper-Pearson interval)
@@ -9,7 +9,19 @@
 - ``schedule.png``: which subsystem trained when (the training schedule);
 - ``specifications.png``: the synthesized subtask specifications p_c at
   chosen points, with the estimates and the route (the paper's Table 1); the
-  same table is also written as ``specifications.md``.
+  same table is also written as ``specifications.md``;
+- ``maze.png``, for a continuous run only (``--env point-maze[:MAP]``): the
+  maze from above with the conditions' regions and composed rollouts of the
+  final meta-policy (:mod:`learning.maze_picture`).
+
+The task-success figure draws, besides the measurement, the HLM certificate's
+value per iteration, labelled by its kind (``exact``; ``rollouts``, certified
+only at the circled looks; ``sampled``, a bound on the success averaged over
+entry states drawn from regions), and the end-to-end certificate's lower bound
+on the composed system where the records have one.
+
+Only the maze picture imports torch, Stable-Baselines3 or Gymnasium (lazily);
+importing this module imports not even matplotlib.
 """
 
 from __future__ import annotations
@@ -38,30 +50,75 @@ def _names(records: Sequence[dict[str, Any]]) -> list[str]:
     return list(records[0]["estimates"])
 
 
+def _stairs(xs: Sequence[float], ys: Sequence[float], tail: float) -> tuple[list[float], list[float]]:
+    """A step function's points with the last value carried ``tail`` further right, so that the
+    last iteration's value shows as a step of its own and not only as a rise at the right edge."""
+    return [*xs, xs[-1] + tail], [*ys, ys[-1]]
+
+
+_KIND_LABELS = {
+    "exact": "HLM certificate (exact values)",
+    "rollouts": "HLM lower bound from rollouts (certified at looks, o)",
+    "sampled": "HLM lower bound on success averaged over\nsampled entry states (certified at looks, o)",
+}
+"""The legend of the HLM certificate's line, by its kind (:data:`learning.records.CertificateKind`)."""
+
+
+def certificate_label(records: Sequence[dict[str, Any]]) -> str:
+    """The legend of the HLM certificate's line: by the kinds of the records' certificates (a
+    ``sampled`` one, whose bounds are averages over entry states, names that first)."""
+    kinds = {r["certificate"].get("kind") for r in records if r.get("certificate")}
+    for kind in ("sampled", "rollouts", "exact"):
+        if kind in kinds:
+            return _KIND_LABELS[kind]
+    return "certified lower bound"  # records of before the kinds
+
+
 def plot_task_success(records: Sequence[dict[str, Any]], path: Path, threshold: float | None = None) -> Path:
-    """Predicted and measured task success, and each subsystem's estimate, against total steps."""
+    """Predicted and measured task success, and each subsystem's estimate, against total steps.
+
+    The top panel also draws the HLM certificate's value per iteration (labelled by its kind: a
+    ``sampled`` certificate bounds the success averaged over entry states drawn from regions, and
+    with rollouts a value between looks only guides the synthesis; looks are circled) and, where
+    the records have one, the end-to-end certificate's lower bound on the composed system's
+    success from the initial state (filled where it meets the threshold).
+    """
     plt = _pyplot()
     steps = [r["total_steps"] for r in records]
+    tail = max(1.0, 0.04 * (steps[-1] - steps[0]))
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(9, 7.5), sharex=True,
                                       gridspec_kw={"height_ratios": [1.2, 1]})
     measured = [r["measured"]["rate"] for r in records]
     lo = [r["measured"]["ci99"][0] for r in records]
     hi = [r["measured"]["ci99"][1] for r in records]
-    top.fill_between(steps, lo, hi, step="post", color="tab:orange", alpha=0.2,
+    xs, lo_s = _stairs(steps, lo, tail)
+    top.fill_between(xs, lo_s, _stairs(steps, hi, tail)[1], step="post", color="tab:orange", alpha=0.2,
                      label="measured, 99% interval")
-    top.step(steps, measured, where="post", color="tab:orange", marker="o", ms=3,
+    top.step(*_stairs(steps, measured, tail), where="post", color="tab:orange", lw=1.5,
              label="measured (composed system)")
-    top.step(steps, [r["predicted"] for r in records], where="post", color="tab:blue", lw=2,
-             label="predicted (HLM)")
+    top.plot(steps, measured, "o", color="tab:orange", ms=3)
+    top.step(*_stairs(steps, [r["predicted"] for r in records], tail), where="post", color="tab:blue",
+             lw=2, label="predicted (HLM)")
     certs = [(r["total_steps"], r["certificate"]["value"]) for r in records if r.get("certificate")]
     if certs:  # with rollouts, a bound between looks guides the synthesis and certifies nothing
-        rollouts = any(r["certificate"].get("kind") == "rollouts" for r in records if r.get("certificate"))
-        label = "lower bound (certified at looks, o)" if rollouts else "certified lower bound"
-        top.step(*zip(*certs, strict=True), where="post", color="tab:green", ls="--", label=label)
+        cx, cy = zip(*certs, strict=True)
+        top.step(*_stairs(cx, cy, tail), where="post", color="tab:green", ls="--",
+                 label=certificate_label(records))
         looks = [(r["total_steps"], r["certificate"]["value"]) for r in records
                  if r.get("certificate") and r["certificate"].get("look")]
         if looks:
             top.plot(*zip(*looks, strict=True), "o", color="tab:green", mfc="none", ms=7)
+    e2e = [(r["total_steps"], r["end_to_end"]) for r in records if r.get("end_to_end")]
+    if e2e:
+        ex = [x for x, _ in e2e]
+        ey = [e["value"] for _, e in e2e]
+        confidence = e2e[-1][1]["confidence"]
+        top.step(*_stairs(ex, ey, tail), where="post", color="tab:purple", ls="-.", lw=1.5,
+                 label=f"end-to-end lower bound (composed system,\nconfidence {confidence:g}; filled: meets)")
+        top.plot(ex, ey, "D", color="tab:purple", mfc="none", ms=4)
+        met = [(x, e["value"]) for x, e in e2e if e.get("holds")]
+        if met:
+            top.plot(*zip(*met, strict=True), "D", color="tab:purple", ms=5)
     if threshold is not None:
         top.axhline(threshold, color="black", ls=":", lw=1, label=f"threshold {threshold:g}")
     routes = [r["synthesis"]["route"] if r.get("synthesis") else None for r in records]
@@ -79,7 +136,7 @@ def plot_task_success(records: Sequence[dict[str, Any]], path: Path, threshold: 
         if max(est) <= 0 and not any(r["steps"][name] for r in records):
             continue
         color = _COLORS[i % len(_COLORS)]
-        bottom.step(steps, est, where="post", color=color, label=name)
+        bottom.step(*_stairs(steps, est, tail), where="post", color=color, label=name)
         capped = next((r for r in records if name in r.get("caps", {})
                        and r["caps"][name]["reason"] in ("n_max", "plateau")), None)
         if capped is not None:
@@ -223,11 +280,17 @@ def specifications_markdown(records: Sequence[dict[str, Any]], at: Sequence[int]
     return "\n".join(lines) + "\n\n" + "\n".join(routes) + "\n"
 
 
-def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] | None = None) -> list[Path]:
+def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] | None = None,
+             trajectories: int = 20, seed: int | None = None) -> list[Path]:
     """Write a run's figures (and ``specifications.md``); returns the paths written.
 
+    A continuous run (``--env point-maze[:MAP]``) also gets ``maze.png``
+    (:func:`learning.maze_picture.plot_maze`): the maze from above with ``trajectories``
+    composed rollouts of its final meta-policy (0: no picture), which reopens the run's policies
+    and so needs the ``continuous`` extra; the other figures read only the log.
+
     Raises:
-        RunError: The folder has no log.
+        RunError: The folder has no log (or, for the maze picture, no readable checkpoint).
     """
     import json
 
@@ -235,12 +298,20 @@ def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] |
     folder = Path(out) if out is not None else Path(run)
     folder.mkdir(parents=True, exist_ok=True)
     threshold = None
+    world = None
     state = Path(run) / "state.json"
     if state.exists():
-        threshold = json.loads(state.read_text(encoding="utf-8"))["config"]["threshold"]
+        saved = json.loads(state.read_text(encoding="utf-8"))
+        threshold = saved["config"]["threshold"]
+        world = saved.get("world")
     paths = [plot_task_success(records, folder / "task_success.png", threshold),
              plot_schedule(records, folder / "schedule.png"),
              plot_specifications(records, folder / "specifications.png", at)]
     md = folder / "specifications.md"
     md.write_text(specifications_markdown(records, at), encoding="utf-8")
-    return [*paths, md]
+    paths.append(md)
+    if trajectories > 0 and isinstance(world, str) and world.split(":")[0] == "point-maze":
+        from learning.maze_picture import plot_maze  # torch, SB3 and MuJoCo: only for this picture
+
+        paths.append(plot_maze(run, folder / "maze.png", n_paths=trajectories, seed=seed))
+    return paths
