@@ -1,8 +1,8 @@
-"""ICRL on the full labyrinth (or the small scenario) over several seeds.
+"""ICRL on the full labyrinth (or the small scenario, or the continuous labyrinth) over several seeds.
 
 Usage::
 
-    python bench/icrl.py --seeds 0 1 2 --out runs/bench [--env labyrinth] [--paper]
+    python bench/icrl.py --seeds 0 1 2 --out runs/bench [--env labyrinth|small|point-maze] [--paper]
         [--observation onehot] [--estimator exact] [--no-keep-best] [--plateau N]
         [--n-train 50000] [--n-max 500000] [--confidence 0.95] [--max-steps N]
 
@@ -11,8 +11,10 @@ killed benchmark continues). Prints, per seed: the status, the total training
 steps when the threshold was met, the wall time, the final predicted and
 measured (composed-system) success with its 99% interval, whether the route
 switched, and the steps each subsystem received; then the median steps and the
-ratio to the paper's median (about 1.4 M steps, Neary et al. ICAPS 2022).
-A JSON summary goes to ``OUT/summary.json``.
+ratio to the paper's median (about 1.4 M steps, Neary et al. ICAPS 2022; on the continuous
+labyrinth about 0.8 M steps and 60 minutes with a GPU). With an end-to-end certificate it also
+prints that certificate's final bound, and how many iterations' predictions lay inside the
+measured 99% interval. A JSON summary goes to ``OUT/summary.json``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import statistics
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +34,13 @@ import torch
 from hlm_cli.train import add_config_arguments, config_from_args, format_record
 from learning.icrl import ICRLRun
 from learning.records import IterationRecord
-from learning.worlds import get_world
+from learning.worlds import ContinuousWorld, get_world
 
-PAPER_MEDIAN_STEPS = 1_400_000
-"""The paper's ICRL runs met 0.95 in 1.05 M to 1.6 M steps (median about 1.4 M) over 10 seeds."""
+PAPER_MEDIAN_STEPS = {"labyrinth": 1_400_000, "small": 1_400_000, "point-maze": 800_000}
+"""The paper's ICRL runs met 0.95 in 1.05 M to 1.6 M steps (median about 1.4 M) over 10 seeds on the
+discrete labyrinth, in about 0.8 M steps on the continuous one (docs/labyrinth.md)."""
+MODELS = {"labyrinth": "models/labyrinth.yaml", "small": "models/small_labyrinth.yaml",
+          "point-maze": "models/continuous_labyrinth.yaml"}
 
 
 class _Lines:
@@ -68,6 +74,10 @@ def summarise(records: Sequence[dict[str, Any]], status: str) -> dict[str, Any]:
         "steps": last["steps"],
         "caps": caps,
         "iterations": last["iteration"],
+        "end_to_end": last.get("end_to_end"),
+        "inside_99": sum(r["measured"]["ci99"][0] <= r["predicted"] <= r["measured"]["ci99"][1]
+                         for r in records),
+        "records": len(records),
     }
 
 
@@ -78,13 +88,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", default="runs/bench")
     p.add_argument("--model", default=None, help="model file (default: the environment's)")
-    p.add_argument("--env", default="labyrinth", choices=("labyrinth", "small"))
+    p.add_argument("--env", default="labyrinth", choices=tuple(MODELS))
     p.add_argument("--verbose", action="store_true", help="print every iteration's line")
     add_config_arguments(p)
     args = p.parse_args(argv)
-    models = {"labyrinth": "models/labyrinth.yaml", "small": "models/small_labyrinth.yaml"}
-    model = args.model or models[args.env]
+    model = args.model or MODELS[args.env]
     world = get_world(args.env)
+    if isinstance(world, ContinuousWorld):
+        world = replace(world, reward=args.reward)
     config = config_from_args(args, world)
     out = Path(args.out)
     rows = []
@@ -107,6 +118,9 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"[{m['ci99'][0]:.3f}, {m['ci99'][1]:.3f}] ({m['successes']}/{m['trials']}), "
               f"switched {row['switched']} ({' '.join(row['first_route'] or [])} -> "
               f"{' '.join(row['final_route'])})", flush=True)
+        e2e = row["end_to_end"]
+        print(f"    prediction inside the measured 99% interval at {row['inside_99']} of {row['records']} "
+              "iterations" + (f"; end-to-end: {e2e['statement']}" if e2e else ""), flush=True)
         print("    steps: " + ", ".join(f"{k} {v:,}" for k, v in row["steps"].items() if v)
               + "; caps: " + (", ".join(f"{k} {v['cap']:.3f} ({v['reason']})" for k, v in row["caps"].items())
                               or "none"), flush=True)
@@ -115,8 +129,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if met:
         median = statistics.median(met)
         summary["median_steps_to_threshold"] = median
+        paper = PAPER_MEDIAN_STEPS[args.env]
         print(f"\nmet {len(met)}/{len(rows)}; median steps to {config.threshold:g}: {median:,.0f} "
-              f"(paper about {PAPER_MEDIAN_STEPS:,}: ratio {median / PAPER_MEDIAN_STEPS:.2f}); "
+              f"(paper about {paper:,}: ratio {median / paper:.2f}); "
               f"median wall {statistics.median(r['wall_time'] for r in rows):.0f} s")
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

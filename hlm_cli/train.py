@@ -92,6 +92,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="also certify the composed system from its measured rollouts every iteration, at "
                         "confidence C for the whole run (default: --confidence on models with regions, "
                         "whose run then stops on it; else none)")
+    g.add_argument("--end-to-end-threshold", type=probability_arg, default=d.end_to_end_threshold,
+                   metavar="P", help="stop only once the end-to-end certificate also meets P (needs "
+                                     "--end-to-end or --confidence)")
     g.add_argument("--bound", choices=("clopper-pearson", "hoeffding"), default=d.bound,
                    help=f"the certificate's bound (default {d.bound})")
     g.add_argument("--estimator", choices=("exact", "rollouts"), default=None,
@@ -163,7 +166,8 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
         composite_rollouts=args.composite_rollouts or args.rollouts,
         composite_max_steps=args.composite_steps or (PAPER_COMPOSITE_STEPS if paper else None),
         estimator=args.estimator or ("rollouts" if paper or continuous else DEFAULTS.estimator),
-        confidence=args.confidence, end_to_end_confidence=args.end_to_end, bound=args.bound,
+        confidence=args.confidence, end_to_end_confidence=args.end_to_end,
+        end_to_end_threshold=args.end_to_end_threshold, bound=args.bound,
         keep_best=(False if paper else DEFAULTS.keep_best) if args.keep_best is None else args.keep_best,
         plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
         restart_patience=args.restart, optimal_caps=args.optimal_caps,

@@ -142,6 +142,9 @@ class ICRLConfig:
     (:func:`learning.looks.end_to_end_certificate`).
     Default: ``confidence`` on models with region conditions (whose HLM certificate can only bound
     averaged successes; the run then stops on this certificate), else none."""
+    end_to_end_threshold: float | None = None
+    """If set, the run stops only once the end-to-end certificate also bounds the composed system's
+    success by at least this (default: the end-to-end certificate is judged against ``threshold``)."""
     bound: BoundMethod = "clopper-pearson"
     """The certificate's one-sided bound (``clopper-pearson`` or ``hoeffding``)."""
     keep_best: bool = True
@@ -181,6 +184,11 @@ class ICRLConfig:
         problems = []
         if not 0.0 <= self.threshold <= 1.0:
             problems.append(f"threshold must be in [0, 1], found {self.threshold!r}")
+        e = self.end_to_end_threshold
+        if e is not None and not (isinstance(e, int | float) and 0.0 <= e <= 1.0):
+            problems.append(f"end_to_end_threshold must be in [0, 1], found {e!r}")
+        if e is not None and self.end_to_end_confidence is None and self.confidence is None:
+            problems.append("end_to_end_threshold needs end_to_end_confidence (or confidence)")
         for name in ("n_train", "n_max", "n_rollouts", "composite_rollouts", "progress_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:

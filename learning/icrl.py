@@ -381,10 +381,7 @@ class ICRLRun:
         timings = {**timings, "composite": time.perf_counter() - t1}
         lo, hi = comp.interval(0.99)
         e2e = self._end_to_end(iteration, comp)
-        met = cert.holds if cert is not None else plan.meets(cfg.threshold)
-        if self.sampled and cfg.confidence is not None:
-            # the HLM certificate is only about averaged successes: stop on the end-to-end one
-            met = e2e is not None and e2e.holds
+        met = self._met(cert, plan.meets(cfg.threshold), e2e)
         if met:
             self.status = "met"
         elif cfg.max_total_steps is not None and self.total_steps() >= cfg.max_total_steps:
@@ -409,6 +406,25 @@ class ICRLRun:
             certificate=cert, status=self.status, timings=timings, wall_time=self.elapsed,
             end_to_end=e2e)
 
+    def _met(self, cert: CertificateRecord | None, predicted_meets: bool, e2e: EndToEndRecord | None) -> bool:
+        """Whether the run has met its goal.
+
+        Without a confidence: the prediction meets T. With one: the certificate holds; on models
+        with regions, whose HLM certificate bounds only averaged successes, the end-to-end
+        certificate holds instead. With ``end_to_end_threshold``, the end-to-end certificate must
+        also meet that.
+        """
+        cfg = self.config
+        if cfg.confidence is None:
+            met = predicted_meets
+        elif self.sampled:
+            met = e2e is not None and e2e.holds
+        else:
+            met = cert is not None and cert.holds
+        if cfg.end_to_end_threshold is not None:
+            met = met and e2e is not None and e2e.holds
+        return met
+
     def _end_to_end(self, iteration: int, comp: CompositeCounts) -> EndToEndRecord | None:
         """The composed system's own certificate from this iteration's measured rollouts, if asked for.
 
@@ -417,12 +433,13 @@ class ICRLRun:
         probability <= alpha = 1 - confidence.
         """
         level = self.config.end_to_end_confidence
-        if level is None and self.sampled:
+        if level is None and (self.sampled or self.config.end_to_end_threshold is not None):
             level = self.config.confidence
         if level is None:
             return None
+        threshold = self.config.end_to_end_threshold
         return end_to_end_certificate(comp.successes, comp.trials, level, iteration + 1,
-                                      self.config.threshold, comp.route)
+                                      self.config.threshold if threshold is None else threshold, comp.route)
 
     def iterate(self, reporter: Reporter | None = None) -> IterationRecord:
         """Run one iteration and commit it; returns its record.
@@ -454,6 +471,16 @@ class ICRLRun:
     def _nothing_to_train(self, record: IterationRecord) -> IterationRecord:
         """The record of an iteration whose lower bounds meet T: met, unless only caps lift them."""
         cert = record.certificate
+        if record.status == "met":
+            return record
+        if self.sampled and self.config.confidence is not None:
+            # the bounds meet T, the composed system's own certificate does not (yet): no training helps
+            self.status = "infeasible"
+            e2e = record.end_to_end
+            return replace(record, status=self.status, message=(
+                "the subsystems' bounds meet the threshold but the composed system's end-to-end "
+                f"certificate does not ({e2e.statement if e2e else 'none'}); more composed rollouts "
+                "(--composite-rollouts) would tighten it"))
         if cert is None or cert.holds:
             self.status = "met"
             return replace(record, status=self.status)
