@@ -75,6 +75,9 @@ def summarise(records: Sequence[dict[str, Any]], status: str) -> dict[str, Any]:
         "caps": caps,
         "iterations": last["iteration"],
         "end_to_end": last.get("end_to_end"),
+        "train_seconds": sum(r["timings"].get("train", 0.0) for r in records),
+        "measure_seconds": sum(r["timings"].get("evaluate", 0.0) + r["timings"].get("composite", 0.0)
+                               for r in records),
         "inside_99": sum(r["measured"]["ci99"][0] <= r["predicted"] <= r["measured"]["ci99"][1]
                          for r in records),
         "records": len(records),
@@ -118,6 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"[{m['ci99'][0]:.3f}, {m['ci99'][1]:.3f}] ({m['successes']}/{m['trials']}), "
               f"switched {row['switched']} ({' '.join(row['first_route'] or [])} -> "
               f"{' '.join(row['final_route'])})", flush=True)
+        total = row["train_seconds"] + row["measure_seconds"]
+        print(f"    PPO {row['total_steps'] / max(row['train_seconds'], 1e-9):,.0f} steps/s while training; "
+              f"measuring (estimates and composed rollouts) {row['measure_seconds']:.0f} s, "
+              f"{100 * row['measure_seconds'] / max(total, 1e-9):.1f}% of training plus measuring",
+              flush=True)
         e2e = row["end_to_end"]
         print(f"    prediction inside the measured 99% interval at {row['inside_99']} of {row['records']} "
               "iterations" + (f"; end-to-end: {e2e['statement']}" if e2e else ""), flush=True)

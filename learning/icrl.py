@@ -198,12 +198,16 @@ class ICRLRun:
         config = saved.config
         if max_total_steps is not None:
             config = replace(config, max_total_steps=max_total_steps)
-        if world is None and saved.map is not None:
+        if world is None:
             initial = load_model(str(folder.model_file)).initial
-            world = (get_world(f"{saved.world.partition(':')[0]}:{folder.file(saved.map)}", initial)
-                     if saved.world.startswith("point-maze") else
-                     replace(map_world(folder.file(saved.map), initial), name=saved.world))
-        run = cls(folder, world or get_world(saved.world), config)
+            if saved.map is None:
+                world = get_world(saved.world, initial)
+            elif saved.world.startswith("point-maze"):
+                world = get_world(f"{saved.world.partition(':')[0]}:{folder.file(saved.map)}", initial)
+            else:
+                world = map_world(folder.file(saved.map), initial)
+            world = replace(world, name=saved.world, **saved.world_settings)
+        run = cls(folder, world, config)
         for name, progress in saved.subsystems.items():
             run.progress[name] = progress
             run.policies[name] = run._load_policy(progress.policy_file)
@@ -267,7 +271,8 @@ class ICRLRun:
         checkpoint = Checkpoint(
             world=self.world.name, map=None if map_text is None else self.folder.map_file.name,
             config=self.config, status=self.status, elapsed=self.elapsed, lower=self.lower,
-            looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress)
+            looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress,
+            world_settings=dict(getattr(self.world, "settings", {})))
         self.folder.commit(checkpoint, record)
 
     # -- the algorithm ---------------------------------------------------------------------

@@ -36,7 +36,7 @@ import json
 import os
 import shutil
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -82,6 +82,8 @@ class Checkpoint:
         looks: Looks a rollout-certifying run has taken (:class:`learning.looks.Looks`).
         records: Every committed iteration's record.
         subsystems: Each subsystem's progress, by name.
+        world_settings: The environment's settings besides its name (the continuous labyrinth's
+            reward), for a resume to make the same environment.
     """
 
     world: str
@@ -93,10 +95,12 @@ class Checkpoint:
     looks: int
     records: tuple[IterationRecord, ...]
     subsystems: Mapping[str, SubsystemProgress]
+    world_settings: Mapping[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The checkpoint as ``state.json``'s data (format :data:`FORMAT_VERSION`)."""
         return {"format": FORMAT_VERSION, "model": MODEL_FILE, "world": self.world, "map": self.map,
+                "world_settings": dict(self.world_settings),
                 "config": self.config.to_dict(), "status": self.status, "elapsed": self.elapsed,
                 "lower": dict(self.lower), "looks": self.looks,
                 "records": [r.to_json() for r in self.records],
@@ -251,7 +255,7 @@ class RunFolder:
             return Checkpoint(world=data["world"], map=data.get("map"), config=config,
                               status=data["status"], elapsed=float(data["elapsed"]),
                               lower=dict(data["lower"]), looks=int(looks), records=records,
-                              subsystems=subsystems)
+                              subsystems=subsystems, world_settings=dict(data.get("world_settings", {})))
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise RunError(f"{path}: corrupt checkpoint of format {fmt} ({type(exc).__name__}: {exc}); "
                            "start a new run in another --out") from None

@@ -206,6 +206,11 @@ class ContinuousWorld:
                                  f"found {self.reward!r}")
 
     @property
+    def settings(self) -> dict[str, Any]:
+        """What a run folder keeps besides the name, to make the same world on resume."""
+        return {"reward": self.reward}
+
+    @property
     def _geometry(self) -> Any:
         return _maze_geometry(self.rows)
 

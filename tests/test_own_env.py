@@ -1,8 +1,7 @@
 """README, "Your own environment": the FrozenLake example runs ICRL to a certified threshold.
 
-The example's code block is read from README.md's section "Your own environment" (or, before the
-section is pasted there, from docs/own_environment.md, its text), must be examples/frozen_lake.py
-verbatim, and runs as written in a temporary folder holding models/frozen_lake.yaml. Its run must
+The example's code block is read from README.md's section "Your own environment", must be
+examples/frozen_lake.py verbatim, and runs as written in a temporary folder holding models/frozen_lake.yaml. Its run must
 meet the threshold with an exact certificate that holds, and the composed system's measured success
 must agree with the prediction within the measurement's 99% interval. Reference facts: the optima
 the model file's comment gives, from an independent finite-horizon value iteration on the MDP.
@@ -36,16 +35,14 @@ OPTIMA = {"a": 0.9803, "b": 0.8457, "c": 0.9240}
 
 
 def section_code() -> str:
-    """The first Python block under the section's heading: README.md's, else docs/own_environment.md's."""
+    """The first Python block under the README's heading of the section."""
     heading = re.compile(rf"^#+ {SECTION}\s*$", re.M)
-    for path in (ROOT / "README.md", ROOT / "docs" / "own_environment.md"):
-        text = path.read_text() if path.exists() else ""
-        found = heading.search(text)
-        if found:
-            block = re.search(r"^```python\n(.*?)^```", text[found.end():], re.S | re.M)
-            assert block, f"{path.name}: no Python block in the section '{SECTION}'"
-            return block.group(1)
-    raise AssertionError(f"neither README.md nor docs/own_environment.md has a section '{SECTION}'")
+    text = (ROOT / "README.md").read_text()
+    found = heading.search(text)
+    assert found, f"README.md has no section '{SECTION}'"
+    block = re.search(r"^```python\n(.*?)^```", text[found.end():], re.S | re.M)
+    assert block, f"README.md: no Python block in the section '{SECTION}'"
+    return block.group(1)
 
 
 def optimum(mdp: ExplicitMDP, entry: Any, exit_state: Any, horizon: int) -> float:
