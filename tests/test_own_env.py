@@ -2,8 +2,9 @@
 
 The example's code block is read from README.md's section "Your own environment", must be
 examples/frozen_lake.py verbatim, and runs as written in a temporary folder holding
-models/frozen_lake.yaml. Its run must meet the threshold with an exact certificate that holds, and the composed system's measured success
-must agree with the prediction within the measurement's 99% interval. Reference facts: the optima
+models/frozen_lake.yaml. Its run must meet the threshold with an exact certificate that holds,
+and the composed system's measured success must agree with the prediction within the
+measurement's 99% interval. Reference facts: the optima
 the model file's comment gives, from an independent finite-horizon value iteration on the MDP.
 About 20-30 s on one core.
 """
