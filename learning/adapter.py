@@ -25,6 +25,11 @@ does not ship (README, "Your own environment"); the built-in gridworlds
 sampling of a model's conditions, listed or regions, are :func:`condition_contains` and
 :func:`sample_condition`; every adapter may use them.
 
+The environment's own reward, termination and time limit do not apply: a subsystem's episode
+ends at its exit condition, at a failure state or at its horizon, and rollouts keep stepping an
+environment past its own time limit (Gymnasium's ``TimeLimit`` only reports truncation; an
+environment that refuses to step after it needs its limit removed).
+
 A *state batch* is a sequence of states: a list of hashable states (gridworlds, any discrete
 environment) or a 2-D float array with one state per row (continuous states).
 """
@@ -171,7 +176,7 @@ class GymAdapter:
         read_state: ``read_state(env)`` is the current state.
         observe_states: The policy's observation of each state of a batch.
         failure: Which states are failures (default: none).
-        mdp: The explicit MDP (exact values), or None.
+        mdp: Builds the explicit MDP (exact values), or None; called once, on the first need.
         low, high: Bounds of unconstrained region coordinates, for sampling.
     """
 
@@ -184,6 +189,7 @@ class GymAdapter:
     mdp: Callable[[], ExplicitMDP] | None = field(default=None, repr=False)
     low: np.ndarray | None = field(default=None, repr=False)
     high: np.ndarray | None = field(default=None, repr=False)
+    _built: list[ExplicitMDP] = field(default_factory=list, init=False, repr=False, compare=False)
 
     def make_env(self) -> Any:
         """A new environment."""
@@ -216,8 +222,12 @@ class GymAdapter:
         return np.asarray(self.observe_states(states))
 
     def explicit_mdp(self) -> ExplicitMDP | None:
-        """The MDP, if given."""
-        return None if self.mdp is None else self.mdp()
+        """The MDP, if given (built once)."""
+        if self.mdp is None:
+            return None
+        if not self._built:
+            self._built.append(self.mdp())
+        return self._built[0]
 
 
 class EnvCopies:
