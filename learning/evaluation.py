@@ -20,10 +20,9 @@ from learning.adapter import EnvAdapter
 from learning.config import Estimator
 from learning.envs.gridworld import N_ACTIONS
 from learning.estimate import StatePolicy, TabularPolicy, exact_values, rollout_counts
-from learning.rollouts import Policy, estimate_counts, run_composed
+from learning.rollouts import ComposedRollouts, Policy, estimate_counts, run_composed
 from learning.tasks import SubsystemTask, subsystem_tasks
 from learning.worlds import World
-from verification.bounds import lower_bound, upper_bound
 
 
 @dataclass(frozen=True)
@@ -75,32 +74,8 @@ def evaluate(world: EnvAdapter, policy: Policy, subsystem: SubsystemTask, estima
     return Evaluation(min(r for _, r in rates), rates, counts)
 
 
-@dataclass(frozen=True)
-class CompositeCounts:
-    """Outcomes of meta-policy rollouts of the composed system.
-
-    Attributes:
-        successes: Rollouts that reached the target.
-        trials: Rollouts run.
-        steps: Environment steps taken, over all rollouts.
-        route: The subsystems the meta-policy runs from the initial state.
-    """
-
-    successes: int
-    trials: int
-    steps: int
-    route: tuple[str, ...]
-
-    @property
-    def rate(self) -> float:
-        """successes / trials (0.0 without trials)."""
-        return self.successes / self.trials if self.trials else 0.0
-
-    def interval(self, confidence: float = 0.99) -> tuple[float, float]:
-        """Two-sided Clopper-Pearson interval at ``confidence`` (each side (1 - confidence) / 2)."""
-        side = 1.0 - (1.0 - confidence) / 2.0
-        k, n = self.successes, self.trials
-        return (lower_bound(k, n, side), upper_bound(k, n, side))
+CompositeCounts = ComposedRollouts
+"""Outcomes of meta-policy rollouts of the composed system (:class:`learning.rollouts.ComposedRollouts`)."""
 
 
 def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequence[int | None],
@@ -128,9 +103,8 @@ def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequ
     """
     subs = subsystem_tasks(hlm.model)
     if not isinstance(world, World):
-        ran = run_composed(world, hlm, subs, meta_policy, policies, n_rollouts, seed,
-                           deterministic=deterministic, max_steps=max_steps)
-        return CompositeCounts(ran.successes, ran.trials, ran.steps, ran.route)
+        return run_composed(world, hlm, subs, meta_policy, policies, n_rollouts, seed,
+                            deterministic=deterministic, max_steps=max_steps)
     tables = cast(Mapping[str, TabularPolicy], policies)
     index = world.state_index
     n_states = world.table.next_state.shape[0]

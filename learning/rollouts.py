@@ -29,6 +29,7 @@ from hlm.errors import ParameterError
 from hlm.model import RolloutCounts
 from learning.adapter import EnvAdapter, StateBatch, put, simulator, take
 from learning.tasks import SubsystemTask
+from verification.bounds import lower_bound, upper_bound
 
 
 class Policy(Protocol):
@@ -154,6 +155,17 @@ class ComposedRollouts:
     route: tuple[str, ...]
     paths: tuple[tuple[Any, ...], ...] = field(default=(), repr=False)
     outcomes: tuple[str, ...] = ()
+
+    @property
+    def rate(self) -> float:
+        """successes / trials (0.0 without trials)."""
+        return self.successes / self.trials if self.trials else 0.0
+
+    def interval(self, confidence: float = 0.99) -> tuple[float, float]:
+        """Two-sided Clopper-Pearson interval at ``confidence`` (each side (1 - confidence) / 2)."""
+        side = 1.0 - (1.0 - confidence) / 2.0
+        k, n = self.successes, self.trials
+        return (lower_bound(k, n, side), upper_bound(k, n, side))
 
 
 def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[SubsystemTask],
