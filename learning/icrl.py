@@ -17,8 +17,10 @@ The loop, one *iteration* at a time:
    subsystem's policy;
 5. cap it once it has trained ``n_max`` steps (or, with ``plateau_patience``,
    once its estimate has stopped improving and the task can do without
-   more from it); the cap is its estimate; with ``restart_patience``, a
-   subsystem that has not learned restarts from a fresh network;
+   more from it; such caps are lifted again, budget permitting, once the
+   caps together make the task infeasible); the cap is its estimate; with
+   ``restart_patience``, a subsystem that has not learned restarts from a
+   fresh network;
 6. re-plan the meta-policy on the estimates
    (:func:`verification.reachability.max_reach_graph`) and predict the task's
    success probability;
@@ -460,6 +462,11 @@ class ICRLRun:
         problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
                                               caps=self._caps())
         synthesis = synthesize(self.hlm, cfg.threshold, problem=problem)
+        if synthesis.status == "infeasible" and self._lift_plateau_caps():
+            # a plateau cap said the task could do without the subsystem; it no longer can
+            problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
+                                                  caps=self._caps())
+            synthesis = synthesize(self.hlm, cfg.threshold, problem=problem)
         timings = {"synthesis": time.perf_counter() - t0}
         if synthesis.status == "infeasible":
             self.status = "infeasible"
@@ -552,6 +559,22 @@ class ICRLRun:
                 progress.cap, progress.cap_reason = progress.estimate, "plateau"
         timings["evaluate"] = time.perf_counter() - t2
         return restarted
+
+    def _lift_plateau_caps(self) -> list[str]:
+        """Lift the plateau caps of subsystems with budget left; the names lifted.
+
+        A plateau cap holds a subsystem at its estimate only because the task could do without
+        more from it (:meth:`_feasible_with_cap`). Once the caps together make the task
+        infeasible that no longer holds, so those subsystems train again (and are not capped
+        for a plateau again while the task needs them).
+        """
+        lifted = [n for n, p in self.progress.items()
+                  if p.cap_reason == "plateau" and p.steps < self.config.n_max]
+        for name in lifted:
+            progress = self.progress[name]
+            progress.cap, progress.cap_reason = None, None
+            self.lower[name] = min(self.lower.get(name, progress.estimate), progress.estimate)
+        return lifted
 
     def _plateaued(self, progress: SubsystemProgress) -> bool:
         """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``."""

@@ -340,6 +340,18 @@ def test_plateau_caps_only_what_the_task_can_do_without(tmp_path: Path) -> None:
     assert run._feasible_with_cap("b2", 0.96)
 
 
+def test_plateau_caps_are_lifted_when_the_caps_make_the_task_infeasible(tmp_path: Path) -> None:
+    """Route A plateau-capped (B remained), then B's b2 spent its budget untrained: A trains again."""
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), replace(FAST, plateau_patience=1))
+    a2, b2 = run.progress["a2"], run.progress["b2"]
+    a2.cap, a2.cap_reason = a2.estimate, "plateau"  # the untrained estimates: far below 0.95
+    b2.cap, b2.cap_reason, b2.steps = b2.estimate, "n_max", FAST.n_max
+    record = run.iterate()
+    assert record.status == "running" and record.trained in ("a1", "a2")
+    assert run.progress["a2"].cap_reason is None and run.progress["b2"].cap_reason == "n_max"
+    assert not run._lift_plateau_caps()  # nothing left to lift: the next infeasibility ends the run
+
+
 def test_a_subsystem_that_never_learns_is_restarted(tmp_path: Path) -> None:
     cfg = replace(FAST, n_train=1024, n_max=8192, restart_patience=2)
     run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
