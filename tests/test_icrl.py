@@ -253,7 +253,7 @@ def test_a_step_limit_truncates_the_same_composed_rollouts() -> None:
 
 
 def test_flags_take_their_defaults_from_the_config() -> None:
-    from hlm_cli.train import build_parser
+    from hlm_cli.train import build_parser, config_from_args
 
     parser = build_parser()
     args, default = parser.parse_args([LABYRINTH, "--out", "x"]), ICRLConfig()
@@ -263,7 +263,11 @@ def test_flags_take_their_defaults_from_the_config() -> None:
              "start_from_file": "start_from_file", "max_steps": "max_total_steps",
              "composite_steps": "composite_max_steps", "confidence": "confidence"}
     assert {f: getattr(args, f) for f in flags} == {f: getattr(default, k) for f, k in flags.items()}
-    assert args.stochastic is (not default.deterministic)
+    assert args.stochastic is None  # the world decides: sampled actions on point-maze only
+    assert config_from_args(args, get_world("labyrinth")).deterministic is default.deterministic
+    maze = config_from_args(args, get_world("point-maze"))
+    assert (maze.deterministic, maze.estimator, maze.ppo.train_horizon) == (False, "rollouts", None)
+    assert maze.ppo.normalize_observation and maze.ppo.normalize_reward
     text = " ".join(parser.format_help().split())
     for shown in (f"(default {default.n_train})", f"(default {default.n_max})",
                   f"(default {default.n_rollouts})", f"(default {default.bound})",
