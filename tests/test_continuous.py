@@ -72,3 +72,25 @@ def test_estimates_of_region_subsystems_are_pooled_counts(
         ((k, n),) = last["counts"][name]  # type: ignore[index]
         assert n == 100 and last["estimates"][name] == k / n  # type: ignore[index]
     assert last["estimates"]["dash"] == 0.0  # type: ignore[index]
+
+
+def test_a_resumed_run_repeats_the_uninterrupted_one(tmp_path: Path) -> None:
+    """Two iterations in one go, and one then a resume for one more: the same records (wall times
+    aside), the run folder keeping the map and the reward (``--reward sparse`` here)."""
+    common = [str(MODELS / "small_maze.yaml"), "--env", f"point-maze:{MODELS / 'small_maze_map.txt'}",
+              "--n-train", "1024", "--rollouts", "20", "--composite-rollouts", "20", "--reward", "sparse",
+              "--quiet"]
+    assert hlm_train([*common, "--out", str(tmp_path / "whole"), "--max-iterations", "2"]) == 1
+    assert hlm_train([*common, "--out", str(tmp_path / "parts"), "--max-iterations", "1"]) == 1
+    assert hlm_train([*common, "--out", str(tmp_path / "parts"), "--resume", "--max-iterations", "1"]) == 1
+
+    def lines(run: str) -> list[dict[str, object]]:
+        out = [json.loads(line) for line in (tmp_path / run / "log.jsonl").read_text().splitlines()]
+        for r in out:
+            del r["timings"], r["wall_time"]
+        return out
+
+    assert lines("parts") == lines("whole") and len(lines("whole")) == 3
+    state = json.loads((tmp_path / "parts" / "state.json").read_text())
+    assert state["world"] == "point-maze:small_maze_map.txt"
+    assert state["world_settings"] == {"reward": "sparse"}
