@@ -115,21 +115,25 @@ def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bo
     level = looks.level(confidence)
     pooled = bool(sampled)
     kind: CertificateKind = "sampled" if pooled else "rollouts"
-    what = (f"P(task) with {', '.join(sampled)} averaged over entry states drawn uniformly from their "
-            "entry regions" if pooled else "P(task)")
+
+    def what(route: Sequence[str]) -> str:
+        averaged = [n for n in sampled if n in route]  # the route's subsystems carry the value
+        return (f"P(task) with {', '.join(averaged)} averaged over entry states drawn uniformly from "
+                "their entry regions" if averaged else "P(task)")
+
     guide = certify(hlm, guide_counts(), level, bound, accept_pooled=pooled)
     if not guide.holds(threshold):
         return certificate_record(
             guide, confidence=confidence, holds=False, look=None, kind=kind,
             statement=f"not certified: bounds at the next look's level {level:.6g} give "
-                      f"{what} >= {lower_sig(guide.value)} < {threshold:g}")
+                      f"{what(guide.route)} >= {lower_sig(guide.value)} < {threshold:g}")
     k = looks.next
     cert = certify(hlm, look_counts(), level, bound, accept_pooled=pooled)
     holds = cert.holds(threshold)
-    statement = (f"{what} >= {lower_sig(cert.value)} with confidence >= {confidence:.6g} "
+    statement = (f"{what(cert.route)} >= {lower_sig(cert.value)} with confidence >= {confidence:.6g} "
                  f"(look {k} of the run, at {level:.6g})" if holds else
-                 f"not certified: look {k} at {level:.6g} gave {what} >= {lower_sig(cert.value)} "
-                 f"< {threshold:g}")
+                 f"not certified: look {k} at {level:.6g} gave {what(cert.route)} >= "
+                 f"{lower_sig(cert.value)} < {threshold:g}")
     return certificate_record(cert, confidence=confidence, holds=holds, statement=statement,
                               look=LookRecord(k, float(level), float(guide.value)), kind=kind)
 

@@ -24,7 +24,7 @@ from hlm_cli.train import main as hlm_train
 from tests.conftest import MODELS
 
 ARGS = ["--env", f"point-maze:{MODELS / 'small_maze_map.txt'}", "--n-train", "10240", "--rollouts", "100",
-        "--composite-rollouts", "300", "--plateau", "1", "--confidence", "0.95", "--max-steps", "400000",
+        "--composite-rollouts", "300", "--plateau", "1", "--confidence", "0.95", "--max-steps", "250000",
         "--quiet"]
 
 
@@ -51,7 +51,8 @@ def test_the_run_switches_route_and_certifies_the_composed_system(
     assert e2e["statement"].startswith("composed system: P(reach target from the initial state) >= ")
     cert = last["certificate"]
     assert isinstance(cert, dict) and cert["kind"] == "sampled"
-    assert "averaged over entry states drawn uniformly from their entry regions" in cert["statement"]
+    assert ("P(task) with c0, c1 averaged over entry states drawn uniformly from their entry regions"
+            in cert["statement"])
 
 
 def test_the_prediction_lies_in_the_measured_99_percent_interval(
