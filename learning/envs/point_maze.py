@@ -47,6 +47,7 @@ this module needs neither (:class:`~hlm.errors.MissingDependencyError` otherwise
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -291,7 +292,10 @@ def make_point_maze(rows: Sequence[str]) -> Any:
     """
     rows = check_rows(rows)
     try:
-        from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
+        # gymnasium-robotics prints a notice about its Adroit hand environments on import; this
+        # project uses none of them, so the notice is kept off the user's terminal
+        with contextlib.redirect_stderr(io.StringIO()):
+            from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
     except ImportError:
         raise MissingDependencyError("gymnasium_robotics", "continuous") from None
     maze_map = [[1 if c == "#" else 0 for c in row] for row in rows]
