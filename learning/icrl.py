@@ -145,8 +145,7 @@ class ICRLRun:
         self.subsystems = subsystem_tasks(spec)
         self.sampled = tuple(s.name for s in self.subsystems if s.has_regions)
         check_world(world, self.subsystems)
-        if config.optimal_caps and self.grid is None:
-            raise RunError(f"--optimal-caps needs a gridworld's table; '{world.name}' has none")
+        _check_settings(world, config, bool(self.sampled))
         self.progress = {s.name: SubsystemProgress(s.name) for s in self.subsystems}
         self.policies: dict[str, Policy] = {}
         self.history: list[IterationRecord] = []
@@ -172,7 +171,9 @@ class ICRLRun:
         """
         RunFolder(out).check_free()
         # a bad model file, or one that does not fit the world, fails before anything is written
-        check_world(world, subsystem_tasks(load_model(model_path)))
+        tasks = subsystem_tasks(load_model(model_path))
+        check_world(world, tasks)
+        _check_settings(world, config, any(t.has_regions for t in tasks))
         run = cls(RunFolder.create(out, model_path, getattr(world, "map_text", None)), world, config)
         t0 = time.perf_counter()
         run._initialise()
@@ -601,6 +602,23 @@ class ICRLRun:
             if reporter is not None:
                 reporter.iteration(record)
         return self.status
+
+
+def _check_settings(world: EnvAdapter, config: ICRLConfig, sampled: bool) -> None:
+    """Settings the world cannot honour.
+
+    Raises:
+        RunError: White-box caps without a gridworld's table, or an end-to-end certificate from
+            deterministic policies on deterministic dynamics (one trajectory, repeated).
+    """
+    if config.optimal_caps and not isinstance(world, World):
+        raise RunError(f"--optimal-caps needs a gridworld's table; '{world.name}' has none")
+    wants_e2e = config.end_to_end_confidence is not None or (config.confidence is not None and sampled)
+    if wants_e2e and config.deterministic and getattr(world, "deterministic_dynamics", False):
+        raise RunError(
+            f"'{world.name}' has deterministic dynamics: rollouts of deterministic policies from its one "
+            "initial state repeat one trajectory, so their counts certify nothing; run the policies' "
+            "sampled actions (--stochastic, deterministic=False)")
 
 
 class _SnapshotSaver:

@@ -206,6 +206,11 @@ class ContinuousWorld:
                                  f"found {self.reward!r}")
 
     @property
+    def deterministic_dynamics(self) -> bool:
+        """True: MuJoCo adds no noise (a deterministic policy's rollouts from one state coincide)."""
+        return True
+
+    @property
     def settings(self) -> dict[str, Any]:
         """What a run folder keeps besides the name, to make the same world on resume."""
         return {"reward": self.reward}

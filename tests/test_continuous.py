@@ -95,3 +95,16 @@ def test_a_resumed_run_repeats_the_uninterrupted_one(tmp_path: Path) -> None:
     state = json.loads((tmp_path / "parts" / "state.json").read_text())
     assert state["world"] == "point-maze:small_maze_map.txt"
     assert state["world_settings"] == {"reward": "sparse"}
+
+
+def test_deterministic_policies_on_deterministic_physics_certify_nothing(tmp_path: Path) -> None:
+    """A composed rollout of a deterministic policy from the one initial state is one trajectory."""
+    from learning.config import ICRLConfig
+    from learning.icrl import ICRLRun, RunError
+    from learning.worlds import get_world
+
+    world = get_world(f"point-maze:{MODELS / 'small_maze_map.txt'}")
+    config = ICRLConfig(confidence=0.95, estimator="rollouts", deterministic=True)
+    with pytest.raises(RunError, match="deterministic dynamics"):
+        ICRLRun.start(tmp_path / "run", str(MODELS / "small_maze.yaml"), world, config)
+    assert not (tmp_path / "run").exists()  # refused before anything is written
