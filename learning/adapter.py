@@ -247,7 +247,7 @@ class EnvCopies:
 
     def reset(self, states: StateBatch) -> None:
         """Start every copy at its state (the first start of each copy seeds it)."""
-        for i, (env, x) in enumerate(zip(self.envs, _rows(states), strict=False)):
+        for i, (env, x) in enumerate(zip(self.envs, as_rows(states), strict=False)):
             self.adapter.reset_to(env, x, self._seeds[i])
             self._seeds[i] = None
 
@@ -261,7 +261,8 @@ class EnvCopies:
         return _batch(out)
 
 
-def _rows(states: StateBatch) -> list[Any]:
+def as_rows(states: StateBatch) -> list[Any]:
+    """A state batch as a list of hashable states (array rows as tuples)."""
     if isinstance(states, np.ndarray) and states.ndim == 2:
         return [tuple(r) for r in states.tolist()]
     return [_hashable(x) for x in states]

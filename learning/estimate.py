@@ -157,17 +157,25 @@ class TabularPolicy:
         return int(self.actions([state])[0])
 
     def sample_actions(self, states: Sequence[State], rng: np.random.Generator) -> np.ndarray:
-        """Actions drawn from the rows of ``states`` with ``rng`` (inverse CDF of one uniform each)."""
-        cum = np.cumsum(self.action_probs(states), axis=1)
-        u = rng.random(len(states))[:, None]
-        out: np.ndarray = np.minimum((u >= cum).sum(axis=1), self.n_actions - 1).astype(np.int64)
-        return out
+        """Actions drawn from the rows of ``states`` with ``rng`` (:func:`sample_discrete`)."""
+        return sample_discrete(self.action_probs(states), rng)
 
     def actions(self, states: Sequence[State]) -> np.ndarray:
         """The deterministic actions at ``states``."""
         assert self.modes is not None  # set in __post_init__
         out: np.ndarray = self.modes[self._rows(states)]
         return out
+
+
+def sample_discrete(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row of ``probs``: the inverse CDF of one uniform draw of ``rng`` each.
+
+    The minimum guards rows whose cumulative sum ends a rounding error below 1.
+    """
+    cum = np.cumsum(probs, axis=1)
+    u = np.asarray(rng.random(cum.shape[0]))[:, None]
+    out: np.ndarray = np.minimum((u >= cum).sum(axis=1), cum.shape[1] - 1).astype(np.int64)
+    return out
 
 
 def _entry_exit(subsystem: SubsystemTask, horizon: int | None

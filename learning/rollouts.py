@@ -27,7 +27,7 @@ import numpy as np
 from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts
-from learning.adapter import EnvAdapter, StateBatch, put, simulator, take
+from learning.adapter import EnvAdapter, StateBatch, as_rows, put, simulator, take
 from learning.tasks import SubsystemTask
 from verification.bounds import lower_bound, upper_bound
 
@@ -207,7 +207,7 @@ def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[Subsy
         taken = 0
         won = np.zeros(m, dtype=bool)
         why = np.array(["no subsystem"] * m, dtype=object)
-        kept = [[s] for s in _rows_of(take(states, np.arange(min(keep_paths - len(paths), m))))] \
+        kept = [[s] for s in as_rows(take(states, np.arange(min(keep_paths - len(paths), m))))] \
             if keep_paths > len(paths) else []
         active = np.flatnonzero(cur >= 0)
         while active.size:
@@ -253,7 +253,7 @@ def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[Subsy
                 why[active[~done]] = "steps"
                 done[:] = True
             if kept:
-                snap = _rows_of(take(states, np.arange(len(kept))))
+                snap = as_rows(take(states, np.arange(len(kept))))
                 moving = set(active.tolist())
                 for i in range(len(kept)):
                     if i in moving:
@@ -263,9 +263,3 @@ def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[Subsy
         paths += kept
         outcomes += [str(why[i]) for i in range(len(kept))]
     return ComposedRollouts(successes, n, total, route, tuple(tuple(p) for p in paths), tuple(outcomes))
-
-
-def _rows_of(states: StateBatch) -> list[Any]:
-    if isinstance(states, np.ndarray):
-        return [tuple(r) for r in states.tolist()]
-    return list(states)

@@ -40,7 +40,7 @@ from hlm.errors import ParameterError
 from hlm.model import State
 from learning.adapter import EnvAdapter
 from learning.config import PPOConfig as PPOConfig  # also importable from here, beside its trainer
-from learning.estimate import EnvFactory, StatePolicy
+from learning.estimate import EnvFactory, StatePolicy, sample_discrete
 from learning.subtask import SubtaskEnv
 from learning.tasks import SubsystemTask
 
@@ -77,12 +77,10 @@ class SB3Policy:
         return self._n_actions
 
     def sample_actions(self, states: Sequence[State], rng: np.random.Generator) -> np.ndarray:
-        """Actions drawn from the stochastic policy with ``rng`` (inverse CDF, or mean + std x normal)."""
+        """Actions drawn from the stochastic policy with ``rng`` (:func:`~learning.estimate.sample_discrete`,
+        or mean + std x normal)."""
         if self.discrete:
-            cum = np.cumsum(self.action_probs(states), axis=1)
-            u = rng.random(len(states))[:, None]
-            picked: np.ndarray = np.minimum((u >= cum).sum(axis=1), self.n_actions - 1).astype(np.int64)
-            return picked
+            return sample_discrete(self.action_probs(states), rng)
         dist = self._distribution(states).distribution
         mean = dist.mean.cpu().numpy().astype(np.float64)
         std = dist.stddev.cpu().numpy().astype(np.float64)
