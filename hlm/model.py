@@ -7,8 +7,11 @@ its state's coordinates (``state: [x, y, vx, vy]``), a *region*
 (:class:`hlm.regions.Region`: a product of closed balls and boxes over those
 coordinates). A *subsystem* has entry conditions (their union is its entry
 set), one exit condition, a horizon and optional success figures: a point
-probability, rollout counts (pooled or per entry state) and a cap (its
-training budget is spent).
+probability, rollout counts (pooled or per entry state), exact values per
+entry state (the policy's success probability there, computed on a known
+MDP) and a cap (its training budget is spent). A subsystem taken from a
+subsystem library (:mod:`hlm.library`) keeps where it came from
+(:class:`Origin`).
 
 These records hold no derived structure beyond name indexes; the high-level
 model built from them lives in :mod:`hlm.build`.
@@ -158,6 +161,40 @@ class RolloutCounts:
 
 
 @dataclass(frozen=True)
+class Origin:
+    """Where a subsystem taken from a library comes from (the model file's ``{from: LIB}``).
+
+    Attributes:
+        library: The model file's name for the library.
+        file: The library file.
+        name: The subsystem's name in the library.
+        steps: Training steps the library's policy took.
+        estimator: How its figures were obtained: ``exact`` (values on the known MDP) or
+            ``rollouts``.
+        actions: ``greedy`` (each state's most likely action) or ``sampled`` (the policy's
+            distribution).
+        policy: The policy file (a path), or None.
+        trainer: The trainer file (a path), or None.
+        training: Settings the trainer was made with (its observation encoding, ...).
+        estimate_rollouts: The counts behind the library's estimate. They chose the policy,
+            so they give an estimate, never a bound (certificates do not use them).
+        cap_reason: Why the library capped the subsystem (``n_max``, ``plateau``, ...), or None.
+    """
+
+    library: str
+    file: str
+    name: str
+    steps: int
+    estimator: str
+    actions: str
+    policy: str | None = None
+    trainer: str | None = None
+    training: Mapping[str, object] = field(default_factory=dict)
+    estimate_rollouts: tuple[RolloutCounts, ...] = ()
+    cap_reason: str | None = None
+
+
+@dataclass(frozen=True)
 class Subsystem:
     """One RL subsystem: where it may start, where it should end, and how well it does.
 
@@ -171,6 +208,9 @@ class Subsystem:
             entry state.
         max_success_prob: Upper cap on the success probability (training
             budget exhausted), if given.
+        exact_values: Per entry state, the exact success probability there (computed on a
+            known MDP); ``()`` if none.
+        origin: The library the subsystem was taken from, or None.
     """
 
     name: str
@@ -180,12 +220,17 @@ class Subsystem:
     success_prob: float | None = None
     rollouts: tuple[RolloutCounts, ...] = ()
     max_success_prob: float | None = None
+    exact_values: tuple[tuple[State, float], ...] = ()
+    origin: Origin | None = None
 
     @property
     def estimate(self) -> float | None:
-        """The success probability to use: success_prob, else the pooled rollout rate."""
+        """The success probability to use: success_prob, else the least exact value, else the
+        pooled rollout rate."""
         if self.success_prob is not None:
             return self.success_prob
+        if self.exact_values:
+            return min(v for _, v in self.exact_values)
         trials = sum(r.trials for r in self.rollouts)
         if trials:
             return sum(r.successes for r in self.rollouts) / trials
@@ -208,6 +253,9 @@ class Model:
         coordinates: The names of the state's coordinates (the file's ``state:``), or
             None; a model with region conditions has them, and its states are tuples
             of that many numbers.
+        libraries: The subsystem libraries the file names (``library:``), name to file.
+        environment: The environment the libraries' subsystems were trained on (their
+            ``environment`` record, equal across libraries), or None without libraries.
     """
 
     name: str
@@ -219,11 +267,14 @@ class Model:
     source: str = "<string>"
     lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
     coordinates: tuple[str, ...] | None = None
+    libraries: Mapping[str, str] = field(default_factory=dict)
+    environment: Mapping[str, object] | None = None
     subsystem_index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "conditions", MappingProxyType(dict(self.conditions)))
         object.__setattr__(self, "lines", MappingProxyType(dict(self.lines)))
+        object.__setattr__(self, "libraries", MappingProxyType(dict(self.libraries)))
         object.__setattr__(
             self, "subsystem_index",
             MappingProxyType({s.name: i for i, s in enumerate(self.subsystems)}),

@@ -1,0 +1,366 @@
+"""Subsystem libraries: trained subsystems, their files and figures, for reuse in other tasks.
+
+A library file (``subsystems.yaml`` in every ``hlm-train`` run folder, or
+written by ``hlm-train export``) records, per subsystem, everything a new
+task needs to use it without training it again::
+
+    library: 1
+    environment: {kind: gridworld, map_sha256: ..., slip: 0.1}   # where it was trained
+    state: [x, y, vx, vy]                                        # only with region conditions
+    subsystems:
+      c1:
+        entry: {start: [[1, 1, 0]]}              # conditions by value, as in a model file
+        exit: {start_east_door: [[5, 2, 1]]}
+        horizon: 100
+        steps: 150000                            # training steps its policy took
+        policy: {file: policies/c1.0006.npz, sha256: 9f...}   # relative to the library file
+        trainer: {file: trainers/c1.0006.zip, sha256: 41...}  # optional: to train it further
+        training: {observation: onehot}          # settings the trainer was made with
+        figures:
+          estimator: exact                       # exact (values on the known MDP) or rollouts
+          actions: greedy                        # greedy or sampled
+          value: 0.9934                          # the estimate: least value over entry states
+          exact_values: [{state: [1, 1, 0], value: 0.9934}]
+          estimate_rollouts: [...]               # counts that chose the policy: an estimate only
+          rollouts: [...]                        # fresh counts, independent of that choice
+          cap: 0.99                              # optional, with cap_reason
+          cap_reason: n_max
+
+Only ``figures.rollouts`` and ``figures.exact_values`` can enter a
+certificate. ``estimate_rollouts`` are the counts the run used to pick and
+stop training the policy (with its best snapshot kept, the best of several
+evaluations): their success rate is a fair estimate to plan with, but a
+bound computed from them would be biased upwards, so they are never used as
+one. ``hlm-train export RUN --rollouts N`` measures fresh ``rollouts``.
+
+Every file a library names carries its SHA-256; :func:`load_library`
+checks the files of the subsystems asked for and refuses a missing or
+changed one. A model file names libraries under ``library:`` and takes
+subsystems with ``{from: NAME}`` (:mod:`hlm.io`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import yaml
+
+from hlm.errors import ModelFileError, ModelSchemaError, UnknownNameError, did_you_mean
+from hlm.fields import (
+    Doc,
+    check_keys,
+    condition,
+    condition_data,
+    coordinates,
+    describe,
+    exact_values,
+    exact_values_data,
+    integer,
+    name_field,
+    probability,
+    read_document,
+    read_file_text,
+    rollouts,
+    rollouts_data,
+)
+from hlm.model import Condition, RolloutCounts, State
+
+LIBRARY_FORMAT = 1
+"""The library format this version reads and writes."""
+LIBRARY_FILE = "subsystems.yaml"
+"""A run folder's library."""
+
+_TOP_KEYS = {"library": True, "environment": True, "state": False, "subsystems": True}
+_SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "steps": True, "policy": False,
+                   "trainer": False, "training": False, "figures": True}
+_FILE_KEYS = {"file": True, "sha256": True}
+_FIGURE_KEYS = {"estimator": True, "actions": True, "value": False, "exact_values": False,
+                "estimate_rollouts": False, "rollouts": False, "cap": False, "cap_reason": False}
+ESTIMATORS = ("exact", "rollouts")
+ACTIONS = ("greedy", "sampled")
+
+
+@dataclass(frozen=True)
+class FileRef:
+    """A file a library names, with its hash.
+
+    Attributes:
+        file: As written in the library (relative to the library file's folder).
+        sha256: Its SHA-256, hex.
+        path: The file's path (resolved against the library file's folder).
+    """
+
+    file: str
+    sha256: str
+    path: str
+
+
+@dataclass(frozen=True)
+class Figures:
+    """How well a library's subsystem does, and how that was found out.
+
+    Attributes:
+        estimator: ``exact`` or ``rollouts``.
+        actions: ``greedy`` or ``sampled``.
+        value: The estimate (least value over entry states), if any.
+        exact_values: Per entry state, the exact value (estimator ``exact``).
+        estimate_rollouts: The counts behind the estimate (an estimate only).
+        rollouts: Fresh counts for certificates.
+        cap: The cap, if the subsystem was capped.
+        cap_reason: Why (``n_max``, ``plateau``, ``optimal``, ``file``).
+    """
+
+    estimator: str
+    actions: str
+    value: float | None = None
+    exact_values: tuple[tuple[State, float], ...] = ()
+    estimate_rollouts: tuple[RolloutCounts, ...] = ()
+    rollouts: tuple[RolloutCounts, ...] = ()
+    cap: float | None = None
+    cap_reason: str | None = None
+
+
+@dataclass(frozen=True)
+class LibrarySubsystem:
+    """One subsystem of a library.
+
+    Attributes:
+        name: Its name in the library.
+        entry: Its entry conditions, by value.
+        exit: Its exit condition, by value.
+        horizon: Its horizon.
+        steps: Training steps its policy took.
+        policy: Its policy file, if any.
+        trainer: Its trainer file, if any.
+        training: Settings its trainer was made with.
+        figures: Its figures.
+    """
+
+    name: str
+    entry: tuple[Condition, ...]
+    exit: Condition
+    horizon: int
+    steps: int
+    policy: FileRef | None
+    trainer: FileRef | None
+    figures: Figures
+    training: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Library:
+    """A library file's content.
+
+    Attributes:
+        file: The library file.
+        environment: Where its subsystems were trained (compared for equality, never read).
+        coordinates: The state's coordinate names, for regions; else None.
+        subsystems: Its subsystems by name, in file order.
+        lines: Line of each dotted path, for messages.
+    """
+
+    file: str
+    environment: Mapping[str, Any]
+    coordinates: tuple[str, ...] | None
+    subsystems: Mapping[str, LibrarySubsystem]
+    lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "subsystems", MappingProxyType(dict(self.subsystems)))
+
+    def error(self, problem: str, path: str) -> ModelFileError:
+        """A located error in this library file."""
+        line = None
+        p = path
+        while p and line is None:
+            line = self.lines.get(p)
+            p = p.rpartition(".")[0]
+        return ModelSchemaError(problem, file=self.file, path=path, line=line)
+
+    def check_files(self, names: Iterable[str]) -> None:
+        """Check that the files of these subsystems exist and have their recorded SHA-256.
+
+        Raises:
+            ModelSchemaError: A file is missing, unreadable or changed (located in the library).
+        """
+        for name in names:
+            sub = self.subsystems[name]
+            for key, ref in (("policy", sub.policy), ("trainer", sub.trainer)):
+                if ref is None:
+                    continue
+                where = f"subsystems.{name}.{key}.file"
+                try:
+                    digest = sha256_of(ref.path)
+                except OSError as exc:
+                    raise self.error(f"cannot read {key} file {ref.path}: {exc.strerror or exc}",
+                                     where) from None
+                if digest != ref.sha256:
+                    raise self.error(
+                        f"{key} file {ref.path} has SHA-256 {digest[:12]}..., the library recorded "
+                        f"{ref.sha256[:12]}...: the file changed after the library was written; "
+                        "refusing to use it", f"subsystems.{name}.{key}.sha256")
+
+
+def sha256_of(path: str | os.PathLike[str]) -> str:
+    """The SHA-256 of a file's bytes, hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _file_ref(doc: Doc, value: Any, path: str, folder: Path) -> FileRef:
+    check_keys(doc, value, path, _FILE_KEYS, "a file reference")
+    file = name_field(doc, value["file"], f"{path}.file")
+    digest = name_field(doc, value["sha256"], f"{path}.sha256")
+    if len(digest) != 64 or any(ch not in "0123456789abcdef" for ch in digest):
+        raise doc.error(f"expected a SHA-256 (64 hex digits), found '{digest}'", f"{path}.sha256")
+    return FileRef(file, digest, os.fspath(folder / file))
+
+
+def _single(doc: Doc, value: Any, path: str, coords: tuple[str, ...] | None, what: str
+            ) -> list[Condition]:
+    if not isinstance(value, dict) or not value:
+        raise doc.error(f"expected {what}: a mapping of condition names to their states or regions, "
+                        f"found {describe(value)}", path)
+    return [condition(doc, name, v, f"{path}.{name}", coords) for name, v in value.items()]
+
+
+def _figures(doc: Doc, value: Any, path: str, coords: tuple[str, ...] | None) -> Figures:
+    check_keys(doc, value, path, _FIGURE_KEYS, "figures")
+    estimator = name_field(doc, value["estimator"], f"{path}.estimator")
+    if estimator not in ESTIMATORS:
+        raise doc.error(f"expected estimator {' or '.join(ESTIMATORS)}, found '{estimator}'",
+                        f"{path}.estimator")
+    actions = name_field(doc, value["actions"], f"{path}.actions")
+    if actions not in ACTIONS:
+        raise doc.error(f"expected actions {' or '.join(ACTIONS)}, found '{actions}'", f"{path}.actions")
+    out: dict[str, Any] = {}
+    for key in ("value", "cap"):
+        if value.get(key) is not None:
+            out[key] = probability(doc, value[key], f"{path}.{key}")
+    if value.get("cap_reason") is not None:
+        out["cap_reason"] = name_field(doc, value["cap_reason"], f"{path}.cap_reason")
+    if "exact_values" in value:
+        out["exact_values"] = exact_values(doc, value["exact_values"], f"{path}.exact_values", coords)
+    for key in ("estimate_rollouts", "rollouts"):
+        if key in value:
+            out[key] = rollouts(doc, value[key], f"{path}.{key}", coords)
+    return Figures(estimator, actions, **out)
+
+
+def parse_library(text: str, file: str = "<string>") -> Library:
+    """Parse a library document (format :data:`LIBRARY_FORMAT`); file paths resolve against ``file``'s folder.
+
+    Raises:
+        ModelSyntaxError: Not YAML.
+        ModelSchemaError: A field is missing, unknown, mistyped or out of range.
+    """
+    doc, raw = read_document(text, file, f"a subsystem library (library: {LIBRARY_FORMAT}, ...)",
+                             f"a subsystem library (a mapping with library: {LIBRARY_FORMAT}, ...)")
+    if "library" not in raw:
+        raise doc.error(f"missing required key 'library' (expected library: {LIBRARY_FORMAT}); is this "
+                        "a subsystem library?", "")
+    if isinstance(raw["library"], bool) or raw["library"] != LIBRARY_FORMAT:
+        raise doc.error(f"unsupported library format: expected {LIBRARY_FORMAT}, found "
+                        f"{describe(raw['library'])}", "library")
+    check_keys(doc, raw, "", _TOP_KEYS, "a subsystem library")
+    if not isinstance(raw["environment"], dict):
+        raise doc.error(f"expected the environment (a mapping), found {describe(raw['environment'])}",
+                        "environment")
+    coords = coordinates(doc, raw["state"]) if "state" in raw else None
+    folder = Path(file).parent
+    subs_raw = raw["subsystems"]
+    if not isinstance(subs_raw, dict):
+        raise doc.error(f"expected a mapping of subsystems, found {describe(subs_raw)}", "subsystems")
+    subsystems: dict[str, LibrarySubsystem] = {}
+    for name, value in subs_raw.items():
+        path = f"subsystems.{name}"
+        check_keys(doc, value, path, _SUBSYSTEM_KEYS, f"library subsystem '{name}'")
+        entry = _single(doc, value["entry"], f"{path}.entry", coords, "entry conditions")
+        exits = _single(doc, value["exit"], f"{path}.exit", coords, "the exit condition")
+        if len(exits) != 1:
+            raise doc.error(f"expected one exit condition, found {len(exits)}", f"{path}.exit")
+        training = value.get("training", {})
+        if not isinstance(training, dict):
+            raise doc.error(f"expected training settings (a mapping), found {describe(training)}",
+                            f"{path}.training")
+        subsystems[name] = LibrarySubsystem(
+            name=name, entry=tuple(entry), exit=exits[0],
+            horizon=integer(doc, value["horizon"], f"{path}.horizon", 1, "a positive horizon"),
+            steps=integer(doc, value["steps"], f"{path}.steps", 0, "a step count"),
+            policy=_file_ref(doc, value["policy"], f"{path}.policy", folder) if "policy" in value else None,
+            trainer=(_file_ref(doc, value["trainer"], f"{path}.trainer", folder)
+                     if "trainer" in value else None),
+            figures=_figures(doc, value["figures"], f"{path}.figures", coords),
+            training=dict(training))
+    return Library(file, dict(raw["environment"]), coords, subsystems, doc.lines)
+
+
+def load_library(path: str | os.PathLike[str]) -> Library:
+    """Read a library file (:func:`parse_library`).
+
+    Raises:
+        ModelReadError: It cannot be read.
+    """
+    file = os.fspath(path)
+    return parse_library(read_file_text(file, "subsystem library"), file)
+
+
+def subsystem_of(library: Library, name: str, doc: Doc, path: str) -> LibrarySubsystem:
+    """The library's subsystem ``name``; a located error in ``doc`` if it has none."""
+    if name not in library.subsystems:
+        raise doc.error(f"library {library.file} has no subsystem '{name}'"
+                        f"{did_you_mean(name, library.subsystems)}", path, UnknownNameError)
+    return library.subsystems[name]
+
+
+def _ref_data(ref: FileRef | None) -> dict[str, str] | None:
+    return None if ref is None else {"file": ref.file, "sha256": ref.sha256}
+
+
+def library_data(library: Library) -> dict[str, Any]:
+    """The library as YAML data, as :func:`parse_library` reads it."""
+    subs: dict[str, Any] = {}
+    for name, sub in library.subsystems.items():
+        fig = sub.figures
+        figures: dict[str, Any] = {"estimator": fig.estimator, "actions": fig.actions,
+                                   "value": fig.value}
+        if fig.exact_values:
+            figures["exact_values"] = exact_values_data(fig.exact_values)
+        if fig.estimate_rollouts:
+            figures["estimate_rollouts"] = rollouts_data(fig.estimate_rollouts)
+        if fig.rollouts:
+            figures["rollouts"] = rollouts_data(fig.rollouts)
+        if fig.cap is not None:
+            figures["cap"] = fig.cap
+            figures["cap_reason"] = fig.cap_reason
+        data: dict[str, Any] = {
+            "entry": {c.name: condition_data(c) for c in sub.entry},
+            "exit": {sub.exit.name: condition_data(sub.exit)},
+            "horizon": sub.horizon, "steps": sub.steps}
+        for key, ref in (("policy", sub.policy), ("trainer", sub.trainer)):
+            if ref is not None:
+                data[key] = _ref_data(ref)
+        if sub.training:
+            data["training"] = dict(sub.training)
+        data["figures"] = figures
+        subs[name] = data
+    out: dict[str, Any] = {"library": LIBRARY_FORMAT, "environment": dict(library.environment)}
+    if library.coordinates is not None:
+        out["state"] = list(library.coordinates)
+    out["subsystems"] = subs
+    return out
+
+
+def dump_library(library: Library, header: str = "") -> str:
+    """The library as YAML text (``header`` lines become comments at the top)."""
+    comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    return comment + yaml.safe_dump(library_data(library), sort_keys=False, width=100)
