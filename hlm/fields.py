@@ -428,3 +428,32 @@ def rollouts_data(counts: Sequence[RolloutCounts]) -> Any:
 def exact_values_data(values: Sequence[tuple[State, float]]) -> list[dict[str, Any]]:
     """Exact values as YAML data, as :func:`exact_values` reads them."""
     return [{"state": state_data(x), "value": v} for x, v in values]
+
+
+class _Dumper(yaml.SafeDumper):
+    """Writes lists of scalars, and small mappings of scalars, on one line."""
+
+
+def _flat(value: Any) -> bool:
+    return not isinstance(value, dict | list)
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
+    flow = all(_flat(v) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+def _represent_dict(dumper: yaml.SafeDumper, data: dict[str, Any]) -> yaml.Node:
+    flow = len(data) <= 4 and all(_flat(v) or (isinstance(v, list) and all(_flat(x) for x in v))
+                                  for v in data.values())
+    return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
+
+
+_Dumper.add_representer(list, _represent_list)
+_Dumper.add_representer(dict, _represent_dict)
+
+
+def dump_yaml(data: Any, header: str = "") -> str:
+    """YAML text of plain data, leaves on one line; ``header`` lines become comments at the top."""
+    comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    return comment + yaml.dump(data, Dumper=_Dumper, sort_keys=False, width=110)

@@ -25,8 +25,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from hlm.errors import (
     ModelFileError,
     ModelValidationError,
@@ -42,6 +40,7 @@ from hlm.fields import (
     condition_data,
     coordinates,
     describe,
+    dump_yaml,
     exact_values,
     exact_values_data,
     format_state,
@@ -302,5 +301,4 @@ def model_data(model: Model) -> dict[str, Any]:
 
 def dump_model(model: Model, header: str = "") -> str:
     """The model as a model file's text (:func:`model_data`); ``header`` lines become comments."""
-    comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
-    return comment + yaml.safe_dump(model_data(model), sort_keys=False, width=100)
+    return dump_yaml(model_data(model), header)

@@ -49,8 +49,6 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import yaml
-
 from hlm.errors import ModelFileError, ModelSchemaError, UnknownNameError, did_you_mean
 from hlm.fields import (
     Doc,
@@ -59,6 +57,7 @@ from hlm.fields import (
     condition_data,
     coordinates,
     describe,
+    dump_yaml,
     exact_values,
     exact_values_data,
     integer,
@@ -362,5 +361,4 @@ def library_data(library: Library) -> dict[str, Any]:
 
 def dump_library(library: Library, header: str = "") -> str:
     """The library as YAML text (``header`` lines become comments at the top)."""
-    comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
-    return comment + yaml.safe_dump(library_data(library), sort_keys=False, width=100)
+    return dump_yaml(library_data(library), header)

@@ -153,9 +153,17 @@ def print_text(doc: dict[str, Any], out: TextIO) -> None:
 def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> None:
     rows = cert["subsystems"]
     nw = max(9, *(len(r["name"]) for r in rows))
-    w(f"\ncertificate from rollout counts ({cert['bound']} bounds, confidence {cert['confidence']:g}; "
-      f"alpha split ({cert['split']}) over {len(cert['covered'])} subsystems with counts that a route "
-      f"could use, {cert['alpha_share']:.3g} each):\n\n")
+    exact = [r["name"] for r in rows if r["scope"] == "exact"]
+    if cert["covered"]:
+        also = f"; exact values for {', '.join(exact)}" if exact else ""
+        w(f"\ncertificate from rollout counts ({cert['bound']} bounds, confidence {cert['confidence']:g}; "
+          f"alpha split ({cert['split']}) over {len(cert['covered'])} subsystems with counts that a route "
+          f"could use, {cert['alpha_share']:.3g} each{also}):\n\n")
+    elif exact:
+        w(f"\ncertificate from exact per-entry-state values (of {', '.join(exact)}; no rollout counts "
+          "enter it, so no confidence level applies):\n\n")
+    else:
+        w("\ncertificate (no rollout counts and no exact values: every lower bound is 0):\n\n")
     w(f"{'subsystem':<{nw}}  {'scope':<9}  {'counts':>11}  {'lower':>8}  {'upper':>8}  meta-policy\n")
     for r in rows:
         counts = f"{r['successes']}/{r['trials']}" if r["trials"] else "-"
@@ -164,7 +172,8 @@ def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> Non
           f"{upper_fixed(r['upper']):>8}  {used}".rstrip() + "\n")
     rejected = cert["value_with_pooled"] is not None
     notes = [f"{r['name']}: {r['note']}" for r in rows
-             if r["note"] and not (rejected and r["scope"] == "pooled")] + cert["notes"]
+             if r["note"] and not (rejected and r["scope"] == "pooled") and r["scope"] != "exact"] + \
+        cert["notes"]
     for note in notes:
         w(f"  note: {note}\n")
     route = " -> ".join(cert["route"]) if cert["value"] > 0 else "none"

@@ -6,12 +6,17 @@ Usage::
         [--threshold 0.95] [--seed S]
         [--n-train 50000] [--n-max 500000] [--rollouts 300] [--confidence C] [--resume] ...
     hlm-train plot runs/NAME [--at STEPS,...]
+    hlm-train export runs/NAME --out LIB.yaml [--rollouts N]
 
 The first form starts a run in ``runs/NAME`` (or, with ``--resume``,
 continues a killed one from its last checkpoint with its saved settings)
 and shows its progress live: the subsystem in training and its steps, then
 per iteration the estimates, the predicted and the measured task success.
-The second writes PNGs beside the run's log (:mod:`learning.plots`).
+The second writes PNGs beside the run's log (:mod:`learning.plots`). The
+third copies the run's subsystem library (``subsystems.yaml``, kept at
+every checkpoint; :mod:`learning.library`) with its files, for other tasks'
+model files (``library:``, ``{from: LIB}``); ``--reuse RUN|LIB`` starts a
+new task's run from such a library.
 
 Defaults are this project's choices (one-hot observations, exact estimates on
 the known MDP, each subsystem's best snapshot); ``--paper`` selects the
@@ -198,7 +203,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iterations", type=_positive, default=None, metavar="K",
                    help="stop after K more iterations (resumable)")
     p.add_argument("--quiet", action="store_true", help="no live display; only the final summary")
+    p.add_argument("--reuse", default=None, metavar="RUN|LIB",
+                   help="start every subsystem equal by value (entry, exit, horizon) to one of this "
+                        "run's or library's from its stored policy, trainer and figures; train only "
+                        "what the task still needs (subsystems taken with {from: LIB} are reused "
+                        "anyway)")
     add_config_arguments(p)
+    return p
+
+
+def build_export_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hlm-train export RUN --out LIB.yaml``."""
+    p = Parser(prog="hlm-train export",
+               description="Write a run's subsystem library with copies of its policy and trainer files "
+                           "(in LIB.files/ beside it), for use in other tasks' model files.")
+    p.add_argument("run", metavar="RUN", help="run folder")
+    p.add_argument("--out", required=True, metavar="LIB.yaml", help="the library file to write")
+    p.add_argument("--rollouts", type=_positive, default=None, metavar="N",
+                   help="also measure N fresh rollouts per entry state of every policy, which "
+                        "certificates of new tasks may use (the run's own counts chose its policies, "
+                        "so they give estimates only)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="the seed of those rollouts (default: the run's seed)")
+    p.add_argument("--no-trainers", action="store_true",
+                   help="copy the policies only, not the trainers (smaller; a reused subsystem that "
+                        "must train further then starts from a fresh network)")
     return p
 
 
@@ -296,12 +325,15 @@ def _train(argv: Sequence[str]) -> int:
 
     from hlm.io import load_model
     from learning.icrl import ICRLRun
+    from learning.library import library_of
     from learning.worlds import ContinuousWorld, get_world
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(argv)
     display = None if args.quiet else LiveDisplay()
     if args.resume:
+        if args.reuse is not None:
+            raise UsageError("--reuse starts a run; a resumed run reuses what it reused when it started")
         run = ICRLRun.resume(args.out, max_total_steps=args.max_steps)
     else:
         spec = load_model(args.model)
@@ -309,7 +341,12 @@ def _train(argv: Sequence[str]) -> int:
         if isinstance(world, ContinuousWorld):
             world = replace(world, reward=args.reward)
         config = config_from_args(args, world, spec.threshold)
-        run = ICRLRun.start(args.out, args.model, world, config, reporter=display)
+        reuse = None if args.reuse is None else library_of(args.reuse)
+        run = ICRLRun.start(args.out, args.model, world, config, reporter=display, reuse=reuse)
+        if run.reused:
+            shown = ", ".join(f"{n} ({r.name} of {r.library}, figures {r.figures})"
+                              for n, r in run.reused.items())
+            print(f"reused: {shown}", file=sys.stderr if display else sys.stdout)
     status = run.run(display, max_iterations=args.max_iterations)
     last = run.history[-1].to_json()
     m = last["measured"]
@@ -352,12 +389,29 @@ def _plot(argv: Sequence[str]) -> int:
     return EXIT_MET
 
 
+def _export(argv: Sequence[str]) -> int:
+    import torch
+
+    from learning.icrl import ICRLRun
+    from learning.library import export_library
+
+    torch.set_num_threads(1)
+    args = build_export_parser().parse_args(argv)
+    run = ICRLRun.resume(args.run, read_only=True)
+    out = export_library(run.library(rollouts=args.rollouts, seed=args.seed), args.out,
+                         trainers=not args.no_trainers)
+    print(f"{out}: {len(run.subsystems)} subsystems, files in {out.stem}.files/")
+    return EXIT_MET
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``hlm-train`` command; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         if argv and argv[0] == "plot":
             return _plot(argv[1:])
+        if argv and argv[0] == "export":
+            return _export(argv[1:])
         return _train(argv)
     except HLMError as exc:
         print(f"hlm-train: error: {exc}", file=sys.stderr)

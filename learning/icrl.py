@@ -50,6 +50,7 @@ times aside). Settings are :class:`learning.config.ICRLConfig`; environments
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -58,13 +59,23 @@ from typing import Any, Protocol
 import numpy as np
 
 from hlm.build import build_hlm
-from hlm.io import load_model
+from hlm.io import dump_model, load_model
+from hlm.library import Library
 from hlm.model import RolloutCounts
 from learning.adapter import EnvAdapter
 from learning.config import ICRLConfig
 from learning.envs.gridworld import optimal_values
 from learning.estimate import TabularPolicy
 from learning.evaluation import CompositeCounts, Evaluation, composite_rollouts, evaluate
+from learning.library import (
+    ReuseSource,
+    counts_of,
+    entry_values_of,
+    figures_fit,
+    reuse_sources,
+    run_library,
+    write_run_library,
+)
 from learning.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
 from learning.progress import SubsystemProgress
 from learning.records import (
@@ -75,6 +86,7 @@ from learning.records import (
     MeasuredPolicy,
     MeasuredRollouts,
     PlanRecord,
+    ReusedRecord,
     Status,
     SynthesisRecord,
 )
@@ -96,7 +108,7 @@ def derive_seed(seed: int, *keys: int) -> int:
     return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0] >> 1)
 
 
-_TRAIN, _EVAL, _COMPOSITE, _CERT, _INIT, _LOOK = 1, 2, 3, 4, 5, 6
+_TRAIN, _EVAL, _COMPOSITE, _CERT, _INIT, _LOOK, _EXPORT = 1, 2, 3, 4, 5, 6, 7
 """Purposes of :func:`derive_seed`."""
 
 
@@ -153,6 +165,8 @@ class ICRLRun:
         self.lower: dict[str, float] = {}
         self.looks = Looks()
         self.elapsed = 0.0
+        self.reuse: dict[str, ReuseSource] = {}
+        self.reused: dict[str, ReusedRecord] = {}
 
     @property
     def records(self) -> list[dict[str, Any]]:
@@ -163,21 +177,35 @@ class ICRLRun:
 
     @classmethod
     def start(cls, out: str | Path, model_path: str, world: EnvAdapter, config: ICRLConfig,
-              reporter: Reporter | None = None) -> ICRLRun:
-        """Create the run folder, the untrained trainers and the initial evaluation (iteration 0).
+              reporter: Reporter | None = None, reuse: Library | None = None) -> ICRLRun:
+        """Create the run folder, the trainers and the initial evaluation (iteration 0).
+
+        Subsystems the model takes from a library (``{from: LIB}``), and with ``reuse`` those equal
+        by value to one of its subsystems (:func:`learning.library.reuse_sources`), start from the
+        stored policy, trainer and figures; the others from untrained networks. A model that
+        names libraries is kept in the run folder written out by value, so that the run needs
+        nothing outside it.
 
         Raises:
-            RunError: The folder already holds a run (resume it, or choose another).
+            RunError: The folder already holds a run (resume it, or choose another); a library
+                of another environment, or with a missing or changed file.
         """
         RunFolder(out).check_free()
         # a bad model file, or one that does not fit the world, fails before anything is written
-        tasks = subsystem_tasks(load_model(model_path))
+        model = load_model(model_path)
+        tasks = subsystem_tasks(model)
         check_world(world, tasks)
         _check_settings(world, config, any(t.has_regions for t in tasks))
-        run = cls(RunFolder.create(out, model_path, getattr(world, "map_text", None)), world, config)
+        sources = reuse_sources(model, world, reuse)
+        text = dump_model(model, header=f"{model_path}, written out by value") if model.libraries else None
+        folder = RunFolder.create(out, model_path, getattr(world, "map_text", None), model_text=text)
+        run = cls(folder, world, config)
+        run.reuse = sources
         t0 = time.perf_counter()
         run._initialise()
         record = run._record(0, None, None, {}, t0)
+        if sources:
+            record = replace(record, reused=run.reused)
         run._commit(record)
         if reporter is not None:
             reporter.iteration(record)
@@ -185,13 +213,15 @@ class ICRLRun:
 
     @classmethod
     def resume(cls, out: str | Path, *, world: EnvAdapter | None = None,
-               max_total_steps: int | None = None) -> ICRLRun:
+               max_total_steps: int | None = None, read_only: bool = False) -> ICRLRun:
         """Reopen a run from its last checkpoint; its log is cut back to the checkpoint's records.
 
         Args:
             out: The run folder.
             world: The environment (default: the one named in the checkpoint).
             max_total_steps: Replaces the saved step budget (the only setting a resume may change).
+            read_only: Open the run without touching its files (to read or export it; do not
+                iterate it then).
 
         Raises:
             RunError: No checkpoint, or one this version cannot read.
@@ -221,8 +251,28 @@ class ICRLRun:
         run.lower = dict(saved.lower)
         run.elapsed = saved.elapsed
         run.looks = Looks(saved.looks)
-        folder.rewrite_log(run.history)
+        if not read_only:
+            folder.rewrite_log(run.history)
         return run
+
+    def library(self, rollouts: int | None = None, seed: int | None = None) -> Library:
+        """The run's subsystem library (:func:`learning.library.run_library`).
+
+        Args:
+            rollouts: Also measure this many fresh rollouts per entry state of every policy in
+                use, for certificates (seeded by ``seed``, default the run's; independent of the
+                counts the run chose its policies by).
+            seed: The seed of those rollouts.
+        """
+        fresh = None
+        if rollouts is not None:
+            cfg = self.config
+            base = cfg.seed if seed is None else seed
+            fresh = {sub.name: evaluate(self.world, self.policies[sub.name], sub, "rollouts", rollouts,
+                                        derive_seed(base, _EXPORT, c), cfg.deterministic).counts
+                     for c, sub in enumerate(self.subsystems)}
+        return run_library(self.model_spec, self.progress, self.config, self.world, self.folder.path,
+                           rollouts=fresh)
 
     # -- files -----------------------------------------------------------------------------
 
@@ -277,6 +327,7 @@ class ICRLRun:
             looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress,
             world_settings=dict(getattr(self.world, "settings", {})))
         self.folder.commit(checkpoint, record)
+        write_run_library(self.library(), self.folder.path)
 
     # -- the algorithm ---------------------------------------------------------------------
 
@@ -285,6 +336,9 @@ class ICRLRun:
         file_subs = {s.name: s for s in self.model_spec.subsystems}
         for c, sub in enumerate(self.subsystems):
             progress = self.progress[sub.name]
+            if sub.name in self.reuse:
+                self._adopt(progress, self.reuse[sub.name], c)
+                continue
             trainer = self._trainer(sub.name)
             policy, snapshot = self._freeze(trainer)
             ev = evaluate(self.world, policy, sub, cfg.estimator, cfg.n_rollouts,
@@ -306,6 +360,52 @@ class ICRLRun:
                     progress.estimate = float(fs.estimate)
                 if fs.max_success_prob is not None:
                     progress.cap, progress.cap_reason = float(fs.max_success_prob), "file"
+
+    def _adopt(self, progress: SubsystemProgress, source: ReuseSource, c: int) -> None:
+        """Start a reused subsystem from its library's policy, trainer and figures.
+
+        The files are copied into the run folder (their hashes were checked). The figures are
+        reused where the library obtained them as this run would (estimator and actions);
+        otherwise the stored policy is measured again. The trainer is reused where it was made
+        with this run's observation encoding; otherwise a fresh one trains it, if it needs
+        training, while the stored policy stays in use until a better one is found. Its budget
+        counts the library's steps; a library cap for a spent budget stays, a plateau cap does not.
+        """
+        cfg = self.config
+        sub = source.subsystem
+        if sub.policy is None:
+            raise RunError(f"{source.library}: subsystem '{source.source}' has no policy file to reuse")
+        ext = Path(sub.policy.file).suffix
+        progress.policy_file = f"policies/{progress.name}.0000{ext}"
+        shutil.copyfile(sub.policy.path, self.folder.file(progress.policy_file))
+        fits_trainer = (sub.trainer is not None
+                        and sub.training.get("observation") == cfg.ppo.observation)
+        if fits_trainer:
+            assert sub.trainer is not None
+            progress.trainer_file = "trainers/" + f"{progress.name}.0000.zip"
+            shutil.copyfile(sub.trainer.path, self.folder.file(progress.trainer_file))
+        else:
+            progress.trainer_file = self.folder.save_trainer(progress.name, 0, self._trainer(progress.name))
+        progress.reused_steps = sub.steps
+        policy = self._load_policy(progress.policy_file)
+        self.policies[progress.name] = policy
+        if figures_fit(sub.figures, cfg):
+            fig = sub.figures
+            assert fig.value is not None
+            progress.estimate = progress.measured = progress.best = float(fig.value)
+            progress.entry_values = entry_values_of(fig)
+            progress.counts = counts_of(fig)
+            how = "reused"
+        else:
+            ev = evaluate(self.world, policy, self.subsystems[c], cfg.estimator, cfg.n_rollouts,
+                          derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic)
+            self._set_estimate(progress, ev)
+            progress.best = ev.value
+            how = "measured"
+        if progress.policy_steps >= cfg.n_max:
+            progress.cap, progress.cap_reason = progress.estimate, "n_max"
+        self.reused[progress.name] = ReusedRecord(source.library, source.source, sub.steps, how,
+                                                  fits_trainer)
 
     @staticmethod
     def _set_estimate(progress: SubsystemProgress, ev: Evaluation) -> None:
@@ -526,7 +626,7 @@ class ICRLRun:
         trainer = self._trainer(name)
         trainer.model.set_random_seed(derive_seed(cfg.seed, _TRAIN, iteration))
         unit = trainer.config.steps_per_update
-        updates = math.ceil(min(cfg.n_train, cfg.n_max - progress.steps) / unit)
+        updates = math.ceil(min(cfg.n_train, cfg.n_max - progress.policy_steps) / unit)
         chunk = max(1, cfg.progress_steps // unit)
         start_steps = trainer.steps_done
         done_updates = 0
@@ -554,7 +654,7 @@ class ICRLRun:
         progress.best = ev.value if progress.best is None else max(progress.best, ev.value)
         progress.trainer_file = self.folder.save_trainer(name, iteration, trainer)
         if progress.cap_reason not in ("n_max", "plateau"):  # white-box and file caps give way to these
-            if progress.steps >= cfg.n_max:
+            if progress.policy_steps >= cfg.n_max:
                 progress.cap, progress.cap_reason = progress.estimate, "n_max"
             elif self._plateaued(progress) and self._feasible_with_cap(name, progress.estimate):
                 progress.cap, progress.cap_reason = progress.estimate, "plateau"
@@ -570,7 +670,7 @@ class ICRLRun:
         for a plateau again while the task needs them).
         """
         lifted = [n for n, p in self.progress.items()
-                  if p.cap_reason == "plateau" and p.steps < self.config.n_max]
+                  if p.cap_reason == "plateau" and p.policy_steps < self.config.n_max]
         for name in lifted:
             progress = self.progress[name]
             progress.cap, progress.cap_reason = None, None

@@ -39,6 +39,8 @@ class SubsystemProgress:
         since_start: Trainings since its trainer was (re)started.
         trainer_file: Its trainer's zip, relative to the run folder.
         policy_file: The table of the policy in use (``.npz``), relative to the run folder.
+        reused_steps: Steps a reused subsystem's policy took before this run (they count
+            towards its budget, not towards this run's steps).
     """
 
     name: str
@@ -56,6 +58,12 @@ class SubsystemProgress:
     since_start: int = 0
     trainer_file: str = ""
     policy_file: str = ""
+    reused_steps: int = 0
+
+    @property
+    def policy_steps(self) -> int:
+        """Training steps behind the subsystem's policy: this run's and those before it."""
+        return self.steps + self.reused_steps
 
     def to_json(self) -> dict[str, Any]:
         """Every field as JSON data (states and counts as lists)."""

@@ -27,7 +27,7 @@ nor Gymnasium.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, Literal, cast
 
 from hlm.model import State
@@ -273,6 +273,26 @@ class EndToEndRecord:
 
 
 @dataclass(frozen=True)
+class ReusedRecord:
+    """Where a reused subsystem came from (iteration 0 of a run with reused subsystems).
+
+    Attributes:
+        library: The library file.
+        name: The subsystem's name there.
+        steps: Training steps its policy took before this run.
+        figures: ``reused`` (the library's figures, obtained as this run obtains its own) or
+            ``measured`` (the stored policy measured again by this run).
+        trainer: Whether its trainer was reused too (else a fresh one trains it, if needed).
+    """
+
+    library: str
+    name: str
+    steps: int
+    figures: str
+    trainer: bool
+
+
+@dataclass(frozen=True)
 class IterationRecord:
     """What one iteration of ICRL did and measured (iteration 0: the initial evaluation).
 
@@ -302,6 +322,9 @@ class IterationRecord:
             network (None, and no ``restarted`` key, where it trained nothing).
         end_to_end: The composed system's own certificate, where the run asks for one (else None,
             and no ``end_to_end`` key).
+        reused: Iteration 0 of a run that reuses trained subsystems: each reused subsystem's
+            source (``LIBRARY_FILE:NAME``) and whether its figures were reused or re-measured
+            (else None, and no ``reused`` key).
     """
 
     iteration: int
@@ -326,6 +349,7 @@ class IterationRecord:
     message: str | None = None
     restarted: bool | None = None
     end_to_end: EndToEndRecord | None = None
+    reused: Mapping[str, ReusedRecord] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -349,6 +373,8 @@ class IterationRecord:
             data["restarted"] = self.restarted
         if self.end_to_end is not None:
             data["end_to_end"] = self.end_to_end.to_json()
+        if self.reused is not None:
+            data["reused"] = {n: asdict(r) for n, r in self.reused.items()}
         return data
 
     @classmethod
@@ -376,4 +402,6 @@ class IterationRecord:
             certificate=None if cert is None else CertificateRecord.from_json(cert),
             status=cast(Status, data["status"]), timings=dict(data["timings"]), wall_time=data["wall_time"],
             message=data.get("message"), restarted=data.get("restarted"),
-            end_to_end=EndToEndRecord.from_json(data["end_to_end"]) if data.get("end_to_end") else None)
+            end_to_end=EndToEndRecord.from_json(data["end_to_end"]) if data.get("end_to_end") else None,
+            reused=({n: ReusedRecord(**r) for n, r in data["reused"].items()} if data.get("reused")
+                    else None))

@@ -128,8 +128,11 @@ class RunFolder:
         self.path = Path(path)
 
     @classmethod
-    def create(cls, path: str | Path, model_path: str | Path, map_text: str | None) -> RunFolder:
+    def create(cls, path: str | Path, model_path: str | Path, map_text: str | None,
+               model_text: str | None = None) -> RunFolder:
         """Make the folder with its subfolders, its copy of the model file and the map (if any).
+
+        ``model_text`` replaces the copy (a model that names libraries, written out by value).
 
         Raises:
             RunError: The folder already holds a run.
@@ -138,7 +141,10 @@ class RunFolder:
         folder.check_free()
         for sub in ("trainers", "policies"):
             (folder.path / sub).mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(model_path, folder.model_file)
+        if model_text is None:
+            shutil.copyfile(model_path, folder.model_file)
+        else:
+            write_atomic(folder.model_file, model_text)
         if map_text is not None:
             write_atomic(folder.path / MAP_FILE, map_text)
         return folder

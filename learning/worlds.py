@@ -399,8 +399,10 @@ def get_world(name: str, initial_state: State | None = None) -> World | Continuo
 
 
 def without_success_figures(spec: Model) -> Model:
-    """The model with every success_prob, rollouts and max_success_prob removed (ICRL measures its own)."""
-    subs = tuple(replace(s, success_prob=None, rollouts=(), max_success_prob=None) for s in spec.subsystems)
+    """The model with every success figure removed (success_prob, rollouts, exact_values,
+    max_success_prob): ICRL measures its own."""
+    subs = tuple(replace(s, success_prob=None, rollouts=(), max_success_prob=None, exact_values=())
+                 for s in spec.subsystems)
     return replace(spec, subsystems=subs)
 
 

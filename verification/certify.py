@@ -52,14 +52,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
 from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
-from hlm.model import RolloutCounts, State
+from hlm.io import format_state
+from hlm.model import Model, RolloutCounts, State
 from verification.bounds import BoundMethod, check_bound, confidence_delta, consecutive_successes_needed
 from verification.decide import product_at_least
 from verification.reachability import ReachabilityResult, max_reach_graph, policy_value
@@ -357,8 +358,46 @@ def certify_hlm(hlm: HighLevelModel, confidence: float, bound: BoundMethod = "cl
     rollouts gets lower bound 0, and its record says so.
     """
     counts = {s.name: s.rollouts for s in hlm.model.subsystems}
-    return certify(hlm, counts, confidence, bound, split=split, cover=cover, policy=policy,
-                   accept_pooled=accept_pooled)
+    exact, notes = exact_infima(hlm.model)
+    cert = certify(hlm, counts, confidence, bound, split=split, cover=cover, policy=policy,
+                   accept_pooled=accept_pooled, exact=exact)
+    return replace(cert, notes=cert.notes + notes) if notes else cert
+
+
+def exact_infima(spec: Model) -> tuple[dict[str, float], tuple[str, ...]]:
+    """Each subsystem's exact value from its per-entry-state exact values (``exact_values``).
+
+    Theorem 1 needs the infimum over the entry states the task may start the subsystem in
+    (:func:`~verification.subsystem_bounds.start_states`): the least exact value among them,
+    if every one of them has a value. Values known only at other states (a library's
+    subsystem reused in a task that enters it elsewhere) give no bound, and a note says so;
+    so do values at points of a region entry condition, which cannot cover the region.
+
+    Returns:
+        The exact values by subsystem name, and the notes on those left out.
+    """
+    starts = start_states(spec)
+    exact: dict[str, float] = {}
+    notes: list[str] = []
+    for sub in spec.subsystems:
+        if not sub.exact_values:
+            continue
+        if spec.entry_has_region(sub):
+            notes.append(f"{sub.name}: exact values at points of a region entry condition do not cover "
+                         "it: not used")
+            continue
+        values = dict(sub.exact_values)
+        entry = dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states)
+        need = [x for x in entry if x in starts]
+        missing = [x for x in need if x not in values]
+        if missing:
+            shown = ", ".join(format_state(x) for x in missing[:3])
+            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+            notes.append(f"{sub.name}: no exact value at entry state {shown}{more}, where the task may "
+                         "start it: its exact values are not used")
+            continue
+        exact[sub.name] = min(values[x] for x in need) if need else min(values.values())
+    return exact, tuple(notes)
 
 
 def look_confidence(confidence: float, look: int) -> float:
