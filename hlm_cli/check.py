@@ -110,8 +110,9 @@ def _complete(hlm: HighLevelModel, values: dict[str, float | None]) -> dict[str,
     missing = [k for k, v in values.items() if v is None]
     if missing:
         raise ParameterError(
-            f"{hlm.model.source}: no success_prob or rollouts for {', '.join(missing)}; give them in "
-            "the file or with --instantiate NAME=P")
+            f"{hlm.model.source}: no success_prob, exact_values or rollouts for {', '.join(missing)}; "
+            "give them in the file or with --instantiate NAME=P (or ask what they must reach with "
+            "--synthesize)")
     return {k: float(v) for k, v in values.items() if v is not None}
 
 
@@ -159,8 +160,8 @@ def compute_report(args: argparse.Namespace, hlm: HighLevelModel) -> CheckReport
         except OSError as exc:
             raise UsageError(f"cannot write {args.export_prism}: {exc.strerror or exc}") from None
     missing = tuple(k for k, v in values.items() if v is None)
-    if missing and not args.synthesize:
-        _complete(hlm, values)  # raises, naming them
+    if missing and not args.synthesize and args.confidence is None:
+        _complete(hlm, values)  # raises, naming them (a certificate or a synthesis does without them)
     reach = storm = None
     if not missing:
         complete = _complete(hlm, values)

@@ -81,7 +81,7 @@ def test_missing_probability_is_an_input_error(tmp_path: Path, capsys: pytest.Ca
     path = tmp_path / "m.yaml"
     path.write_text((MODELS / "two_rooms_cycle.yaml").read_text().replace(", success_prob: 0.8", ""))
     assert main([str(path)]) == 2
-    assert "no success_prob or rollouts for b_to_a" in capsys.readouterr().err
+    assert "no success_prob, exact_values or rollouts for b_to_a" in capsys.readouterr().err
     # The parametric export still works and the check can be given the value.
     assert main([str(path), "--instantiate", "b_to_a=0.8"]) == 0
 

@@ -390,7 +390,7 @@ def test_continuous_labyrinth_loads_and_builds() -> None:
 
 def test_continuous_labyrinth_without_estimates_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([str(CONTINUOUS)]) == 2
-    assert "no success_prob or rollouts for c0, c1" in capsys.readouterr().err
+    assert "no success_prob, exact_values or rollouts for c0, c1" in capsys.readouterr().err
 
 
 def test_check_on_the_continuous_labyrinth(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

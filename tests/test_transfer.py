@@ -169,7 +169,8 @@ def test_a_library_exit_partly_overlapping_an_entry_is_not_composable(tmp_path: 
         "version: 1\nlibrary: {lab: lab.yaml}\ninitial: [3, 15, 1]\ntarget: done\n"
         "conditions:\n  part: [[1, 18, 0]]\n  done: [[2, 18, 0]]\n"
         "subsystems:\n  c9: {from: lab}\n  d: {entry: part, exit: done, horizon: 10}\n")
-    with pytest.raises(ModelValidationError, match="the exit set of .c9. .*partly overlaps the entry set of .d."):
+    with pytest.raises(ModelValidationError,
+                       match=r"the exit set of 'c9' \('goal'\) partly overlaps the entry set of 'd'"):
         build_hlm(load_model(folder / "overlap.yaml"))
 
 
@@ -223,7 +224,7 @@ def test_every_run_keeps_its_library_and_export_copies_it_with_its_files(
     (tmp_path / "task.yaml").write_text(
         "version: 1\nlibrary: {small: lib.yaml}\ninitial: [1, 1, 0]\ntarget: east_door\n"
         "conditions: {}\nsubsystems:\n  b1: {from: small}\n")
-    status, doc = check_json(tmp_path / "task.yaml", capsys, "--confidence", "0.9")
+    _, doc = check_json(tmp_path / "task.yaml", capsys, "--confidence", "0.9")
     assert doc["check"]["max_probability"] == pytest.approx(b1.value)
     assert doc["certificate"]["kind"] == "exact"
     # the run folder is left as it was
@@ -262,7 +263,8 @@ def test_reuse_by_value_trains_only_the_new_subsystem_and_resumes(
     whole = read_log(tmp_path / "whole")
     assert set(whole[0]["reused"]) == {"first"} and whole[0]["reused"]["first"]["name"] == "b1"
     assert {r["trained"] for r in whole[1:]} <= {"first", "new"}
-    assert whole[0]["estimates"]["first"] == load_library(small_run / LIBRARY_FILE).subsystems["b1"].figures.value
+    b1 = load_library(small_run / LIBRARY_FILE).subsystems["b1"]
+    assert whole[0]["estimates"]["first"] == b1.figures.value
     assert train([*base, "--out", str(tmp_path / "split"), "--reuse", str(small_run),
                   "--max-iterations", "1"]) == 1
     assert train([*base, "--out", str(tmp_path / "split"), "--resume", "--max-iterations", "1"]) == 1
@@ -302,5 +304,5 @@ def test_hlm_errors_name_the_library_file(tmp_path: Path) -> None:
     folder = copy_library(tmp_path)
     text = (folder / "lab.yaml").read_text().replace("horizon: 100", "horizon: 0", 1)
     (folder / "lab.yaml").write_text(text)
-    with pytest.raises(HLMError, match="lab.yaml.*horizon"):
+    with pytest.raises(HLMError, match=r"lab\.yaml.*horizon"):
         load_model(folder / "corridor.yaml")

@@ -172,9 +172,13 @@ class Certificate:
         """
         value = f"P(task) >= {lower_sig(self.value)}"
         if self.kind == "exact":
-            if any(b.scope == "exact" for b in self.subsystems):
-                return f"{value} (exact: Theorem 1 at exact per-entry-state values, no statistics)"
-            return f"{value} (no rollout counts on any route to the target)"
+            if not any(b.scope == "exact" for b in self.subsystems):
+                return f"{value} (no rollout counts on any route to the target)"
+            unbounded = [b.name for b in self.subsystems if b.scope == "none" and b.name in self.candidates]
+            if unbounded:
+                return (f"{value} (Theorem 1 at exact per-entry-state values, no statistics; no figures "
+                        f"for {', '.join(unbounded)}: lower bound 0)")
+            return f"{value} (exact: Theorem 1 at exact per-entry-state values, no statistics)"
         text = f"{value} with confidence >= {self.confidence:.6g}"
         if self.kind == "pooled":
             used = [n for n in self.pooled if n in self.route]
