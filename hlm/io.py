@@ -159,7 +159,7 @@ def _from_library(doc: Doc, name: str, value: dict[str, Any], path: str, librari
                     cap_reason=fig.cap_reason)
     return Subsystem(
         name=name, entry=tuple(_adopt(conditions, c, lib_name) for c in sub.entry),
-        exit=_adopt(conditions, sub.exit, lib_name), horizon=sub.horizon, success_prob=fig.value,
+        exit=_adopt(conditions, sub.exit, lib_name), horizon=sub.horizon, success_prob=fig.estimate,
         rollouts=fig.rollouts, max_success_prob=fig.cap, exact_values=fig.exact_values, origin=origin)
 
 

@@ -124,6 +124,20 @@ class Figures:
     cap: float | None = None
     cap_reason: str | None = None
 
+    @property
+    def estimate(self) -> float | None:
+        """The success probability to plan with: the least exact value; else the rate of the fresh
+        ``rollouts`` (least over entry states), which the choice of the policy did not bias; else
+        ``value``."""
+        if self.exact_values:
+            return min(v for _, v in self.exact_values)
+        if self.rollouts:
+            per_state = [r for r in self.rollouts if r.state is not None]
+            if per_state:
+                return min(r.success_rate for r in per_state)
+            return sum(r.successes for r in self.rollouts) / max(1, sum(r.trials for r in self.rollouts))
+        return self.value
+
 
 @dataclass(frozen=True)
 class LibrarySubsystem:

@@ -225,6 +225,8 @@ def build_export_parser() -> argparse.ArgumentParser:
                         "so they give estimates only)")
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="the seed of those rollouts (default: the run's seed)")
+    p.add_argument("--subsystems", default=None, metavar="NAME,...",
+                   help="export only these subsystems (default: all)")
     p.add_argument("--no-trainers", action="store_true",
                    help="copy the policies only, not the trainers (smaller; a reused subsystem that "
                         "must train further then starts from a fresh network)")
@@ -398,9 +400,13 @@ def _export(argv: Sequence[str]) -> int:
     torch.set_num_threads(1)
     args = build_export_parser().parse_args(argv)
     run = ICRLRun.resume(args.run, read_only=True)
-    out = export_library(run.library(rollouts=args.rollouts, seed=args.seed), args.out,
-                         trainers=not args.no_trainers)
-    print(f"{out}: {len(run.subsystems)} subsystems, files in {out.stem}.files/")
+    names = None if args.subsystems is None else [n.strip() for n in args.subsystems.split(",") if n.strip()]
+    unknown = [n for n in names or () if n not in run.progress]
+    if unknown:
+        raise UsageError(f"--subsystems: the run has no subsystem {', '.join(unknown)}")
+    library = run.library(rollouts=args.rollouts, seed=args.seed, only=names)
+    out = export_library(library, args.out, trainers=not args.no_trainers)
+    print(f"{out}: {len(library.subsystems)} subsystems, files in {out.stem}.files/")
     return EXIT_MET
 
 

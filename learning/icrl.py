@@ -52,6 +52,7 @@ from __future__ import annotations
 import math
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -255,7 +256,8 @@ class ICRLRun:
             folder.rewrite_log(run.history)
         return run
 
-    def library(self, rollouts: int | None = None, seed: int | None = None) -> Library:
+    def library(self, rollouts: int | None = None, seed: int | None = None,
+                only: Sequence[str] | None = None) -> Library:
         """The run's subsystem library (:func:`learning.library.run_library`).
 
         Args:
@@ -263,16 +265,19 @@ class ICRLRun:
                 use, for certificates (seeded by ``seed``, default the run's; independent of the
                 counts the run chose its policies by).
             seed: The seed of those rollouts.
+            only: The subsystems to include (default: all).
         """
         fresh = None
+        keep = set(self.progress if only is None else only)
         if rollouts is not None:
             cfg = self.config
             base = cfg.seed if seed is None else seed
             fresh = {sub.name: evaluate(self.world, self.policies[sub.name], sub, "rollouts", rollouts,
                                         derive_seed(base, _EXPORT, c), cfg.deterministic).counts
-                     for c, sub in enumerate(self.subsystems)}
-        return run_library(self.model_spec, self.progress, self.config, self.world, self.folder.path,
-                           rollouts=fresh)
+                     for c, sub in enumerate(self.subsystems) if sub.name in keep}
+        library = run_library(self.model_spec, self.progress, self.config, self.world, self.folder.path,
+                              rollouts=fresh)
+        return replace(library, subsystems={n: s for n, s in library.subsystems.items() if n in keep})
 
     # -- files -----------------------------------------------------------------------------
 
@@ -391,8 +396,8 @@ class ICRLRun:
         self.policies[progress.name] = policy
         if figures_fit(sub.figures, cfg):
             fig = sub.figures
-            assert fig.value is not None
-            progress.estimate = progress.measured = progress.best = float(fig.value)
+            assert fig.estimate is not None
+            progress.estimate = progress.measured = progress.best = float(fig.estimate)
             progress.entry_values = entry_values_of(fig)
             progress.counts = counts_of(fig)
             how = "reused"

@@ -283,18 +283,23 @@ def _shown(env: Mapping[str, Any]) -> str:
 def figures_fit(figures: Figures, config: ICRLConfig) -> bool:
     """Whether a library's figures were obtained as this run obtains its own (estimator, actions)."""
     return figures.estimator == config.estimator and figures.actions == _actions(config) and \
-        figures.value is not None
+        figures.estimate is not None
+
+
+def _counts_behind(figures: Figures) -> tuple[RolloutCounts, ...]:
+    """The counts behind :attr:`Figures.estimate`: the fresh ones if any, else the estimate's."""
+    return figures.rollouts or figures.estimate_rollouts
 
 
 def entry_values_of(figures: Figures) -> list[tuple[State, float]]:
-    """A library subsystem's per-entry-state values: exact ones, else its estimate counts' rates."""
+    """A library subsystem's per-entry-state values: exact ones, else its counts' rates."""
     if figures.exact_values:
         return list(figures.exact_values)
-    return [(r.state, r.success_rate) for r in figures.estimate_rollouts if r.state is not None]
+    return [(r.state, r.success_rate) for r in _counts_behind(figures) if r.state is not None]
 
 
 def counts_of(figures: Figures) -> list[tuple[int, int]]:
-    """A library subsystem's estimate counts as the run keeps them ((successes, trials) per state)."""
-    return [(r.successes, r.trials) for r in figures.estimate_rollouts]
+    """A library subsystem's counts as the run keeps them ((successes, trials) per state)."""
+    return [] if figures.exact_values else [(r.successes, r.trials) for r in _counts_behind(figures)]
 
 
