@@ -4,10 +4,12 @@ Usage::
 
     python bench/transfer.py --seeds 0 1 2 --out runs/transfer [--tasks corridor corner right_room]
         [--n-train 25000 --plateau 2 --restart 4 --confidence 0.95 ...]
+    python bench/transfer.py --env point-maze --seeds 0 --out runs/transfer-cont [--only reuse] ...
 
 Each task is a model file ``models/transfer/TASK.yaml`` that takes subsystems
 from the bundled library ``models/transfer/lab.yaml`` (exported from a
-trained run of ``models/labyrinth.yaml``). Per task it prints:
+trained run of ``models/labyrinth.yaml``), or on the continuous labyrinth
+``models/transfer/continuous/TASK.yaml`` with ``maze.yaml``. Per task it prints:
 
 - verification from the library, without training: the seconds to load the
   model (libraries and file hashes included), build the HLM, check it and
@@ -20,7 +22,7 @@ trained run of ``models/labyrinth.yaml``). Per task it prints:
   status, training steps, wall time; an existing run folder is resumed;
 - the reuse run's final measured composed success with its 99% interval,
   and whether the reuse run's prediction lies inside it;
-- the median steps with reuse over the median from scratch.
+- the median steps with reuse over the median from scratch (of the runs that met).
 
 A JSON summary goes to ``OUT/summary.json``.
 """
@@ -44,13 +46,15 @@ from hlm.io import dump_model, load_model
 from hlm.model import Model
 from hlm_cli.train import add_config_arguments, config_from_args
 from learning.icrl import ICRLRun
-from learning.worlds import get_world
+from learning.worlds import ContinuousWorld, get_world
 from verification.certify import certify_hlm
 from verification.reachability import max_reach_graph
 from verification.synthesis import synthesize
 
-TASKS = ("corridor", "corner", "right_room")
-MODELS = Path(__file__).resolve().parent.parent / "models" / "transfer"
+TASKS = {"labyrinth": ("corridor", "corner", "right_room"), "point-maze": ("corridor",)}
+"""The transfer tasks per environment."""
+MODELS = {"labyrinth": Path(__file__).resolve().parent.parent / "models" / "transfer",
+          "point-maze": Path(__file__).resolve().parent.parent / "models" / "transfer" / "continuous"}
 
 
 def verify(path: Path, threshold: float, confidence: float) -> dict[str, Any]:
@@ -109,15 +113,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="bench/transfer.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", default="runs/transfer")
-    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    p.add_argument("--env", default="labyrinth", choices=tuple(TASKS))
+    p.add_argument("--tasks", nargs="+", default=None, help="default: every task of --env")
+    p.add_argument("--only", choices=("reuse", "scratch"), default=None,
+                   help="run only the reuse runs or only the runs from scratch")
     add_config_arguments(p)
     args = p.parse_args(argv)
-    world = get_world("labyrinth")
+    tasks = args.tasks or TASKS[args.env]
+    unknown = [t for t in tasks if t not in TASKS[args.env]]
+    if unknown:
+        p.error(f"--tasks: no task {', '.join(unknown)} on {args.env} ({', '.join(TASKS[args.env])})")
+    world = get_world(args.env)
+    if isinstance(world, ContinuousWorld):
+        world = replace(world, reward=args.reward)
     out = Path(args.out)
     summary: dict[str, Any] = {"tasks": {}}
     ok = True
-    for task in args.tasks:
-        path = MODELS / f"{task}.yaml"
+    for task in tasks:
+        path = MODELS[args.env] / f"{task}.yaml"
         model = load_model(path)
         config = config_from_args(args, world, model.threshold)
         v = verify(path, config.threshold, config.confidence or 0.95)
@@ -132,6 +145,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for seed in args.seeds:
             cfg = config.__class__.from_dict({**config.to_dict(), "seed": seed})
             for kind, file in (("reuse", path), ("scratch", scratch)):
+                if args.only not in (None, kind):
+                    continue
                 row = run(out / task / f"{kind}-{seed}", file, world, cfg)
                 row["seed"] = seed
                 rows[kind].append(row)
@@ -140,11 +155,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"predicted {row['predicted']:.4f}, measured {row['rate']:.4f} "
                       f"[{row['ci99'][0]:.3f}, {row['ci99'][1]:.3f}] ({row['counts']}), inside "
                       f"{row['inside']}; trained {' '.join(row['trained']) or 'nothing'}", flush=True)
-        reuse = statistics.median(r["steps"] for r in rows["reuse"])
-        scratch_steps = statistics.median(r["steps"] for r in rows["scratch"])
-        ratio = reuse / scratch_steps if scratch_steps else float("nan")
-        print(f"  median steps: reuse {reuse:,.0f}, scratch {scratch_steps:,.0f}, ratio {ratio:.3f}",
-              flush=True)
+        reuse = statistics.median(r["steps"] for r in rows["reuse"]) if rows["reuse"] else None
+        scratch_steps = (statistics.median(r["steps"] for r in rows["scratch"] if r["status"] == "met")
+                         if any(r["status"] == "met" for r in rows["scratch"]) else None)
+        ratio = reuse / scratch_steps if reuse is not None and scratch_steps else None
+        print(f"  median steps: reuse {reuse}, scratch (met runs) {scratch_steps}, ratio "
+              f"{'-' if ratio is None else f'{ratio:.3f}'}", flush=True)
         summary["tasks"][task] = {"verify": v, **rows, "median_reuse": reuse,
                                   "median_scratch": scratch_steps, "ratio": ratio}
     out.mkdir(parents=True, exist_ok=True)
