@@ -139,7 +139,12 @@ def _adopt(conditions: dict[str, Condition], cond: Condition, library: str) -> s
 
 def _from_library(doc: Doc, name: str, value: dict[str, Any], path: str, libraries: Mapping[str, Library],
                   conditions: dict[str, Condition]) -> Subsystem:
-    """A subsystem ``{from: LIB[, name: NAME]}``: the library's conditions, horizon and figures."""
+    """A subsystem ``{from: LIB[, name: NAME]}``: the library's conditions, horizon and figures.
+
+    Its estimate is the library's (:attr:`hlm.library.Figures.estimate`), and so is its cap: a
+    stored policy is what it is, so a synthesis asks more only of the model's new subsystems
+    (``hlm-train --reuse`` may still train it further; a run sets its own caps).
+    """
     check_keys(doc, value, path, _FROM_KEYS, f"subsystem '{name}' from a library")
     lib_name = name_field(doc, value["from"], f"{path}.from")
     if lib_name not in libraries:
@@ -160,7 +165,8 @@ def _from_library(doc: Doc, name: str, value: dict[str, Any], path: str, librari
     return Subsystem(
         name=name, entry=tuple(_adopt(conditions, c, lib_name) for c in sub.entry),
         exit=_adopt(conditions, sub.exit, lib_name), horizon=sub.horizon, success_prob=fig.estimate,
-        rollouts=fig.rollouts, max_success_prob=fig.cap, exact_values=fig.exact_values, origin=origin)
+        rollouts=fig.rollouts, max_success_prob=fig.estimate if fig.estimate is not None else fig.cap,
+        exact_values=fig.exact_values, origin=origin)
 
 
 def _resolve(doc: Doc, spec: Model) -> None:

@@ -73,6 +73,7 @@ def test_a_task_from_the_library_answers_as_the_figures_written_out_by_hand(
         conds.update(s["exit"])
         subs[name] = {"entry": next(iter(s["entry"])), "exit": next(iter(s["exit"])),
                       "horizon": s["horizon"], "success_prob": s["figures"]["value"],
+                      "max_success_prob": s["figures"]["value"],  # a stored policy is what it is
                       "exact_values": s["figures"]["exact_values"]}
     hand = tmp_path / "corridor_by_hand.yaml"
     hand.write_text(yaml.safe_dump({"version": 1, "name": "corridor", "initial": [1, 1, 0],
