@@ -73,9 +73,9 @@ from learning.library import (
     counts_of,
     entry_values_of,
     figures_fit,
+    library_text,
     reuse_sources,
     run_library,
-    write_run_library,
 )
 from learning.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
 from learning.progress import SubsystemProgress
@@ -331,8 +331,7 @@ class ICRLRun:
             config=self.config, status=self.status, elapsed=self.elapsed, lower=self.lower,
             looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress,
             world_settings=dict(getattr(self.world, "settings", {})))
-        self.folder.commit(checkpoint, record)
-        write_run_library(self.library(), self.folder.path)
+        self.folder.commit(checkpoint, record, library=library_text(self.library()))
 
     # -- the algorithm ---------------------------------------------------------------------
 

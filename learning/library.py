@@ -2,7 +2,7 @@
 
 :func:`run_library` turns an ICRL run's per-subsystem progress into a
 :class:`hlm.library.Library` (format in :mod:`hlm.library`), which the run
-keeps as ``RUN/subsystems.yaml`` (:func:`write_run_library`, at every
+keeps as ``RUN/subsystems.yaml`` (:func:`library_text`, written at every
 commit). :func:`export_library` copies it with the files it names (policy
 tables or zips, trainer zips) to a folder of its own, so that it can move;
 with ``rollouts`` it also measures fresh rollout counts of every policy,
@@ -50,8 +50,8 @@ from learning.progress import SubsystemProgress
 from learning.run_folder import RunError, write_atomic
 from learning.worlds import ContinuousWorld, World
 
-__all__ = ["ReuseSource", "environment_identity", "export_library", "reuse_sources", "run_library",
-           "write_run_library"]
+__all__ = ["ReuseSource", "environment_identity", "export_library", "library_text", "reuse_sources",
+           "run_library"]
 
 
 def _version(package: str) -> str:
@@ -143,11 +143,11 @@ def run_library(model: Model, progress: Mapping[str, SubsystemProgress], config:
     return Library(str(folder / LIBRARY_FILE), environment_identity(world), model.coordinates, subs)
 
 
-def write_run_library(library: Library, folder: Path) -> None:
-    """Write a run's ``subsystems.yaml`` (atomically)."""
-    write_atomic(folder / LIBRARY_FILE, dump_library(library, header=(
+def library_text(library: Library) -> str:
+    """A run's ``subsystems.yaml`` (the run folder writes it at every commit)."""
+    return dump_library(library, header=(
         "Subsystem library of this run, rewritten at every checkpoint (format: hlm/library.py).\n"
-        "Use it in a model file with  library: {NAME: PATH}  and  SUB: {from: NAME}.")))
+        "Use it in a model file with  library: {NAME: PATH}  and  SUB: {from: NAME}."))
 
 
 def export_library(library: Library, out: str | Path, *, trainers: bool = True) -> Path:

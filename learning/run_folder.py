@@ -6,13 +6,15 @@ Layout::
     map.txt                   the map, for a gridworld drawn in a file (``--env FILE``)
     state.json                the checkpoint (:class:`Checkpoint`), replaced atomically
     log.jsonl                 one record per line (:mod:`learning.records`)
+    subsystems.yaml           the subsystem library of the policies in use (:mod:`learning.library`)
     trainers/NAME.IIII.zip    each subsystem's trainer (Stable-Baselines3 zip) after iteration IIII
     policies/NAME.IIII.npz    the table of each subsystem's policy in use
 
 Every iteration is committed in one order (:meth:`RunFolder.commit`): its
 new zips and tables are already written under new names (``.tmp`` first,
 then renamed); ``state.json`` is written to a temporary file, synced and
-renamed over the old one; then the record is appended to the log, and the
+renamed over the old one, and so is ``subsystems.yaml``; then the record is
+appended to the log, and the
 files no subsystem uses any more are deleted. A run killed at any moment
 therefore resumes from its last committed iteration: :meth:`RunFolder.load`
 reads the checkpoint, and the loop cuts the log back to the checkpoint's
@@ -43,6 +45,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from hlm.errors import HLMError
+from hlm.library import LIBRARY_FILE
 from learning.config import ICRLConfig
 from learning.progress import SubsystemProgress
 from learning.records import IterationRecord, Status, record_schema
@@ -205,12 +208,15 @@ class RunFolder:
 
     # -- checkpoint and log --------------------------------------------------------------------
 
-    def commit(self, checkpoint: Checkpoint, record: IterationRecord) -> None:
-        """Write the checkpoint (atomically), append the record to the log, delete stale files.
+    def commit(self, checkpoint: Checkpoint, record: IterationRecord, library: str | None = None) -> None:
+        """Write the checkpoint (atomically), then the subsystem library (``library``'s text, if
+        given; it names the checkpoint's files), append the record to the log, delete stale files.
 
         ``checkpoint.records`` ends with ``record``.
         """
         write_atomic(self.path / STATE_FILE, json.dumps(checkpoint.to_json()))
+        if library is not None:
+            write_atomic(self.path / LIBRARY_FILE, library)
         with open(self.path / LOG_FILE, "a", encoding="utf-8") as f:
             f.write(json.dumps(record.to_json()) + "\n")
         progress = checkpoint.subsystems.values()
