@@ -49,7 +49,6 @@ times aside). Settings are :class:`learning.config.ICRLConfig`; environments
 
 from __future__ import annotations
 
-import math
 import shutil
 import time
 from collections.abc import Sequence
@@ -68,6 +67,7 @@ from learning.config import ICRLConfig
 from learning.envs.gridworld import optimal_values
 from learning.estimate import TabularPolicy
 from learning.evaluation import CompositeCounts, Evaluation, composite_rollouts, evaluate
+from learning.jobs import TrainJob, TrainOutcome, freeze, make_trainer, policy_bytes, run_job
 from learning.library import (
     ReuseSource,
     counts_of,
@@ -167,6 +167,7 @@ class ICRLRun:
         self.looks = Looks()
         self.elapsed = 0.0
         self.reuse: dict[str, ReuseSource] = {}
+        self.tensorboard: str | None = None
         self.reused: dict[str, ReusedRecord] = {}
 
     @property
@@ -284,35 +285,23 @@ class ICRLRun:
     def _trainer(self, name: str) -> SB3PPOTrainer:
         sub = self.subsystems[self.hlm.index[name]]
         progress = self.progress[name]
-        keys = (self.hlm.index[name],) + ((progress.restarts,) if progress.restarts else ())
-        ppo = replace(self.config.ppo, seed=derive_seed(self.config.seed, _INIT, *keys))
-        if self.grid is None:
-            if progress.trainer_file:
-                return SB3PPOTrainer.load(self.folder.file(progress.trainer_file), adapter=self.world,
-                                          task=sub)
-            return SB3PPOTrainer.for_adapter(self.world, sub, ppo)
-        grid = self.grid
-        obs = self.config.ppo.observation
-        factory = lambda: grid.make_env(obs)  # noqa: E731
-        if progress.trainer_file:
-            return SB3PPOTrainer.load(self.folder.file(progress.trainer_file), env_factory=factory,
-                                      observe=grid.observer(obs))
-        return SB3PPOTrainer(sub, ppo, env_factory=factory, observe=grid.observer(obs))
+        return make_trainer(self.world, self.config, sub, self._init_seed(name),
+                            self.folder.file(progress.trainer_file) if progress.trainer_file else None)
+
+    def _init_seed(self, name: str) -> int:
+        """The seed of a fresh network for ``name`` (one per restart)."""
+        restarts = self.progress[name].restarts
+        keys = (self.hlm.index[name],) + ((restarts,) if restarts else ())
+        return derive_seed(self.config.seed, _INIT, *keys)
 
     def _freeze(self, trainer: SB3PPOTrainer) -> tuple[Policy, PolicySnapshot | None]:
         """The trainer's current policy, frozen: a table on a gridworld, else a network snapshot."""
-        if self.grid is not None:
-            return TabularPolicy.of(trainer.policy, self.grid.live_states), None
-        snapshot = trainer.snapshot()
-        return snapshot.policy, snapshot  # type: ignore[return-value]
+        return freeze(self.world, trainer)
 
     def _save_policy(self, name: str, policy: Policy, iteration: int, trainer: SB3PPOTrainer,
                      snapshot: PolicySnapshot | None) -> str:
-        if snapshot is not None:
-            return self.folder.save_trainer(name, iteration, _SnapshotSaver(trainer, snapshot),
-                                            folder="policies")
-        assert isinstance(policy, TabularPolicy)  # frozen as a table on a gridworld
-        return self.folder.save_policy(name, iteration, policy.probs, np.asarray(policy.modes))
+        ext, data = policy_bytes(policy, trainer, snapshot)
+        return self.folder.write_file(f"policies/{name}.{iteration:04d}{ext}", data)
 
     def _load_policy(self, rel: str) -> Policy:
         if rel.endswith(".zip"):
@@ -617,53 +606,64 @@ class ICRLRun:
 
         Adds the ``train`` and ``evaluate`` timings; returns whether the trainer restarted.
         """
+        restarted = self._restart_if_due(name)
+        job = self._job(name, iteration, derive_seed(self.config.seed, _TRAIN, iteration))
+        progress = None if reporter is None else (
+            lambda done, target: reporter.training(iteration, name, done, target))
+        outcome = run_job(job, progress)
+        self._apply(outcome, iteration)
+        timings["train"] = outcome.train_seconds
+        timings["evaluate"] = outcome.evaluate_seconds
+        return restarted
+
+    def _restart_if_due(self, name: str) -> bool:
+        """Restart ``name``'s trainer from a fresh network if it has trained ``restart_patience``
+        times since its start without its best value reaching ``plateau_min``; whether it did."""
         cfg = self.config
-        c = self.hlm.index[name]
         progress = self.progress[name]
-        t1 = time.perf_counter()
         restarted = (cfg.restart_patience is not None and progress.since_start >= cfg.restart_patience
                      and (progress.best or 0.0) < cfg.plateau_min)
         if restarted:
             progress.restarts += 1
             progress.since_start = 0
             progress.trainer_file = ""  # the old zip is deleted at the next commit
-        trainer = self._trainer(name)
-        trainer.model.set_random_seed(derive_seed(cfg.seed, _TRAIN, iteration))
-        unit = trainer.config.steps_per_update
-        updates = math.ceil(min(cfg.n_train, cfg.n_max - progress.policy_steps) / unit)
-        chunk = max(1, cfg.progress_steps // unit)
-        start_steps = trainer.steps_done
-        done_updates = 0
-        if reporter is not None:
-            reporter.training(iteration, name, 0, updates * unit)
-        while done_updates < updates:
-            k = min(chunk, updates - done_updates)
-            trainer.train(k * unit)
-            done_updates += k
-            if reporter is not None:
-                reporter.training(iteration, name, done_updates * unit, updates * unit)
-        progress.steps += trainer.steps_done - start_steps
+        return restarted
+
+    def _job(self, name: str, iteration: int, train_seed: int) -> TrainJob:
+        """The training job of ``name`` in ``iteration`` (its trainer read from the run folder)."""
+        cfg = self.config
+        c = self.hlm.index[name]
+        progress = self.progress[name]
+        zip_bytes = self.folder.file(progress.trainer_file).read_bytes() if progress.trainer_file else None
+        return TrainJob(name=name, index=c, iteration=iteration, world=self.world, config=cfg,
+                        task=self.subsystems[c], trainer_zip=zip_bytes, init_seed=self._init_seed(name),
+                        steps=min(cfg.n_train, cfg.n_max - progress.policy_steps), train_seed=train_seed,
+                        eval_seed=derive_seed(cfg.seed, _EVAL, iteration, c),
+                        tensorboard=self.tensorboard)
+
+    def _apply(self, outcome: TrainOutcome, iteration: int) -> None:
+        """Take a job's outcome: its steps, evaluation, policy (if it is kept), trainer, and cap."""
+        cfg = self.config
+        name = outcome.name
+        progress = self.progress[name]
+        progress.steps += outcome.steps_done
         progress.since_start += 1
-        timings["train"] = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        policy, snapshot = self._freeze(trainer)
-        ev = evaluate(self.world, policy, self.subsystems[c], cfg.estimator, cfg.n_rollouts,
-                      derive_seed(cfg.seed, _EVAL, iteration, c), cfg.deterministic)
+        ev = outcome.evaluation
         progress.history.append(ev.value)
         improved = progress.best is None or ev.value > progress.best
         if not cfg.keep_best or improved:
             self._set_estimate(progress, ev)
-            self.policies[name] = policy
-            progress.policy_file = self._save_policy(name, policy, iteration, trainer, snapshot)
+            progress.policy_file = self.folder.write_file(
+                f"policies/{name}.{iteration:04d}{outcome.policy_ext}", outcome.policy_file)
+            self.policies[name] = self._load_policy(progress.policy_file)
         progress.best = ev.value if progress.best is None else max(progress.best, ev.value)
-        progress.trainer_file = self.folder.save_trainer(name, iteration, trainer)
+        progress.trainer_file = self.folder.write_file(f"trainers/{name}.{iteration:04d}.zip",
+                                                       outcome.trainer_zip)
         if progress.cap_reason not in ("n_max", "plateau"):  # white-box and file caps give way to these
             if progress.policy_steps >= cfg.n_max:
                 progress.cap, progress.cap_reason = progress.estimate, "n_max"
             elif self._plateaued(progress) and self._feasible_with_cap(name, progress.estimate):
                 progress.cap, progress.cap_reason = progress.estimate, "plateau"
-        timings["evaluate"] = time.perf_counter() - t2
-        return restarted
 
     def _lift_plateau_caps(self) -> list[str]:
         """Lift the plateau caps of subsystems with budget left; the names lifted.
@@ -723,17 +723,6 @@ def _check_settings(world: EnvAdapter, config: ICRLConfig, sampled: bool) -> Non
             f"'{world.name}' has deterministic dynamics: rollouts of deterministic policies from its one "
             "initial state repeat one trajectory, so their counts certify nothing; run the policies' "
             "sampled actions (--stochastic, deterministic=False)")
-
-
-class _SnapshotSaver:
-    """Saves a trainer's snapshot as a zip (:meth:`SB3PPOTrainer.save` with ``snapshot``)."""
-
-    def __init__(self, trainer: SB3PPOTrainer, snapshot: PolicySnapshot) -> None:
-        self.trainer = trainer
-        self.snapshot = snapshot
-
-    def save(self, path: str | Path) -> None:
-        self.trainer.save(path, snapshot=self.snapshot)
 
 
 def _synthesis_record(synthesis: SynthesisResult, names: tuple[str, ...]) -> SynthesisRecord:

@@ -185,6 +185,14 @@ class RunFolder:
         os.replace(tmp, self.path / rel)
         return rel
 
+    def write_file(self, rel: str, data: bytes) -> str:
+        """Write a file named relative to the folder (``.tmp`` first, then renamed); returns ``rel``."""
+        path = self.path / rel
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+        return rel
+
     def save_policy(self, name: str, iteration: int, probs: np.ndarray, modes: np.ndarray) -> str:
         """Save the table of a subsystem's policy (action probabilities and modes per state)."""
         rel = f"policies/{name}.{iteration:04d}.npz"

@@ -233,6 +233,7 @@ class SB3PPOTrainer:
         torch.set_num_threads(1)
         self.config = config = PPOConfig() if config is None else config
         self.adapter = adapter
+        self.tb_log_name = "PPO"  # Stable-Baselines3's TensorBoard run name, where one is logged
         if adapter is not None:
             self.subsystem = subsystem
         else:
@@ -344,7 +345,8 @@ class SB3PPOTrainer:
         if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
             raise ParameterError(f"steps must be a positive integer, found {steps!r}")
         torch.set_num_threads(1)
-        self.model.learn(total_timesteps=int(steps), reset_num_timesteps=False, progress_bar=False)
+        self.model.learn(total_timesteps=int(steps), reset_num_timesteps=False, progress_bar=False,
+                         tb_log_name=self.tb_log_name)
 
     def snapshot(self) -> PolicySnapshot:
         """A deep copy of the current policy network (and its optimizer state)."""
