@@ -34,7 +34,8 @@ import argparse
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from hlm.errors import HLMError
 from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
@@ -78,6 +79,11 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                         f"{d.threshold:g})")
     g.add_argument("--seed", type=int, default=d.seed, metavar="S",
                    help=f"seeds everything (default {d.seed})")
+    g.add_argument("--workers", type=_positive, default=d.workers, metavar="N",
+                   help="parallel ICRL on Ray: train up to N subsystems per iteration at once, one Ray "
+                        "task each (N > 1 starts a local Ray cluster on the loopback interface, or "
+                        "connects to --ray-address; needs hlm-toolkit[distributed]); default 1, "
+                        "Algorithm 1, without Ray")
     g.add_argument("--n-train", type=_positive, default=d.n_train, metavar="N",
                    help=f"training steps per iteration (default {d.n_train})")
     g.add_argument("--n-max", type=_positive, default=d.n_max, metavar="N",
@@ -178,7 +184,7 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
         restart_patience=args.restart, optimal_caps=args.optimal_caps,
         deterministic=not (continuous if args.stochastic is None else args.stochastic),
         start_from_file=args.start_from_file,
-        max_total_steps=args.max_steps, seed=args.seed, ppo=ppo)
+        max_total_steps=args.max_steps, seed=args.seed, workers=args.workers, ppo=ppo)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,6 +209,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iterations", type=_positive, default=None, metavar="K",
                    help="stop after K more iterations (resumable)")
     p.add_argument("--quiet", action="store_true", help="no live display; only the final summary")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="with --workers: a running Ray cluster to use (HOST:PORT or ray://HOST:PORT) "
+                        "instead of a local one; every node needs hlm-toolkit installed")
+    p.add_argument("--tensorboard", default=None, metavar="DIR",
+                   help="log every subsystem's PPO training (Stable-Baselines3's logger, DIR/NAME_1) and "
+                        "the ICRL figures per iteration (DIR/icrl) for TensorBoard")
     p.add_argument("--reuse", default=None, metavar="RUN|LIB",
                    help="start every subsystem equal by value (entry, exit, horizon) to one of this "
                         "run's or library's from its stored policy, trainer and figures; train only "
@@ -247,6 +259,11 @@ def build_plot_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="the seed of those rollouts (default: the run's seed)")
     return p
+
+
+@runtime_checkable
+class _Closes(Protocol):
+    def close(self) -> None: ...
 
 
 class LiveDisplay:
@@ -337,6 +354,9 @@ def _train(argv: Sequence[str]) -> int:
         if args.reuse is not None:
             raise UsageError("--reuse starts a run; a resumed run reuses what it reused when it started")
         run = ICRLRun.resume(args.out, max_total_steps=args.max_steps)
+        if args.workers != DEFAULTS.workers and args.workers != run.config.workers:
+            raise UsageError(f"--workers: the run was started with --workers {run.config.workers}, which "
+                             "decides which subsystems train together; a resume keeps it")
     else:
         spec = load_model(args.model)
         world = get_world(args.env, spec.initial)
@@ -349,7 +369,28 @@ def _train(argv: Sequence[str]) -> int:
             shown = ", ".join(f"{n} ({r.name} of {r.library}, figures {r.figures})"
                               for n, r in run.reused.items())
             print(f"reused: {shown}", file=sys.stderr if display else sys.stdout)
-    status = run.run(display, max_iterations=args.max_iterations)
+    if args.ray_address is not None and run.config.workers == 1:
+        raise UsageError("--ray-address needs --workers N with N > 1")
+    if run.config.workers > 1:
+        from learning.distributed import RayPool
+
+        run.pool = RayPool(run.config.workers, args.ray_address)
+        print(f"parallel ICRL: up to {run.config.workers} subsystems per iteration on Ray "
+              f"({'cluster ' + args.ray_address if args.ray_address else 'local, loopback'}; started in "
+              f"{run.pool.startup_seconds:.1f} s)", file=sys.stderr if display else sys.stdout)
+    reporter: Any = display
+    if args.tensorboard is not None:
+        from learning.tensorboard import TensorBoardLog
+
+        run.tensorboard = str(Path(args.tensorboard).resolve())
+        reporter = TensorBoardLog(run.tensorboard, display)
+    try:
+        status = run.run(reporter, max_iterations=args.max_iterations)
+    finally:
+        if run.pool is not None:
+            run.pool.close()
+        if isinstance(reporter, _Closes):
+            reporter.close()
     last = run.history[-1].to_json()
     m = last["measured"]
     lo, hi = m["ci99"]

@@ -177,6 +177,9 @@ class ICRLConfig:
     """Training is run in chunks of about this many steps between progress reports."""
     seed: int = 0
     """Seeds everything: trainers, rollouts, composite measurements."""
+    workers: int = 1
+    """Subsystems trained per iteration (parallel ICRL, on Ray: :mod:`learning.distributed`): up to this
+    many with the largest gaps the specification uses, each with its own seed. 1: Algorithm 1."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO settings of every subsystem (its ``seed`` is replaced by one derived from ``seed``)."""
 
@@ -189,7 +192,7 @@ class ICRLConfig:
             problems.append(f"end_to_end_threshold must be in [0, 1], found {e!r}")
         if e is not None and self.end_to_end_confidence is None and self.confidence is None:
             problems.append("end_to_end_threshold needs end_to_end_confidence (or confidence)")
-        for name in ("n_train", "n_max", "n_rollouts", "composite_rollouts", "progress_steps"):
+        for name in ("n_train", "n_max", "n_rollouts", "composite_rollouts", "progress_steps", "workers"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 problems.append(f"{name} must be a positive integer, found {v!r}")

@@ -49,12 +49,13 @@ times aside). Settings are :class:`learning.config.ICRLConfig`; environments
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -99,6 +100,9 @@ from learning.worlds import World, check_world, get_world, map_world, without_su
 from verification.reachability import max_reach_graph, policy_value
 from verification.rounding import lower_sig, upper_sig
 from verification.synthesis import SynthesisProblem, SynthesisResult, synthesize
+
+if TYPE_CHECKING:  # Ray is imported only by a run with workers
+    from learning.distributed import RayPool
 
 __all__ = [  # ICRLConfig, RunError and get_world live in learning.config, .run_folder and .worlds
     "ICRLConfig", "ICRLRun", "Reporter", "RunError", "derive_seed", "get_world"]
@@ -168,6 +172,7 @@ class ICRLRun:
         self.elapsed = 0.0
         self.reuse: dict[str, ReuseSource] = {}
         self.tensorboard: str | None = None
+        self.pool: RayPool | None = None
         self.reused: dict[str, ReusedRecord] = {}
 
     @property
@@ -327,6 +332,7 @@ class ICRLRun:
     def _initialise(self) -> None:
         cfg = self.config
         file_subs = {s.name: s for s in self.model_spec.subsystems}
+        fresh = []
         for c, sub in enumerate(self.subsystems):
             progress = self.progress[sub.name]
             if sub.name in self.reuse:
@@ -334,13 +340,16 @@ class ICRLRun:
                 continue
             trainer = self._trainer(sub.name)
             policy, snapshot = self._freeze(trainer)
-            ev = evaluate(self.world, policy, sub, cfg.estimator, cfg.n_rollouts,
-                          derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic)
-            self._set_estimate(progress, ev)
-            progress.best = ev.value
             progress.trainer_file = self.folder.save_trainer(sub.name, 0, trainer)
             progress.policy_file = self._save_policy(sub.name, policy, 0, trainer, snapshot)
             self.policies[sub.name] = policy
+            fresh.append((c, sub))
+        calls = [(self.world, self.policies[sub.name], sub, cfg.estimator, cfg.n_rollouts,
+                  derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic) for c, sub in fresh]
+        for (_c, sub), ev in zip(fresh, self._evaluate_all(calls), strict=True):
+            progress = self.progress[sub.name]
+            self._set_estimate(progress, ev)
+            progress.best = ev.value
             if cfg.optimal_caps and self.grid is not None:
                 grid = self.grid
                 opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states],
@@ -445,12 +454,11 @@ class ICRLRun:
     def _fresh_counts(self, purpose: int, iteration: int) -> dict[str, tuple[RolloutCounts, ...]]:
         """New rollout counts of every subsystem's current policy (not those its estimate selected)."""
         cfg = self.config
-        counts = {}
-        for c, sub in enumerate(self.subsystems):
-            ev = evaluate(self.world, self.policies[sub.name], sub, "rollouts", cfg.n_rollouts,
-                          derive_seed(cfg.seed, purpose, iteration, c), cfg.deterministic)
-            counts[sub.name] = tuple(ev.counts)
-        return counts
+        calls = [(self.world, self.policies[sub.name], sub, "rollouts", cfg.n_rollouts,
+                  derive_seed(cfg.seed, purpose, iteration, c), cfg.deterministic)
+                 for c, sub in enumerate(self.subsystems)]
+        return {sub.name: tuple(ev.counts)
+                for sub, ev in zip(self.subsystems, self._evaluate_all(calls), strict=True)}
 
     def total_steps(self) -> int:
         """Training steps of all subsystems together."""
@@ -566,11 +574,19 @@ class ICRLRun:
             self.status = "infeasible"
             record = replace(self._record(iteration, None, synthesis, timings, t0),
                              message=synthesis.describe())
-        elif (pick := synthesis.largest_gap()) is None:  # the lower bounds already meet T
+        elif not (picks := synthesis.largest_gaps(cfg.workers)):  # the lower bounds already meet T
             record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0))
+        elif cfg.workers == 1:
+            restarted = self._train(picks[0][0], iteration, timings, reporter)
+            record = replace(self._record(iteration, picks[0][0], synthesis, timings, t0),
+                             restarted=restarted)
         else:
-            restarted = self._train(pick[0], iteration, timings, reporter)
-            record = replace(self._record(iteration, pick[0], synthesis, timings, t0), restarted=restarted)
+            names = tuple(n for n, _ in picks)
+            restarted = self._train_parallel(names, iteration, timings, reporter)
+            record = replace(self._record(iteration, names[0], synthesis, timings, t0), restarted=restarted,
+                             trained_together=names)
+        if cfg.workers > 1:
+            record = replace(record, variant=f"parallel ICRL, up to {cfg.workers} subsystems per iteration")
         self._commit(record)
         return record
 
@@ -615,6 +631,48 @@ class ICRLRun:
         timings["train"] = outcome.train_seconds
         timings["evaluate"] = outcome.evaluate_seconds
         return restarted
+
+    def _train_parallel(self, names: tuple[str, ...], iteration: int, timings: dict[str, float],
+                        reporter: Reporter | None) -> bool:
+        """Train these subsystems at once, one Ray task each (:mod:`learning.distributed`), and apply
+        their outcomes in this order; whether any trainer restarted.
+
+        Each job's training seed is derived from (seed, iteration, subsystem), so the outcome does not
+        depend on which worker runs it, or when.
+        """
+        cfg = self.config
+        restarted = [self._restart_if_due(n) for n in names]
+        jobs = [self._job(n, iteration, derive_seed(cfg.seed, _TRAIN, iteration, self.hlm.index[n]))
+                for n in names]
+        label = "+".join(names)
+        total = sum(math.ceil(j.steps / cfg.ppo.steps_per_update) * cfg.ppo.steps_per_update for j in jobs)
+        if reporter is not None:
+            reporter.training(iteration, label, 0, total)
+        t1 = time.perf_counter()
+        outcomes = self._pool().train(jobs)
+        timings["parallel"] = time.perf_counter() - t1
+        timings["train"] = max(o.train_seconds for o in outcomes)
+        timings["evaluate"] = max(o.evaluate_seconds for o in outcomes)
+        for outcome in outcomes:
+            self._apply(outcome, iteration)
+        if reporter is not None:
+            reporter.training(iteration, label, total, total)
+        return any(restarted)
+
+    def _pool(self) -> RayPool:
+        """The Ray pool of a run with workers (started on first use, on the loopback interface)."""
+        if self.pool is None:
+            from learning.distributed import RayPool
+
+            self.pool = RayPool(self.config.workers)
+        return self.pool
+
+    def _evaluate_all(self, calls: list[tuple[Any, ...]]) -> list[Evaluation]:
+        """:func:`learning.evaluation.evaluate` per argument tuple: in Ray tasks with workers, off gridworlds
+        (on a gridworld an evaluation costs less than a task); the same results either way."""
+        if self.config.workers > 1 and self.grid is None and len(calls) > 1:
+            return self._pool().evaluate(calls)
+        return [evaluate(*args) for args in calls]
 
     def _restart_if_due(self, name: str) -> bool:
         """Restart ``name``'s trainer from a fresh network if it has trained ``restart_patience``

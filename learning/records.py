@@ -322,6 +322,10 @@ class IterationRecord:
             network (None, and no ``restarted`` key, where it trained nothing).
         end_to_end: The composed system's own certificate, where the run asks for one (else None,
             and no ``end_to_end`` key).
+        trained_together: Parallel ICRL (workers > 1): every subsystem the iteration trained, largest
+            gap first (``trained`` is the first); else None, and no key.
+        variant: Parallel ICRL: which variant ran (``parallel ICRL, up to N subsystems per
+            iteration``); else None, and no key: Algorithm 1.
         reused: Iteration 0 of a run that reuses trained subsystems: each reused subsystem's
             source (``LIBRARY_FILE:NAME``) and whether its figures were reused or re-measured
             (else None, and no ``reused`` key).
@@ -350,6 +354,8 @@ class IterationRecord:
     restarted: bool | None = None
     end_to_end: EndToEndRecord | None = None
     reused: Mapping[str, ReusedRecord] | None = None
+    trained_together: tuple[str, ...] | None = None
+    variant: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -375,6 +381,10 @@ class IterationRecord:
             data["end_to_end"] = self.end_to_end.to_json()
         if self.reused is not None:
             data["reused"] = {n: asdict(r) for n, r in self.reused.items()}
+        if self.trained_together is not None:
+            data["trained_together"] = list(self.trained_together)
+        if self.variant is not None:
+            data["variant"] = self.variant
         return data
 
     @classmethod
@@ -404,4 +414,6 @@ class IterationRecord:
             message=data.get("message"), restarted=data.get("restarted"),
             end_to_end=EndToEndRecord.from_json(data["end_to_end"]) if data.get("end_to_end") else None,
             reused=({n: ReusedRecord(**r) for n, r in data["reused"].items()} if data.get("reused")
-                    else None))
+                    else None),
+            trained_together=tuple(data["trained_together"]) if data.get("trained_together") else None,
+            variant=data.get("variant"))

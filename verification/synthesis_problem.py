@@ -198,6 +198,16 @@ class SynthesisResult:
         c = int(np.argmax(gaps))
         return (self.problem.hlm.subsystems[c], float(gaps[c])) if gaps[c] > 0 else None
 
+    def largest_gaps(self, n: int) -> list[tuple[str, float]]:
+        """Up to ``n`` subsystems with the largest positive gaps p_c - est_c, largest first (ties: HLM
+        order); ``largest_gaps(1)`` is ``[largest_gap()]`` (parallel ICRL trains these together)."""
+        if self.spec is None:
+            return []
+        gaps = self.spec - self.problem.lower
+        order = sorted(range(len(gaps)), key=lambda c: (-float(gaps[c]), c))
+        names = self.problem.hlm.subsystems
+        return [(names[c], float(gaps[c])) for c in order[:n] if gaps[c] > 0]
+
     def describe(self) -> str:
         """One line: status, objective and gap."""
         if self.status == "infeasible":
