@@ -3,6 +3,7 @@
 Usage::
 
     python bench/icrl.py --seeds 0 1 2 --out runs/bench [--env labyrinth|small|point-maze] [--paper]
+        [--workers N]
         [--observation onehot] [--estimator exact] [--no-keep-best] [--plateau N]
         [--n-train 50000] [--n-max 500000] [--confidence 0.95] [--max-steps N]
 
@@ -14,7 +15,12 @@ switched, and the steps each subsystem received; then the median steps and the
 ratio to the paper's median (about 1.4 M steps, Neary et al. ICAPS 2022; on the continuous
 labyrinth about 0.8 M steps and 60 minutes with a GPU). With an end-to-end certificate it also
 prints that certificate's final bound, and how many iterations' predictions lay inside the
-measured 99% interval. A JSON summary goes to ``OUT/summary.json``.
+measured 99% interval. Per seed it also prints where the wall time went (the training phase
+and the driver's share) and, for a single-worker run, the wall time that profile predicts for
+N workers. With
+``--workers N`` (parallel ICRL on a local Ray cluster; run it where Ray may listen, e.g. in
+``unshare -n``: Ray's services listen on every interface) it prints Ray's start-up time. A JSON
+summary goes to ``OUT/summary.json``.
 """
 
 from __future__ import annotations
@@ -81,7 +87,44 @@ def summarise(records: Sequence[dict[str, Any]], status: str) -> dict[str, Any]:
         "inside_99": sum(r["measured"]["ci99"][0] <= r["predicted"] <= r["measured"]["ci99"][1]
                          for r in records),
         "records": len(records),
+        "parallel": parallel_profile(records),
     }
+
+
+def parallel_profile(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Where a run's wall time went, per iteration: the training phase (each job's training and
+    evaluation; with workers, the jobs of an iteration at once) and the driver's share (synthesis,
+    composed rollouts, certificates, files); and how many subsystems had positive gaps (could have
+    trained at once)."""
+    driver = train = 0.0
+    jobs = 0
+    widths = []
+    previous_wall = 0.0
+    for r in records:
+        wall = r["wall_time"] - previous_wall
+        previous_wall = r["wall_time"]
+        t = r["timings"]
+        phase = t.get("parallel", t.get("train", 0.0) + t.get("evaluate", 0.0))
+        train += phase
+        driver += wall - phase
+        if r.get("trained") is not None:
+            jobs += len(r.get("trained_together") or [r["trained"]])
+        syn = r.get("synthesis")
+        if syn and syn.get("spec") and r["iteration"] > 0:
+            lower = records[r["iteration"] - 1]["lower"]
+            widths.append(sum(1 for n, v in syn["spec"].items() if v > lower.get(n, 0.0) + 1e-12))
+    return {"driver_seconds": driver, "training_seconds": train, "jobs": jobs,
+            "mean_positive_gaps": statistics.mean(widths) if widths else 0.0,
+            "max_positive_gaps": max(widths) if widths else 0}
+
+
+def scaling_estimate(profile: dict[str, Any], workers: Sequence[int]) -> dict[int, float]:
+    """Wall seconds with N workers, estimated from a run's profile (see the README for the derivation):
+    the driver's share stays; the training phase divides by the parallel width the run's gaps allow,
+    min(N, mean number of positive gaps), as if each job took the run's mean job time."""
+    width = max(1.0, profile["mean_positive_gaps"])
+    return {n: profile["driver_seconds"] + profile["training_seconds"] / min(float(n), width)
+            for n in workers}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -126,6 +169,19 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"measuring (estimates and composed rollouts) {row['measure_seconds']:.0f} s, "
               f"{100 * row['measure_seconds'] / max(total, 1e-9):.1f}% of training plus measuring",
               flush=True)
+        par = row["parallel"]
+        print(f"    wall: training phase {par['training_seconds']:.0f} s ({par['jobs']} jobs), driver "
+              f"{par['driver_seconds']:.0f} s; positive gaps per iteration: mean "
+              f"{par['mean_positive_gaps']:.2f}, max {par['max_positive_gaps']}"
+              + (f"; Ray started in {run.pool.startup_seconds:.1f} s" if run.pool is not None else ""),
+              flush=True)
+        if cfg.workers == 1:
+            est = scaling_estimate(par, (2, 8, 16, 64))
+            print("    estimated wall with N workers (from this run's profile): "
+                  + ", ".join(f"N={n}: {v:.0f} s" for n, v in est.items()), flush=True)
+        if run.pool is not None:
+            run.pool.close()
+            run.pool = None
         e2e = row["end_to_end"]
         print(f"    prediction inside the measured 99% interval at {row['inside_99']} of {row['records']} "
               "iterations" + (f"; end-to-end: {e2e['statement']}" if e2e else ""), flush=True)
