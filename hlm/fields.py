@@ -12,7 +12,7 @@ bad input. :func:`state_data`, :func:`condition_data` and
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -38,12 +38,7 @@ class Doc:
 
     def error(self, problem: str, path: str, cls: type[ModelFileError] = ModelSchemaError
               ) -> ModelFileError:
-        line = None
-        p = path
-        while p and line is None:
-            line = self.lines.get(p)
-            p = p.rpartition(".")[0]
-        return cls(problem, file=self.file, path=path, line=line)
+        return located_error(self.lines, self.file, problem, path, cls)
 
     def convert(self, node: yaml.Node, path: str, loader: yaml.SafeLoader) -> Any:
         self.lines[path] = node.start_mark.line + 1
@@ -66,6 +61,17 @@ class Doc:
         if isinstance(node, yaml.SequenceNode):
             return [self.convert(item, f"{path}[{i}]", loader) for i, item in enumerate(node.value)]
         return loader.construct_object(node)
+
+
+def located_error(lines: Mapping[str, int], file: str, problem: str, path: str,
+                  cls: type[ModelFileError] = ModelSchemaError) -> ModelFileError:
+    """An error at ``path`` of ``file``, with the line of the path or of its nearest recorded parent."""
+    line = None
+    p = path
+    while p and line is None:
+        line = lines.get(p)
+        p = p.rpartition(".")[0]
+    return cls(problem, file=file, path=path, line=line)
 
 
 def describe(value: Any) -> str:

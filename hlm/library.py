@@ -49,7 +49,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from hlm.errors import ModelFileError, ModelSchemaError, UnknownNameError, did_you_mean
+from hlm.errors import ModelFileError, UnknownNameError, did_you_mean
 from hlm.fields import (
     Doc,
     check_keys,
@@ -61,6 +61,7 @@ from hlm.fields import (
     exact_values,
     exact_values_data,
     integer,
+    located_error,
     name_field,
     probability,
     read_document,
@@ -189,12 +190,7 @@ class Library:
 
     def error(self, problem: str, path: str) -> ModelFileError:
         """A located error in this library file."""
-        line = None
-        p = path
-        while p and line is None:
-            line = self.lines.get(p)
-            p = p.rpartition(".")[0]
-        return ModelSchemaError(problem, file=self.file, path=path, line=line)
+        return located_error(self.lines, self.file, problem, path)
 
     def check_files(self, names: Iterable[str]) -> None:
         """Check that the files of these subsystems exist and have their recorded SHA-256.
