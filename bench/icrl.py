@@ -134,10 +134,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", default="runs/bench")
     p.add_argument("--model", default=None, help="model file (default: the environment's)")
-    p.add_argument("--env", default="labyrinth", choices=tuple(MODELS))
+    p.add_argument("--env", default="labyrinth",
+                   help=f"{', '.join(MODELS)}, or point-maze:MAP with --model (default labyrinth)")
     p.add_argument("--verbose", action="store_true", help="print every iteration's line")
     add_config_arguments(p)
     args = p.parse_args(argv)
+    kind = args.env.partition(":")[0]
+    if kind not in MODELS or (":" in args.env and args.model is None):
+        p.error(f"--env: expected one of {', '.join(MODELS)}, or point-maze:MAP with --model")
     model = args.model or MODELS[args.env]
     world = get_world(args.env)
     if isinstance(world, ContinuousWorld):
@@ -193,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if met:
         median = statistics.median(met)
         summary["median_steps_to_threshold"] = median
-        paper = PAPER_MEDIAN_STEPS[args.env]
+        paper = PAPER_MEDIAN_STEPS[kind]
         print(f"\nmet {len(met)}/{len(rows)}; median steps to {config.threshold:g}: {median:,.0f} "
               f"(paper about {paper:,}: ratio {median / paper:.2f}); "
               f"median wall {statistics.median(r['wall_time'] for r in rows):.0f} s")
