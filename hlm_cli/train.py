@@ -378,6 +378,10 @@ def _train(argv: Sequence[str]) -> int:
         print(f"parallel ICRL: up to {run.config.workers} subsystems per iteration on Ray "
               f"({'cluster ' + args.ray_address if args.ray_address else 'local, loopback'}; started in "
               f"{run.pool.startup_seconds:.1f} s)", file=sys.stderr if display else sys.stdout)
+        if args.ray_address is None:
+            print("note: Ray's services listen on every network interface of this machine; to keep "
+                  "them private run hlm-train in a loopback-only namespace (unshare -n) or behind a "
+                  "firewall (README, 'Many cores, many machines')", file=sys.stderr)
     reporter: Any = display
     if args.tensorboard is not None:
         from learning.tensorboard import TensorBoardLog
