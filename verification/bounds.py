@@ -33,7 +33,7 @@ import math
 from typing import Literal
 
 import numpy as np
-from scipy import special, stats
+from scipy import special
 
 from hlm.errors import ParameterError
 
@@ -81,6 +81,8 @@ def log_mixture_evidence(spec: float, successes: np.ndarray | int | float,
     p q/s + (1-p)(1-q)/(1-s) <= 1 for q > s, so E+ is a nonnegative
     supermartingale with E+_0 = 1 (symmetrically E- under p >= s).
     """
+    from scipy import stats  # here, not at the top: importing it costs hlm-check about 0.5 s
+
     k = np.asarray(successes, dtype=np.float64)
     f = np.asarray(failures, dtype=np.float64)
     s = spec
