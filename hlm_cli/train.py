@@ -404,6 +404,9 @@ def _train(argv: Sequence[str]) -> int:
           f"{m['successes']}/{m['trials']}), threshold {run.config.threshold:g}; "
           f"route {' -> '.join(last['route'])}")
     print(horizon_note(last))
+    workers = run.config.workers
+    print("variant: " + ("Algorithm 1 (one subsystem trained per iteration)" if workers == 1 else
+                         f"parallel ICRL, up to {workers} subsystems trained per iteration"))
     if last.get("certificate"):
         cert = last["certificate"]
         print(f"certificate: {cert['statement']}; route {' -> '.join(cert['route']) or 'none'}")
