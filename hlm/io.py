@@ -28,7 +28,6 @@ from typing import Any
 from hlm.errors import (
     ModelFileError,
     ModelValidationError,
-    UndecidableRelationError,
     UnknownNameError,
     did_you_mean,
 )
@@ -54,7 +53,7 @@ from hlm.fields import (
     rollouts_data,
     state_data,
 )
-from hlm.library import Library, load_library, subsystem_of
+from hlm.library import Library, describe_environment, load_library, subsystem_of
 from hlm.model import Condition, Model, Origin, Subsystem
 
 __all__ = ["FORMAT_VERSION", "dump_model", "format_state", "load_model", "model_data", "parse_model"]
@@ -106,28 +105,17 @@ def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) 
         for other, seen in out.items():
             if dict(seen.environment) != dict(lib.environment):
                 raise doc.error(f"library '{name}' was trained on another environment than library "
-                                f"'{other}' ({_environment(lib.environment)} vs "
-                                f"{_environment(seen.environment)}); a model's libraries share one",
+                                f"'{other}' ({describe_environment(lib.environment)} vs "
+                                f"{describe_environment(seen.environment)}); a model's libraries share one",
                                 where)
         out[name] = lib
     return out
 
 
-def _environment(env: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k} {v}" for k, v in env.items())
-
-
-def _same_condition(a: Condition, b: Condition) -> bool:
-    try:
-        return a.relation(b) == "equal"
-    except UndecidableRelationError:
-        return False
-
-
 def _adopt(conditions: dict[str, Condition], cond: Condition, library: str) -> str:
     """The model's name for a library condition: an equal condition's (by value), else a new one."""
     for name, known in conditions.items():
-        if _same_condition(known, cond):
+        if known.same_set(cond):
             return name
     name = cond.name if cond.name not in conditions else f"{library}.{cond.name}"
     k = 2

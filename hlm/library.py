@@ -225,6 +225,11 @@ def sha256_of(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
+def describe_environment(environment: Mapping[str, Any], width: int | None = None) -> str:
+    """A library's environment record in one line, for messages (values cut to ``width`` characters)."""
+    return ", ".join(f"{k} {str(v)[:width]}" for k, v in environment.items())
+
+
 def _file_ref(doc: Doc, value: Any, path: str, folder: Path) -> FileRef:
     check_keys(doc, value, path, _FILE_KEYS, "a file reference")
     file = name_field(doc, value["file"], f"{path}.file")

@@ -26,6 +26,7 @@ from typing import cast
 
 import numpy as np
 
+from hlm.errors import UndecidableRelationError
 from hlm.regions import Region, Relation
 
 Scalar = int | float | str | bool
@@ -112,6 +113,14 @@ class Condition:
         if a > b:
             return "superset"
         return "overlap" if a & b else "disjoint"
+
+
+    def same_set(self, other: Condition) -> bool:
+        """Whether the two conditions hold the same states (exactly; False where undecidable)."""
+        try:
+            return self.relation(other) == "equal"
+        except UndecidableRelationError:
+            return False
 
 
 _FLIP: dict[Relation, Relation] = {"equal": "equal", "subset": "superset", "superset": "subset",

@@ -35,7 +35,7 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any
 
 from hlm.errors import HLMError
 from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
@@ -261,11 +261,6 @@ def build_plot_parser() -> argparse.ArgumentParser:
     return p
 
 
-@runtime_checkable
-class _Closes(Protocol):
-    def close(self) -> None: ...
-
-
 class LiveDisplay:
     """The live progress of a run on stderr: a bar for the training in progress, a line per iteration."""
 
@@ -382,19 +377,19 @@ def _train(argv: Sequence[str]) -> int:
             print("note: Ray's services listen on every network interface of this machine; to keep "
                   "them private run hlm-train in a loopback-only namespace (unshare -n) or behind a "
                   "firewall (README, 'Many cores, many machines')", file=sys.stderr)
-    reporter: Any = display
+    board = None
     if args.tensorboard is not None:
         from learning.tensorboard import TensorBoardLog
 
         run.tensorboard = str(Path(args.tensorboard).resolve())
-        reporter = TensorBoardLog(run.tensorboard, display)
+        board = TensorBoardLog(run.tensorboard, display)
     try:
-        status = run.run(reporter, max_iterations=args.max_iterations)
+        status = run.run(display if board is None else board, max_iterations=args.max_iterations)
     finally:
         if run.pool is not None:
             run.pool.close()
-        if isinstance(reporter, _Closes):
-            reporter.close()
+        if board is not None:
+            board.close()
     last = run.history[-1].to_json()
     m = last["measured"]
     lo, hi = m["ci99"]

@@ -38,23 +38,14 @@ from collections.abc import Sequence
 from typing import Any
 
 from hlm.errors import HLMError
-from learning.adapter import EnvAdapter
-from learning.config import Estimator
 from learning.evaluation import Evaluation, evaluate
 from learning.jobs import TrainJob, TrainOutcome, run_job
-from learning.rollouts import Policy
-from learning.tasks import SubsystemTask
 
 __all__ = ["DistributedError", "RayPool"]
 
 
 class DistributedError(HLMError):
     """Ray is missing, or a cluster cannot be reached."""
-
-
-def _evaluate(world: EnvAdapter, policy: Policy, task: SubsystemTask, estimator: Estimator,
-              n_rollouts: int, seed: int, deterministic: bool) -> Evaluation:
-    return evaluate(world, policy, task, estimator, n_rollouts, seed, deterministic)
 
 
 class RayPool:
@@ -95,7 +86,7 @@ class RayPool:
                                        f"({address or 'local'}): {exc}") from None
         self.startup_seconds = time.perf_counter() - t0
         self._train = ray.remote(num_cpus=1, max_retries=retries)(run_job)
-        self._eval = ray.remote(num_cpus=1, max_retries=retries)(_evaluate)
+        self._eval = ray.remote(num_cpus=1, max_retries=retries)(evaluate)
 
     def train(self, jobs: Sequence[TrainJob]) -> list[TrainOutcome]:
         """Run the jobs as tasks; their outcomes in the jobs' order."""

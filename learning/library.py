@@ -39,11 +39,12 @@ from hlm.library import (
     FileRef,
     Library,
     LibrarySubsystem,
+    describe_environment,
     dump_library,
     load_library,
     sha256_of,
 )
-from hlm.model import Condition, Model, RolloutCounts, State, Subsystem
+from hlm.model import Model, RolloutCounts, State, Subsystem
 from learning.adapter import EnvAdapter
 from learning.config import ICRLConfig
 from learning.progress import SubsystemProgress
@@ -206,22 +207,15 @@ class ReuseSource:
     subsystem: LibrarySubsystem
 
 
-def _same(a: Condition, b: Condition) -> bool:
-    try:
-        return a.relation(b) == "equal"
-    except HLMError:
-        return False
-
-
 def _matches(model: Model, s: Subsystem, lib: LibrarySubsystem) -> bool:
     """Whether a model's subsystem equals a library's by value (entry set, exit set, horizon)."""
-    if s.horizon != lib.horizon or not _same(model.conditions[s.exit], lib.exit):
+    if s.horizon != lib.horizon or not model.conditions[s.exit].same_set(lib.exit):
         return False
     mine = [model.conditions[c] for c in s.entry]
     if all(c.region is None for c in (*mine, *lib.entry)):
         union = set().union(*(c.state_set for c in mine))
         return union == set().union(*(c.state_set for c in lib.entry))
-    return len(mine) == len(lib.entry) and all(any(_same(a, b) for b in lib.entry) for a in mine)
+    return len(mine) == len(lib.entry) and all(any(a.same_set(b) for b in lib.entry) for a in mine)
 
 
 def library_of(source: str | Path) -> Library:
@@ -256,14 +250,19 @@ def reuse_sources(model: Model, world: EnvAdapter, reuse: Library | None) -> dic
     here = environment_identity(world)
     if model.environment is not None and dict(model.environment) != here:
         raise RunError(f"{model.source}: its libraries were trained on another environment "
-                       f"({_shown(model.environment)}) than '{world.name}' ({_shown(here)})")
+                       f"({describe_environment(model.environment, 12)}) than '{world.name}' "
+                       f"({describe_environment(here, 12)})")
     if reuse is not None and dict(reuse.environment) != here:
-        raise RunError(f"--reuse {reuse.file}: trained on another environment ({_shown(reuse.environment)}) "
-                       f"than '{world.name}' ({_shown(here)})")
+        raise RunError(f"--reuse {reuse.file}: trained on another environment "
+                       f"({describe_environment(reuse.environment, 12)}) than '{world.name}' "
+                       f"({describe_environment(here, 12)})")
     out: dict[str, ReuseSource] = {}
+    loaded = {} if reuse is None else {reuse.file: reuse}
     for s in model.subsystems:
         if s.origin is not None:
-            lib = load_library(s.origin.file) if reuse is None or reuse.file != s.origin.file else reuse
+            if s.origin.file not in loaded:
+                loaded[s.origin.file] = load_library(s.origin.file)
+            lib = loaded[s.origin.file]
             out[s.name] = ReuseSource(s.name, s.origin.file, s.origin.name, lib.subsystems[s.origin.name])
         elif reuse is not None:
             match = next((sub for sub in reuse.subsystems.values() if _matches(model, s, sub)), None)
@@ -274,10 +273,6 @@ def reuse_sources(model: Model, world: EnvAdapter, reuse: Library | None) -> dic
                     raise RunError(str(exc)) from None
                 out[s.name] = ReuseSource(s.name, reuse.file, match.name, match)
     return out
-
-
-def _shown(env: Mapping[str, Any]) -> str:
-    return ", ".join(f"{k} {str(v)[:12]}" for k, v in env.items())
 
 
 def figures_fit(figures: Figures, config: ICRLConfig) -> bool:

@@ -174,13 +174,10 @@ class RunFolder:
 
     # -- trainers and policy tables ------------------------------------------------------------
 
-    def save_trainer(self, name: str, iteration: int, trainer: SavesTo, folder: str = "trainers") -> str:
-        """Save a subsystem's trainer after ``iteration``; returns its name relative to the folder.
-
-        ``folder="policies"`` keeps a network policy in use (a trainer's snapshot) beside the tables.
-        """
-        rel = f"{folder}/{name}.{iteration:04d}.zip"
-        tmp = self.path / f"{folder}/{name}.{iteration:04d}.tmp.zip"
+    def save_trainer(self, name: str, iteration: int, trainer: SavesTo) -> str:
+        """Save a subsystem's trainer after ``iteration``; returns its name relative to the folder."""
+        rel = f"trainers/{name}.{iteration:04d}.zip"
+        tmp = self.path / f"trainers/{name}.{iteration:04d}.tmp.zip"
         trainer.save(tmp)
         os.replace(tmp, self.path / rel)
         return rel
@@ -191,14 +188,6 @@ class RunFolder:
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_bytes(data)
         os.replace(tmp, path)
-        return rel
-
-    def save_policy(self, name: str, iteration: int, probs: np.ndarray, modes: np.ndarray) -> str:
-        """Save the table of a subsystem's policy (action probabilities and modes per state)."""
-        rel = f"policies/{name}.{iteration:04d}.npz"
-        tmp = self.path / f"policies/{name}.{iteration:04d}.tmp.npz"
-        np.savez(tmp, probs=probs, modes=np.asarray(modes))
-        os.replace(tmp, self.path / rel)
         return rel
 
     def load_policy(self, rel: str) -> tuple[np.ndarray, np.ndarray]:

@@ -59,13 +59,12 @@ import numpy as np
 
 from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
-from hlm.io import format_state
 from hlm.model import Model, RolloutCounts, State
 from verification.bounds import BoundMethod, check_bound, confidence_delta, consecutive_successes_needed
 from verification.decide import product_at_least
 from verification.reachability import ReachabilityResult, max_reach_graph, policy_value
 from verification.rounding import lower_sig
-from verification.subsystem_bounds import SubsystemBound, start_states, subsystem_bound
+from verification.subsystem_bounds import SubsystemBound, shown_states, start_states, subsystem_bound
 
 Split = Literal["bonferroni", "sidak"]
 Cover = Literal["relevant", "all"]
@@ -395,10 +394,8 @@ def exact_infima(spec: Model) -> tuple[dict[str, float], tuple[str, ...]]:
         need = [x for x in entry if x in starts]
         missing = [x for x in need if x not in values]
         if missing:
-            shown = ", ".join(format_state(x) for x in missing[:3])
-            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
-            notes.append(f"{sub.name}: no exact value at entry state {shown}{more}, where the task may "
-                         "start it: its exact values are not used")
+            notes.append(f"{sub.name}: no exact value at entry state {shown_states(missing)}, where the "
+                         "task may start it: its exact values are not used")
             continue
         exact[sub.name] = min(values[x] for x in need) if need else min(values.values())
     return exact, tuple(notes)

@@ -125,7 +125,8 @@ class SubsystemBound:
         return self.successes / self.trials if self.trials else None
 
 
-def _split_note(states: Sequence[State]) -> str:
+def shown_states(states: Sequence[State]) -> str:
+    """The first three states as a model file writes them, and how many more."""
     shown = ", ".join(format_state(x) for x in states[:3])
     return shown + (f" and {len(states) - 3} more" if len(states) > 3 else "")
 
@@ -230,10 +231,10 @@ def subsystem_bound(name: str, rollouts: Sequence[RolloutCounts], alpha: float,
         lo, worst_state, up = 0.0, None, 1.0
     if missing:
         lo, worst_state = 0.0, None
-        notes.append(f"no rollouts from entry state(s) {_split_note(missing)}: lower bound 0")
+        notes.append(f"no rollouts from entry state(s) {shown_states(missing)}: lower bound 0")
     ignored = [r.state for r in records if not r.counted and r.state is not None]
     if ignored:
-        notes.append(f"counts from {_split_note(ignored)} not used: the task never starts "
+        notes.append(f"counts from {shown_states(ignored)} not used: the task never starts "
                      f"'{name}' there")
     return SubsystemBound(name, index, lo, up, k, n, "per-state", alpha, bound,
                           states=tuple(records), worst_state=worst_state, missing=missing,

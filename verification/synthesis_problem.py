@@ -192,15 +192,11 @@ class SynthesisResult:
 
         None when infeasible or when every gap is 0 (the estimates already suffice).
         """
-        if self.spec is None:
-            return None
-        gaps = self.spec - self.problem.lower
-        c = int(np.argmax(gaps))
-        return (self.problem.hlm.subsystems[c], float(gaps[c])) if gaps[c] > 0 else None
+        return next(iter(self.largest_gaps(1)), None)
 
     def largest_gaps(self, n: int) -> list[tuple[str, float]]:
         """Up to ``n`` subsystems with the largest positive gaps p_c - est_c, largest first (ties: HLM
-        order); ``largest_gaps(1)`` is ``[largest_gap()]`` (parallel ICRL trains these together)."""
+        order, as :meth:`largest_gap` picks; parallel ICRL trains these together)."""
         if self.spec is None:
             return []
         gaps = self.spec - self.problem.lower
