@@ -315,6 +315,9 @@ def format_record(record: Mapping[str, Any]) -> str:
     cert = record.get("certificate")
     if cert:
         line += f" | {cert['statement']}"
+    if record.get("lifted"):
+        lifted = ", ".join(f"{n} (was {c:.3f})" for n, c in record["lifted"].items())
+        line += f" | plateau caps lifted: {lifted}, since with them the task was infeasible"
     if record.get("message"):
         line += f" | {record['message']}"
     return line
@@ -407,12 +410,12 @@ def _train(argv: Sequence[str]) -> int:
         print(f"certificate: {cert['statement']}; route {' -> '.join(cert['route']) or 'none'}")
     if last.get("end_to_end"):
         print(f"end-to-end certificate: {last['end_to_end']['statement']}")
-    if status == "infeasible":
-        print(f"infeasible: {last.get('message', '')}")
-    elif status == "stopped":
+    if status == "stopped":
         print(f"stopped after --max-iterations; continue with: hlm-train {args.model} --out {args.out} "
               "--resume")
     print(f"log: {run.out / 'log.jsonl'}")
+    if status == "infeasible":  # last, so that the reason and what to try end the output
+        print(f"infeasible: {last.get('message', '')}")
     return EXIT_MET if status == "met" else EXIT_NOT_MET
 
 

@@ -64,6 +64,7 @@ from hlm.io import dump_model, load_model
 from hlm.library import Library
 from hlm.model import RolloutCounts
 from learning.adapter import EnvAdapter
+from learning.advice import Cap, infeasible_advice
 from learning.config import ICRLConfig
 from learning.envs.gridworld import optimal_values
 from learning.estimate import TabularPolicy
@@ -351,10 +352,7 @@ class ICRLRun:
             self._set_estimate(progress, ev)
             progress.best = ev.value
             if cfg.optimal_caps and self.grid is not None:
-                grid = self.grid
-                opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states],
-                                     sub.horizon, grid.slip_prob)
-                progress.optimum = float(min(opt[grid.state_index(x)] for x in sub.entry_states))
+                progress.optimum = self._optimum(c)
                 progress.cap, progress.cap_reason = progress.optimum, "optimal"
             if cfg.start_from_file:
                 fs = file_subs[sub.name]
@@ -564,7 +562,8 @@ class ICRLRun:
         problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
                                               caps=self._caps())
         synthesis = synthesize(self.hlm, cfg.threshold, problem=problem)
-        if synthesis.status == "infeasible" and self._lift_plateau_caps():
+        lifted = self._lift_plateau_caps() if synthesis.status == "infeasible" else {}
+        if lifted:
             # a plateau cap said the task could do without the subsystem; it no longer can
             problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
                                                   caps=self._caps())
@@ -573,7 +572,7 @@ class ICRLRun:
         if synthesis.status == "infeasible":
             self.status = "infeasible"
             record = replace(self._record(iteration, None, synthesis, timings, t0),
-                             message=synthesis.describe())
+                             message=self._infeasible_advice())
         elif not (picks := synthesis.largest_gaps(cfg.workers)):  # the lower bounds already meet T
             record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0))
         elif cfg.workers == 1:
@@ -587,6 +586,8 @@ class ICRLRun:
                              trained_together=names)
         if cfg.workers > 1:
             record = replace(record, variant=f"parallel ICRL, up to {cfg.workers} subsystems per iteration")
+        if lifted:
+            record = replace(record, lifted=lifted)
         self._commit(record)
         return record
 
@@ -723,21 +724,40 @@ class ICRLRun:
             elif self._plateaued(progress) and self._feasible_with_cap(name, progress.estimate):
                 progress.cap, progress.cap_reason = progress.estimate, "plateau"
 
-    def _lift_plateau_caps(self) -> list[str]:
-        """Lift the plateau caps of subsystems with budget left; the names lifted.
+    def _lift_plateau_caps(self) -> dict[str, float]:
+        """Lift the plateau caps of subsystems with budget left; the caps lifted, by name.
 
         A plateau cap holds a subsystem at its estimate only because the task could do without
         more from it (:meth:`_feasible_with_cap`). Once the caps together make the task
         infeasible that no longer holds, so those subsystems train again (and are not capped
         for a plateau again while the task needs them).
         """
-        lifted = [n for n, p in self.progress.items()
-                  if p.cap_reason == "plateau" and p.policy_steps < self.config.n_max]
+        lifted = {n: float(p.cap) for n, p in self.progress.items()
+                  if p.cap is not None and p.cap_reason == "plateau" and p.policy_steps < self.config.n_max}
         for name in lifted:
             progress = self.progress[name]
             progress.cap, progress.cap_reason = None, None
             self.lower[name] = min(self.lower.get(name, progress.estimate), progress.estimate)
         return lifted
+
+    def _optimum(self, c: int) -> float | None:
+        """The best value any policy of subsystem ``c`` attains (min over its entry states), on a
+        gridworld's known table; None elsewhere."""
+        grid = self.grid
+        if grid is None:
+            return None
+        sub = self.subsystems[c]
+        opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states], sub.horizon,
+                             grid.slip_prob)
+        return float(min(opt[grid.state_index(x)] for x in sub.entry_states))
+
+    def _infeasible_advice(self) -> str:
+        """The message of an infeasible end: binding caps, best achievable, what to try
+        (:func:`learning.advice.infeasible_advice`)."""
+        caps = {n: Cap(float(p.cap), p.cap_reason or "", p.policy_steps,
+                       p.optimum if p.optimum is not None else self._optimum(self.hlm.index[n]))
+                for n, p in self.progress.items() if p.cap is not None}
+        return infeasible_advice(self.hlm, self.config.threshold, caps)
 
     def _plateaued(self, progress: SubsystemProgress) -> bool:
         """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``."""

@@ -326,6 +326,8 @@ class IterationRecord:
             gap first (``trained`` is the first); else None, and no key.
         variant: Parallel ICRL: which variant ran (``parallel ICRL, up to N subsystems per
             iteration``); else None, and no key: Algorithm 1.
+        lifted: The plateau caps this iteration lifted, by subsystem, because with them no
+            meta-policy could meet the threshold (those subsystems train on); else None, and no key.
         reused: Iteration 0 of a run that reuses trained subsystems: each reused subsystem's
             source (``LIBRARY_FILE:NAME``) and whether its figures were reused or re-measured
             (else None, and no ``reused`` key).
@@ -356,6 +358,7 @@ class IterationRecord:
     reused: Mapping[str, ReusedRecord] | None = None
     trained_together: tuple[str, ...] | None = None
     variant: str | None = None
+    lifted: Mapping[str, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -385,6 +388,8 @@ class IterationRecord:
             data["trained_together"] = list(self.trained_together)
         if self.variant is not None:
             data["variant"] = self.variant
+        if self.lifted is not None:
+            data["lifted"] = dict(self.lifted)
         return data
 
     @classmethod
@@ -416,4 +421,5 @@ class IterationRecord:
             reused=({n: ReusedRecord(**r) for n, r in data["reused"].items()} if data.get("reused")
                     else None),
             trained_together=tuple(data["trained_together"]) if data.get("trained_together") else None,
-            variant=data.get("variant"))
+            variant=data.get("variant"),
+            lifted=dict(data["lifted"]) if data.get("lifted") else None)

@@ -350,8 +350,10 @@ def test_plateau_caps_are_lifted_when_the_caps_make_the_task_infeasible(tmp_path
     a2, b2 = run.progress["a2"], run.progress["b2"]
     a2.cap, a2.cap_reason = a2.estimate, "plateau"  # the untrained estimates: far below 0.95
     b2.cap, b2.cap_reason, b2.steps = b2.estimate, "n_max", FAST.n_max
+    a2_cap = a2.cap
     record = run.iterate()
     assert record.status == "running" and record.trained in ("a1", "a2")
+    assert record.lifted == {"a2": a2_cap}  # the log says what was lifted (and why: format_record)
     assert run.progress["a2"].cap_reason is None and run.progress["b2"].cap_reason == "n_max"
     assert not run._lift_plateau_caps()  # nothing left to lift: the next infeasibility ends the run
 
@@ -384,7 +386,12 @@ def test_infeasible_caps_stop_the_run_and_say_so(tmp_path: Path) -> None:
     assert run.run() == "infeasible"
     last = run.records[-1]
     assert last["trained"] is None and last["total_steps"] == 0
-    assert last["message"].startswith("infeasible: the best achievable probability under the caps is")
+    # both routes are held at 0.5; a2 cannot be made good (its lava nook), b1 could
+    message = last["message"]
+    assert message.startswith("under the caps the best achievable probability is 0.5 < 0.95 (route ")
+    assert "a2 would need >= 0.95, but no policy of it reaches more than 0.8914" in message
+    assert "b1 needs >= 0.95 (now 0.5, the model file's max_success_prob)" in message
+    assert message.endswith("or a threshold of at most 0.5 (the most these caps allow)")
 
 
 def test_optimal_caps_skip_the_route_no_policy_can_make_good(tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ from verification.reachability import (
     max_reach_graph_python,
     max_reach_probability,
     max_reach_value_iteration,
+    needed_value,
 )
 
 TOL = 1e-9
@@ -45,6 +46,21 @@ def test_labyrinth_safe_route() -> None:
     r = max_reach_probability(hlm)
     assert r.value == pytest.approx(0.99**5, abs=1e-15)
     assert r.route == ("c1", "c3", "c8", "c10", "c11")
+
+
+def test_needed_value_is_the_closed_form_on_the_labyrinth() -> None:
+    """Safe route c1 c3 c8 c10 c11 at 0.99 each, lava route c0 c4 c5 c9 at 0.95 x 0.88 x 1 x 1 =
+    0.836: the least p_c10 that meets T > 0.836 is T / 0.99^4; below 0.836 none is needed."""
+    hlm = load_hlm(str(MODELS / "labyrinth.yaml"))
+    p = hlm.estimates()
+    for t in (0.95, 0.9, 0.99**5):
+        need = needed_value(hlm, p, "c10", t)
+        assert need is not None and need == pytest.approx(t / 0.99**4, abs=2e-9)
+        assert max_reach_graph(hlm, [need if n == "c10" else v for n, v in zip(hlm.subsystems, p)]).meets(t)
+    assert needed_value(hlm, p, "c10", 0.8) == 0.0  # the lava route meets 0.8 alone
+    assert needed_value(hlm, p, "c10", 0.99) is None  # even at 1 the safe route gives 0.99^4 < 0.99
+    with pytest.raises(ParameterError, match="unknown subsystem 'c99'"):
+        needed_value(hlm, p, "c99", 0.95)
 
 
 def test_labyrinth_lava_route() -> None:

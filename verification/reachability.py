@@ -160,6 +160,41 @@ def max_reach_graph(hlm: HighLevelModel, params: ParamValues) -> ReachabilityRes
     return _result(hlm, p, values, policy, "graph")
 
 
+def needed_value(hlm: HighLevelModel, params: ParamValues, name: str, threshold: float,
+                 tol: float = 1e-9) -> float | None:
+    """The least success probability of subsystem ``name`` with which some meta-policy reaches the
+    goal with probability >= ``threshold``, every other subsystem at ``params``; None if even 1 does not.
+
+    The maximum reachability probability is nondecreasing in each p_c (every meta-policy's
+    probability is), so bisection on p_name finds the least value to within ``tol``; the value
+    returned is the upper end of the final bracket, so it does meet the threshold (decided by
+    :meth:`ReachabilityResult.meets`).
+
+    Complexity: O(log(1 / tol)) runs of :func:`max_reach_graph`.
+    """
+    c = hlm.index.get(name)
+    if c is None:
+        raise ParameterError(f"unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
+    p = hlm.params(params).copy()
+
+    def meets(x: float) -> bool:
+        p[c] = x
+        return max_reach_graph(hlm, p).meets(threshold)
+
+    if not meets(1.0):
+        return None
+    if meets(0.0):
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while hi - lo > tol:
+        mid = (lo + hi) / 2
+        if meets(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
 def max_reach_graph_python(hlm: HighLevelModel, params: ParamValues) -> ReachabilityResult:
     """The same exact method in plain Python: max-product Dijkstra with a binary heap.
 
