@@ -3,6 +3,7 @@
 Usage::
 
     python bench/icrl.py --seeds 0 1 2 --out runs/bench [--env labyrinth|small|point-maze] [--paper]
+        (without further flags: hlm-train's defaults)
         [--workers N]
         [--observation onehot] [--estimator exact] [--no-keep-best] [--plateau N]
         [--n-train 50000] [--n-max 500000] [--confidence 0.95] [--max-steps N]
@@ -11,8 +12,10 @@ Each seed is one run folder ``OUT/seed-S`` (an existing one is resumed, so a
 killed benchmark continues). Prints, per seed: the status, the total training
 steps when the threshold was met, the wall time, the final predicted and
 measured (composed-system) success with its 99% interval, whether the route
-switched, and the steps each subsystem received; then the median steps and the
-ratio to the paper's median (about 1.4 M steps, Neary et al. ICAPS 2022; on the continuous
+switched, and the steps each subsystem received; then, across the seeds, the
+success rate first, why each failed run stopped (its status and last message: the caps
+that bind and what to try), and only then the median steps of the runs that met the
+threshold and the ratio to the paper's median (about 1.4 M steps, Neary et al. ICAPS 2022; on the continuous
 labyrinth about 0.8 M steps and 60 minutes with a GPU). With an end-to-end certificate it also
 prints that certificate's final bound, and how many iterations' predictions lay inside the
 measured 99% interval. Per seed it also prints where the wall time went (the training phase
@@ -87,6 +90,7 @@ def summarise(records: Sequence[dict[str, Any]], status: str) -> dict[str, Any]:
         "inside_99": sum(r["measured"]["ci99"][0] <= r["predicted"] <= r["measured"]["ci99"][1]
                          for r in records),
         "records": len(records),
+        "message": last.get("message"),
         "parallel": parallel_profile(records),
     }
 
@@ -192,18 +196,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("    steps: " + ", ".join(f"{k} {v:,}" for k, v in row["steps"].items() if v)
               + "; caps: " + (", ".join(f"{k} {v['cap']:.3f} ({v['reason']})" for k, v in row["caps"].items())
                               or "none"), flush=True)
-    met = [r["steps_to_threshold"] for r in rows if r["steps_to_threshold"] is not None]
     summary: dict[str, Any] = {"config": config.to_dict(), "env": args.env, "runs": rows}
-    if met:
-        median = statistics.median(met)
-        summary["median_steps_to_threshold"] = median
-        paper = PAPER_MEDIAN_STEPS[kind]
-        print(f"\nmet {len(met)}/{len(rows)}; median steps to {config.threshold:g}: {median:,.0f} "
-              f"(paper about {paper:,}: ratio {median / paper:.2f}); "
-              f"median wall {statistics.median(r['wall_time'] for r in rows):.0f} s")
+    summary.update(report(rows, config.threshold, config.confidence is not None, kind))
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    return 0 if len(met) == len(rows) else 1
+    return 0 if summary["met"] == len(rows) else 1
+
+
+def report(rows: Sequence[dict[str, Any]], threshold: float, certified: bool, kind: str) -> dict[str, Any]:
+    """Print the success rate across seeds first, then why each failed run stopped, then the steps
+    and wall times of the successful ones; the same figures as data."""
+    met = [r for r in rows if r["steps_to_threshold"] is not None]
+    failed = [r for r in rows if r["steps_to_threshold"] is None]
+    what = f"a certified {threshold:g}" if certified else f"a predicted {threshold:g}"
+    print(f"\nsuccess: {len(met)}/{len(rows)} seeds met {what}"
+          + (f" (seeds {', '.join(str(r['seed']) for r in met)})" if met else ""))
+    for r in failed:
+        print(f"  seed {r['seed']} failed: {r['status']} after {r['total_steps']:,} steps "
+              f"({r['wall_time']:.0f} s), predicted {r['predicted']:.4f}: "
+              f"{r.get('message') or 'no message'}")
+    figures: dict[str, Any] = {"met": len(met), "seeds": len(rows),
+                               "failed": {r["seed"]: r["status"] for r in failed}}
+    if met:
+        steps = [r["steps_to_threshold"] for r in met]
+        walls = [r["wall_time"] for r in met]
+        median = statistics.median(steps)
+        paper = PAPER_MEDIAN_STEPS[kind]
+        print(f"met runs: median {median:,.0f} steps (range {min(steps):,}-{max(steps):,}; the paper "
+              f"about {paper:,}: ratio {median / paper:.2f}); wall median {statistics.median(walls):.0f} s, "
+              f"longest {max(walls):.0f} s")
+        figures.update(median_steps_to_threshold=median, max_wall=max(walls))
+    return figures
 
 
 if __name__ == "__main__":

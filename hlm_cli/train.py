@@ -32,14 +32,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from hlm.errors import HLMError
 from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
-from learning.config import OBSERVATIONS, ICRLConfig
+from learning.config import OBSERVATIONS, PAPER_PPO, PAPER_SETTINGS, ICRLConfig
 from verification.rounding import lower_fixed, upper_fixed
 
 if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
@@ -51,9 +51,12 @@ DEFAULTS = ICRLConfig()
 """The settings a flag left out gets (this project's choices; ``--paper`` changes some)."""
 OUR_OBSERVATION = "onehot"
 """This project's observation encoding (PPOConfig's default, raw, is the paper's: ``--paper``)."""
-PAPER_COMPOSITE_STEPS = 200
+PAPER_COMPOSITE_STEPS = PAPER_SETTINGS["composite_max_steps"]
 """The paper measured the composed system with rollouts of at most 200 steps (docs/labyrinth.md,
 "Composed-system measurement")."""
+OFF = "off"
+"""The value of ``--plateau``, ``--restart`` and ``--confidence`` that turns the setting off."""
+T = TypeVar("T")
 
 
 def _positive(text: str) -> int:
@@ -64,6 +67,26 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, found {text}")
     return value
+
+
+def _or_off(kind: Callable[[str], T]) -> Callable[[str], T | str]:
+    """argparse type: ``kind``'s value, or ``off`` (the setting's None)."""
+    def parse(text: str) -> T | str:
+        return OFF if text == OFF else kind(text)
+
+    parse.__name__ = getattr(kind, "__name__", "value")
+    return parse
+
+
+def _setting(args: argparse.Namespace, flag: str, field: str, paper: bool) -> Any:
+    """A setting's value: the flag's (``off``: None) if given, else the paper's with ``--paper``
+    (where it differs), else this project's default."""
+    value = getattr(args, flag)
+    if value is not None:
+        return None if value == OFF else value
+    if paper and field in PAPER_SETTINGS:
+        return PAPER_SETTINGS[field]
+    return getattr(DEFAULTS, field)
 
 
 def _horizon(text: str) -> int:
@@ -84,8 +107,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                         "task each (N > 1 starts a local Ray cluster on the loopback interface, or "
                         "connects to --ray-address; needs hlm-toolkit[distributed]); default 1, "
                         "Algorithm 1, without Ray")
-    g.add_argument("--n-train", type=_positive, default=d.n_train, metavar="N",
-                   help=f"training steps per iteration (default {d.n_train})")
+    g.add_argument("--n-train", type=_positive, default=None, metavar="N",
+                   help=f"training steps per iteration (default {d.n_train}; --paper: "
+                        f"{PAPER_SETTINGS['n_train']})")
     g.add_argument("--n-max", type=_positive, default=d.n_max, metavar="N",
                    help=f"training budget per subsystem; spent: the subsystem is capped (default {d.n_max})")
     g.add_argument("--rollouts", type=_positive, default=d.n_rollouts, metavar="N",
@@ -96,9 +120,11 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--composite-steps", type=_positive, default=d.composite_max_steps, metavar="N",
                    help="step limit of one composed rollout in all (default: none, each subsystem runs "
                         f"to its horizon; --paper: {PAPER_COMPOSITE_STEPS}, as the paper measured)")
-    g.add_argument("--confidence", type=confidence_arg, default=d.confidence, metavar="C",
+    g.add_argument("--confidence", type=_or_off(confidence_arg), default=None, metavar="C|off",
                    help="certify the task at confidence C; stop only when the certified bound meets "
-                   "it (with rollout estimates C holds for the run: look k gets (1 - C) / (k (k + 1)))")
+                   "it (with rollout estimates C holds for the run: look k gets (1 - C) / (k (k + 1)); "
+                   f"with exact estimates the certificate is exact); default {d.confidence:g}; off: stop "
+                   "on the prediction; --paper: off")
     g.add_argument("--end-to-end", type=confidence_arg, default=d.end_to_end_confidence, metavar="C",
                    help="also certify the composed system from its measured rollouts every iteration, at "
                         "confidence C for the whole run (default: --confidence on models with regions, "
@@ -114,17 +140,19 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--keep-best", action=argparse.BooleanOptionalAction, default=None,
                    help="use each subsystem's best-evaluated snapshot (default "
                         f"{'on' if d.keep_best else 'off'}; --paper: off)")
-    g.add_argument("--plateau", type=_positive, default=d.plateau_patience, metavar="K",
+    g.add_argument("--plateau", type=_or_off(_positive), default=None, metavar="K|off",
                    help="cap a subsystem once its estimate gained at most --plateau-tol over K trainings, "
-                        "if the task stays feasible without more from it")
+                        "if the task stays feasible without more from it; such caps are lifted, where "
+                        f"budget is left, before the run would end infeasible (default {d.plateau_patience}"
+                        "; --paper: off, caps only at --n-max)")
     g.add_argument("--plateau-tol", type=float, default=d.plateau_tol, metavar="D",
                    help=f"progress that resets --plateau (default {d.plateau_tol:g})")
     g.add_argument("--plateau-min", type=probability_arg, default=d.plateau_min, metavar="P",
                    help=f"below this best value a subsystem has not learned (for --restart; default "
                         f"{d.plateau_min:g})")
-    g.add_argument("--restart", type=_positive, default=d.restart_patience, metavar="K",
+    g.add_argument("--restart", type=_or_off(_positive), default=None, metavar="K|off",
                    help="restart a subsystem's PPO from a fresh network after K trainings that left its "
-                        "best value below --plateau-min")
+                        f"best value below --plateau-min (default {d.restart_patience}; --paper: off)")
     g.add_argument("--optimal-caps", action="store_true", default=d.optimal_caps,
                    help="cap every subsystem at the best value any policy attains on the known MDP")
     g.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=None,
@@ -137,14 +165,17 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-steps", type=_positive, default=d.max_total_steps, metavar="N",
                    help="stop once the subsystems together have trained N steps")
     g.add_argument("--paper", action="store_true",
-                   help="the paper's settings: raw observations, rollout estimates, last policy, one "
-                        f"environment, {PAPER_COMPOSITE_STEPS}-step composed rollouts (other flags still "
-                        "override)")
+                   help="the paper's settings: 50 k steps per iteration, caps only at --n-max, no "
+                        "restarts, no certificate, raw observations, rollout estimates, the last policy, "
+                        f"one environment, {PAPER_COMPOSITE_STEPS}-step composed rollouts (other flags "
+                        "still override)")
     t = p.add_argument_group("PPO")
     t.add_argument("--observation", choices=OBSERVATIONS, default=None,
-                   help=f"observation encoding (default {OUR_OBSERVATION}; --paper: {d.ppo.observation})")
+                   help=f"observation encoding (default {OUR_OBSERVATION}; --paper: "
+                        f"{PAPER_PPO['observation']})")
     t.add_argument("--n-envs", type=_positive, default=None, metavar="N",
-                   help=f"vectorised environments per trainer (default {d.ppo.n_envs}; --paper: 1)")
+                   help=f"vectorised environments per trainer (default {d.ppo.n_envs}; --paper: "
+                        f"{PAPER_PPO['n_envs']})")
     t.add_argument("--reward", choices=("paper", "sparse"), default="paper",
                    help="subsystem reward on point-maze: the paper's (minus the distance to the exit per "
                         "step, +100 at the exit, -10,000 in lava; default) or 1 at the exit")
@@ -165,23 +196,26 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
     horizon = args.train_horizon
     ppo = replace(
         ppo,
-        observation=args.observation or (ppo.observation if paper else OUR_OBSERVATION),
-        n_envs=args.n_envs or (1 if paper else ppo.n_envs),
+        observation=args.observation or (PAPER_PPO["observation"] if paper else OUR_OBSERVATION),
+        n_envs=args.n_envs or (PAPER_PPO["n_envs"] if paper else ppo.n_envs),
         normalize_reward=continuous if args.normalize_reward is None else args.normalize_reward,
         normalize_observation=continuous if args.normalize_reward is None else args.normalize_reward,
         train_horizon=world.train_horizon if horizon is None else (None if horizon == 0 else horizon))
     threshold = args.threshold if args.threshold is not None else (
         file_threshold if file_threshold is not None else DEFAULTS.threshold)
     return ICRLConfig(
-        threshold=threshold, n_train=args.n_train, n_max=args.n_max, n_rollouts=args.rollouts,
+        threshold=threshold, n_train=_setting(args, "n_train", "n_train", paper), n_max=args.n_max,
+        n_rollouts=args.rollouts,
         composite_rollouts=args.composite_rollouts or args.rollouts,
-        composite_max_steps=args.composite_steps or (PAPER_COMPOSITE_STEPS if paper else None),
-        estimator=args.estimator or ("rollouts" if paper or continuous else DEFAULTS.estimator),
-        confidence=args.confidence, end_to_end_confidence=args.end_to_end,
+        composite_max_steps=_setting(args, "composite_steps", "composite_max_steps", paper),
+        estimator=args.estimator or ("rollouts" if continuous
+                                     else _setting(args, "estimator", "estimator", paper)),
+        confidence=_setting(args, "confidence", "confidence", paper), end_to_end_confidence=args.end_to_end,
         end_to_end_threshold=args.end_to_end_threshold, bound=args.bound,
-        keep_best=(False if paper else DEFAULTS.keep_best) if args.keep_best is None else args.keep_best,
-        plateau_patience=args.plateau, plateau_tol=args.plateau_tol, plateau_min=args.plateau_min,
-        restart_patience=args.restart, optimal_caps=args.optimal_caps,
+        keep_best=_setting(args, "keep_best", "keep_best", paper),
+        plateau_patience=_setting(args, "plateau", "plateau_patience", paper), plateau_tol=args.plateau_tol,
+        plateau_min=args.plateau_min, restart_patience=_setting(args, "restart", "restart_patience", paper),
+        optimal_caps=args.optimal_caps,
         deterministic=not (continuous if args.stochastic is None else args.stochastic),
         start_from_file=args.start_from_file,
         max_total_steps=args.max_steps, seed=args.seed, workers=args.workers, ppo=ppo)

@@ -22,9 +22,9 @@ if TYPE_CHECKING:  # verification.bounds imports scipy.stats
 
 Estimator = Literal["exact", "rollouts"]
 """How a subsystem policy is estimated: exact values on the known MDP, or rollout counts."""
-Observation = Literal["raw", "onehot", "multidiscrete"]
+Observation = Literal["raw", "onehot", "multidiscrete", "view"]
 """An observation encoding of the gridworlds' states (x, y, dir)."""
-OBSERVATIONS: tuple[str, ...] = ("raw", "onehot", "multidiscrete")
+OBSERVATIONS: tuple[str, ...] = ("raw", "onehot", "multidiscrete", "view")
 """Every :data:`Observation`, in order (the environments implement each)."""
 
 
@@ -115,14 +115,30 @@ class PPOConfig:
             raise ParameterError("invalid PPOConfig:\n  " + "\n  ".join(problems))
 
 
+PAPER_SETTINGS: Mapping[str, Any] = {
+    "n_train": 50_000, "plateau_patience": None, "restart_patience": None, "confidence": None,
+    "estimator": "rollouts", "keep_best": False, "composite_max_steps": 200}
+"""The paper's settings where :class:`ICRLConfig`'s defaults differ (``hlm-train --paper``;
+``docs/labyrinth.md``, "Training"): 50 k steps per iteration, caps only at N_max, no restarts, no
+certificate, 300-rollout estimates, the last policy, composed rollouts of at most 200 steps."""
+PAPER_PPO: Mapping[str, Any] = {"observation": "raw", "n_envs": 1}
+"""The paper's PPO settings where this project's (``hlm-train``'s) differ: raw (x, y, dir)
+observations, one environment per update."""
+
+
 @dataclass(frozen=True)
 class ICRLConfig:
-    """Settings of an ICRL run (one dataclass; :mod:`hlm_cli.train` turns it into flags)."""
+    """Settings of an ICRL run (one dataclass; :mod:`hlm_cli.train` turns it into flags).
+
+    The defaults are this project's, chosen on seeds that its reported benchmarks do not use
+    (README, "hlm-train"); :data:`PAPER_SETTINGS` are the paper's where they differ.
+    """
 
     threshold: float = 0.95
     """Required probability T of reaching the target."""
-    n_train: int = 50_000
-    """Training steps per iteration (the paper's N_train; rounded up to whole PPO updates)."""
+    n_train: int = 25_000
+    """Training steps per iteration (the paper's N_train, which was 50,000; rounded up to whole PPO
+    updates)."""
     n_max: int = 500_000
     """Training budget per subsystem (the paper's N_max); a subsystem that has spent it is capped."""
     n_rollouts: int = 300
@@ -131,9 +147,10 @@ class ICRLConfig:
     """Meta-policy rollouts of the composed system per iteration."""
     estimator: Estimator = "exact"
     """``exact``: exact per-entry-state values on the environment's MDP; ``rollouts``: rollout counts."""
-    confidence: float | None = None
-    """If set, also certify the task at this confidence; the run then stops when the certified bound
-    (not the point prediction) meets T, and rollout-based lower bounds drive the synthesis. With
+    confidence: float | None = 0.95
+    """If set (the paper: not), also certify the task at this confidence; the run then stops when the
+    certified bound (not the point prediction) meets T, and rollout-based lower bounds drive the
+    synthesis. With exact estimates the certificate is exact (Theorem 1 at the exact values). With
     rollouts the confidence holds for the run as a whole: its repeated looks share the error budget
     (:func:`verification.certify.look_confidence`)."""
     end_to_end_confidence: float | None = None
@@ -149,18 +166,21 @@ class ICRLConfig:
     """The certificate's one-sided bound (``clopper-pearson`` or ``hoeffding``)."""
     keep_best: bool = True
     """Use each subsystem's best-evaluated snapshot (its estimate and its policy), not the last one."""
-    plateau_patience: int | None = None
+    plateau_patience: int | None = 2
     """Cap a subsystem before N_max once its estimate has improved by at most ``plateau_tol`` over this
     many consecutive trainings, provided the task stays feasible under the caps (so a subsystem the
-    task cannot do without trains on to N_max). None: cap only at N_max, as the paper does."""
+    task cannot do without trains on to N_max). Such a cap is provisional: before the run declares
+    the task infeasible it lifts these caps where budget is left. None: cap only at N_max, as the
+    paper does."""
     plateau_tol: float = 0.01
     """Improvement that counts as progress for ``plateau_patience``."""
     plateau_min: float = 0.5
     """A subsystem whose best value is below this has not learned (``restart_patience``)."""
-    restart_patience: int | None = None
+    restart_patience: int | None = 4
     """Restart a subsystem's PPO from a fresh network (a new seed) once it has trained this many times
     since its last start without its best value reaching ``plateau_min``: PPO without an entropy bonus
-    can collapse onto a policy that never reaches a far exit. The steps spent still count. None: never."""
+    can collapse onto a policy that never reaches a far exit. The steps spent still count. None: never
+    (the paper)."""
     optimal_caps: bool = False
     """Cap every subsystem from the start at the best value any policy attains on the known MDP
     (white-box knowledge: :func:`learning.envs.gridworld.optimal_values`)."""

@@ -52,9 +52,10 @@ from .conftest import MODELS
 torch.set_num_threads(1)
 SMALL = str(MODELS / "small_labyrinth.yaml")
 LABYRINTH = str(MODELS / "labyrinth.yaml")
-FAST = ICRLConfig(n_train=5_000, n_max=30_000, seed=0,
-                  ppo=PPOConfig(observation="onehot", train_horizon=None))
-"""The fast scenario's settings: 5 k steps per iteration, a 30 k cap, one-hot observations, best snapshots."""
+FAST = ICRLConfig(n_train=5_000, n_max=30_000, seed=0, plateau_patience=None, restart_patience=None,
+                  confidence=None, ppo=PPOConfig(observation="onehot", train_horizon=None))
+"""The fast scenario's settings: 5 k steps per iteration, a 30 k cap, one-hot observations, best snapshots;
+no plateau caps, restarts or certificate unless a test asks for them."""
 VOLATILE = ("wall_time", "timings")
 
 
@@ -262,14 +263,15 @@ def test_flags_take_their_defaults_from_the_config() -> None:
              "plateau_min": "plateau_min", "restart": "restart_patience", "optimal_caps": "optimal_caps",
              "start_from_file": "start_from_file", "max_steps": "max_total_steps",
              "composite_steps": "composite_max_steps", "confidence": "confidence"}
-    assert {f: getattr(args, f) for f in flags} == {f: getattr(default, k) for f, k in flags.items()}
+    resolved = config_from_args(args, get_world("labyrinth"))
+    assert {f: getattr(resolved, k) for f, k in flags.items()} == {f: getattr(default, k) for f, k in flags.items()}
     assert args.stochastic is None  # the world decides: sampled actions on point-maze only
     assert config_from_args(args, get_world("labyrinth")).deterministic is default.deterministic
     maze = config_from_args(args, get_world("point-maze"))
     assert (maze.deterministic, maze.estimator, maze.ppo.train_horizon) == (False, "rollouts", None)
     assert maze.ppo.normalize_observation and maze.ppo.normalize_reward
     text = " ".join(parser.format_help().split())
-    for shown in (f"(default {default.n_train})", f"(default {default.n_max})",
+    for shown in (f"(default {default.n_train}; --paper: 50000)", f"(default {default.n_max})",
                   f"(default {default.n_rollouts})", f"(default {default.bound})",
                   f"else {default.threshold:g})", f"default {default.plateau_min:g})"):
         assert shown in text
@@ -282,10 +284,16 @@ def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
     ours = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x"]), world)
     assert (ours.estimator, ours.keep_best, ours.composite_max_steps) == ("exact", True, None)
     assert (ours.ppo.observation, ours.ppo.n_envs, ours.ppo.train_horizon) == ("onehot", 4, 1600)
-    assert (ours.n_train, ours.n_max, ours.n_rollouts, ours.threshold) == (50_000, 500_000, 300, 0.95)
+    assert (ours.n_train, ours.n_max, ours.n_rollouts, ours.threshold) == (25_000, 500_000, 300, 0.95)
+    assert (ours.plateau_patience, ours.restart_patience, ours.confidence) == (2, 4, 0.95)
     paper = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x", "--paper"]), world)
     assert (paper.estimator, paper.keep_best, paper.composite_max_steps) == ("rollouts", False, 200)
     assert (paper.ppo.observation, paper.ppo.n_envs) == ("raw", 1)
+    assert (paper.n_train, paper.plateau_patience, paper.restart_patience, paper.confidence) == (
+        50_000, None, None, None)
+    off = config_from_args(build_parser().parse_args(
+        [LABYRINTH, "--out", "x", "--plateau", "off", "--restart", "off", "--confidence", "off"]), world)
+    assert (off.plateau_patience, off.restart_patience, off.confidence) == (None, None, None)
     mixed = config_from_args(build_parser().parse_args(
         [LABYRINTH, "--out", "x", "--paper", "--composite-steps", "500", "--estimator", "exact"]), world)
     assert (mixed.estimator, mixed.composite_max_steps, mixed.ppo.observation) == ("exact", 500, "raw")

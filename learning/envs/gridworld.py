@@ -37,6 +37,8 @@ GridState = tuple[int, int, int]
 _CELLS = {"#": "wall", ".": "floor", "L": "lava", "G": "goal"}
 
 N_DIRECTIONS = 4
+VIEW_KINDS: tuple[str, ...] = ("wall", "lava", "floor")
+"""The kinds of cell the ``view`` observation tells apart (goal cells are floor)."""
 N_ACTIONS = 3
 TURN_LEFT, TURN_RIGHT, FORWARD = 0, 1, 2
 DIR_TO_VEC: tuple[tuple[int, int], ...] = ((1, 0), (0, 1), (-1, 0), (0, -1))
@@ -262,7 +264,11 @@ class GridLayout:
 
         The labyrinth's encodings (:func:`learning.envs.labyrinth.observation_table`):
         ``raw`` float32 [x, y, dir], ``onehot`` float32 one-hot x + y + dir,
-        ``multidiscrete`` int64 [x, y, dir].
+        ``multidiscrete`` int64 [x, y, dir], ``view`` float32 one-hot x + y + dir followed by
+        the kind (:data:`VIEW_KINDS`, one-hot) of the cell ahead, the cell to the left and the
+        cell to the right: what MiniGrid's agents see nearest them. The grid's policy then
+        knows, in every state, whether forward moves at all, which the one-hot position
+        alone leaves it to learn state by state (``docs/labyrinth.md``, "Why PPO stalls").
 
         Raises:
             ParameterError: Unknown encoding.
@@ -283,6 +289,21 @@ class GridLayout:
             table[rows, xyd[:, 0]] = 1.0
             table[rows, w + xyd[:, 1]] = 1.0
             table[rows, w + h + xyd[:, 2]] = 1.0
+        elif observation == "view":
+            size = w + h + N_DIRECTIONS + 3 * len(VIEW_KINDS)
+            space = spaces.Box(low=0.0, high=1.0, shape=(size,), dtype=np.float32)
+            table = np.zeros((self.n_states, size), dtype=np.float32)
+            rows = np.arange(self.n_states)
+            table[rows, xyd[:, 0]] = 1.0
+            table[rows, w + xyd[:, 1]] = 1.0
+            table[rows, w + h + xyd[:, 2]] = 1.0
+            kinds = self._cell_kinds()
+            vec = np.array(DIR_TO_VEC)
+            for k, turn in enumerate((0, -1, 1)):  # ahead, to the left, to the right
+                d = (xyd[:, 2] + turn) % N_DIRECTIONS
+                nx = np.clip(xyd[:, 0] + vec[d, 0], 0, w - 1)
+                ny = np.clip(xyd[:, 1] + vec[d, 1], 0, h - 1)
+                table[rows, w + h + N_DIRECTIONS + k * len(VIEW_KINDS) + kinds[nx, ny]] = 1.0
         elif observation == "multidiscrete":
             space = spaces.MultiDiscrete([w, h, N_DIRECTIONS], dtype=np.int64)
             table = xyd
@@ -291,6 +312,13 @@ class GridLayout:
                                  f"found {observation!r}")
         table.setflags(write=False)
         return space, table
+
+    def _cell_kinds(self) -> np.ndarray:
+        """(width, height) index into :data:`VIEW_KINDS` of every cell (goal cells count as floor)."""
+        kinds = np.full((self.width, self.height), VIEW_KINDS.index("floor"), dtype=np.int64)
+        kinds[self.mask("#")] = VIEW_KINDS.index("wall")
+        kinds[self.mask("L")] = VIEW_KINDS.index("lava")
+        return kinds
 
     def observer(self, observation: str) -> Any:
         """A function from a batch of states to their observations (for the trainer's ``observe``)."""

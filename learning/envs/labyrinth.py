@@ -152,7 +152,9 @@ def observation_table(observation: str) -> tuple[spaces.Space[Any], np.ndarray]:
         ``raw``: float32 ``[x, y, dir]`` (the paper's observation);
         ``onehot``: float32 one-hot x (20) + one-hot y (20) + one-hot dir (4);
         ``multidiscrete``: int64 ``[x, y, dir]`` in ``MultiDiscrete([20, 20, 4])``
-        (Stable-Baselines3 one-hot encodes each component itself).
+        (Stable-Baselines3 one-hot encodes each component itself);
+        ``view``: ``onehot`` plus the kind of the cells ahead, left and right
+        (:meth:`learning.envs.gridworld.GridLayout.observation_table`).
 
     Raises:
         ParameterError: Unknown encoding.

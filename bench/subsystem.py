@@ -1,0 +1,115 @@
+"""One labyrinth subsystem trained alone with PPO: its exact value after every chunk of training.
+
+Usage::
+
+    python bench/subsystem.py --subsystems c1 c3 c10 --seeds 20 21 --steps 150000 --chunk 25000
+        [--ent-coef 0.01] [--train-horizon N|horizon] [--lr 2.5e-4] [--lr-end X] [--n-envs 4]
+        [--observation onehot] [--n-epochs 10] [--steps-per-update 512] [--json OUT.json]
+
+For each (subsystem, seed) a fresh PPO trainer (the settings ``hlm-train`` uses,
+changed only by the flags given) trains ``--chunk`` steps at a time; after each
+chunk the policy is frozen and its exact probability of reaching the exit
+within the horizon is computed on the known MDP, for the policy's mode (what
+ICRL evaluates and runs) and for its sampled actions. Prints one line per
+(subsystem, seed) with the mode's values chunk by chunk, then per subsystem
+and overall the mean and minimum of the final and best values, and the
+chunks needed to reach 0.99.
+
+This is how the ideas of issue 13 (why PPO stalls below 0.97-0.99 on the
+single-room subsystems) were measured, on seeds not used for anything else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from hlm.io import load_model
+from learning.config import OBSERVATIONS, ICRLConfig
+from learning.estimate import exact_values
+from learning.jobs import freeze, make_trainer
+from learning.tasks import subsystem_tasks
+from learning.worlds import World, get_world
+
+
+def _horizon(text: str) -> int | None:
+    return None if text == "horizon" else int(text)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", default="models/labyrinth.yaml")
+    p.add_argument("--env", default="labyrinth")
+    p.add_argument("--subsystems", nargs="+", default=["c1", "c3", "c10"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[20, 21])
+    p.add_argument("--steps", type=int, default=150_000)
+    p.add_argument("--chunk", type=int, default=25_000)
+    p.add_argument("--ent-coef", type=float, default=0.0)
+    p.add_argument("--train-horizon", type=_horizon, default=1600)
+    p.add_argument("--lr", type=float, default=2.5e-4)
+    p.add_argument("--n-envs", type=int, default=4)
+    p.add_argument("--n-epochs", type=int, default=10)
+    p.add_argument("--steps-per-update", type=int, default=512)
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--observation", choices=OBSERVATIONS, default="onehot")
+    p.add_argument("--json", default=None, help="write the curves here")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+
+    world = get_world(args.env)
+    assert isinstance(world, World), "a gridworld (exact values need its MDP)"
+    mdp = world.explicit_mdp()
+    assert mdp is not None
+    tasks = {t.name: t for t in subsystem_tasks(load_model(args.model))}
+    base = ICRLConfig()
+    ppo = replace(base.ppo, ent_coef=args.ent_coef, train_horizon=args.train_horizon,
+                  learning_rate=args.lr, n_envs=args.n_envs, n_epochs=args.n_epochs,
+                  steps_per_update=args.steps_per_update, gamma=args.gamma,
+                  observation=args.observation)
+    config = replace(base, ppo=ppo)
+    print(f"settings: {ppo}")
+    results: dict[str, Any] = {"settings": vars(args), "runs": []}
+    for name in args.subsystems:
+        task = tasks[name]
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            trainer = make_trainer(world, config, task, seed, None)
+            modes, sampled = [], []
+            done = 0
+            while done < args.steps:
+                trainer.train(args.chunk)
+                done = trainer.steps_done
+                policy, _ = freeze(world, trainer)
+                modes.append(exact_values(policy, task, mdp).value)  # type: ignore[arg-type]
+                sampled.append(exact_values(policy, task, mdp, deterministic=False).value)  # type: ignore[arg-type]
+            wall = time.perf_counter() - t0
+            reach = next((i + 1 for i, v in enumerate(modes) if v >= 0.99), None)
+            print(f"{name} seed {seed}: mode " + " ".join(f"{v:.3f}" for v in modes)
+                  + f" | sampled final {sampled[-1]:.3f} | >=0.99 after "
+                  + (f"{reach} chunks" if reach else "never") + f" | {wall:.0f} s", flush=True)
+            results["runs"].append({"subsystem": name, "seed": seed, "mode": modes, "sampled": sampled,
+                                    "wall": wall, "chunks_to_099": reach})
+    runs = results["runs"]
+    for name in [*args.subsystems, None]:
+        rs = [r for r in runs if name is None or r["subsystem"] == name]
+        final = [r["mode"][-1] for r in rs]
+        best = [max(r["mode"]) for r in rs]
+        hit = [r["chunks_to_099"] for r in rs if r["chunks_to_099"]]
+        print(f"{name or 'all'}: final mean {statistics.mean(final):.4f} min {min(final):.4f}; "
+              f"best mean {statistics.mean(best):.4f} min {min(best):.4f}; reached 0.99 in "
+              f"{len(hit)}/{len(rs)}" + (f", median {statistics.median(hit)} chunks" if hit else ""))
+    results["final_mean"] = float(np.mean([r["mode"][-1] for r in runs]))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
