@@ -13,7 +13,10 @@ within the horizon is computed on the known MDP, for the policy's mode (what
 ICRL evaluates and runs) and for its sampled actions. Prints one line per
 (subsystem, seed) with the mode's values chunk by chunk, then per subsystem
 and overall the mean and minimum of the final and best values, and the
-chunks needed to reach 0.99.
+chunks needed to reach 0.99. With ``--explain``, after the last chunk, where the mode
+policy's runs are at the horizon: at the exit, in lava, or still going, and in which
+states most of the still-going probability sits (a loop, or a region the policy
+never learned).
 
 This is how the ideas of issue 13 (why PPO stalls below 0.97-0.99 on the
 single-room subsystems) were measured, on seeds not used for anything else.
@@ -33,14 +36,45 @@ import torch
 
 from hlm.io import load_model
 from learning.config import OBSERVATIONS, ICRLConfig
+from learning.envs.gridworld import executed_action_probs
 from learning.estimate import exact_values
 from learning.jobs import freeze, make_trainer
-from learning.tasks import subsystem_tasks
+from learning.tasks import SubsystemTask, subsystem_tasks
 from learning.worlds import World, get_world
 
 
 def _horizon(text: str) -> int | None:
     return None if text == "horizon" else int(text)
+
+
+def explain(world: World, policy: Any, task: SubsystemTask, shown: int = 8) -> None:
+    """Where the mode policy's runs are after the horizon, from the entry states (uniform): at the
+    exit, in lava, or still going; and the states holding most of the still-going probability,
+    with the mode's action there (0 left, 1 right, 2 forward)."""
+    table = world.table
+    n = table.next_state.shape[0]
+    live = list(world.live_states)
+    acts = np.zeros(n, dtype=np.int64)
+    acts[[world.state_index(x) for x in live]] = policy.actions(live)
+    exits = np.zeros(n, dtype=bool)
+    exits[[world.state_index(x) for x in task.exit_states]] = True
+    moving = np.zeros(n, dtype=bool)
+    moving[[world.state_index(x) for x in live]] = True
+    moving &= ~exits
+    probs = executed_action_probs(world.slip_prob)
+    d = np.zeros(n)
+    d[[world.state_index(x) for x in task.entry_states]] = 1.0 / len(task.entry_states)
+    for _ in range(task.horizon):
+        nxt = np.where(moving, 0.0, d)  # exits, lava and walls keep their mass
+        for e in range(probs.shape[1]):
+            np.add.at(nxt, table.next_state[moving, e], d[moving] * probs[acts[moving], e])
+        d = nxt
+    at_exit, in_lava = d[exits].sum(), d[table.failure].sum()
+    going = d * moving
+    print(f"    after {task.horizon} steps: exit {at_exit:.4f}, lava {in_lava:.4f}, still going "
+          f"{going.sum():.4f}; most of the still going at: " + ", ".join(
+              f"{world.layout.index_state(int(i))} {going[i]:.4f} (mode {acts[i]})"
+              for i in np.argsort(-going)[:shown] if going[i] > 0))
 
 
 def main() -> None:
@@ -59,6 +93,8 @@ def main() -> None:
     p.add_argument("--steps-per-update", type=int, default=512)
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--observation", choices=OBSERVATIONS, default="onehot")
+    p.add_argument("--explain", action="store_true",
+                   help="after the last chunk, say where the mode policy's missing probability is")
     p.add_argument("--json", default=None, help="write the curves here")
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -94,6 +130,8 @@ def main() -> None:
             print(f"{name} seed {seed}: mode " + " ".join(f"{v:.3f}" for v in modes)
                   + f" | sampled final {sampled[-1]:.3f} | >=0.99 after "
                   + (f"{reach} chunks" if reach else "never") + f" | {wall:.0f} s", flush=True)
+            if args.explain:
+                explain(world, policy, task)
             results["runs"].append({"subsystem": name, "seed": seed, "mode": modes, "sampled": sampled,
                                     "wall": wall, "chunks_to_099": reach})
     runs = results["runs"]

@@ -49,7 +49,7 @@ if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do witho
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 DEFAULTS = ICRLConfig()
 """The settings a flag left out gets (this project's choices; ``--paper`` changes some)."""
-OUR_OBSERVATION = "onehot"
+OUR_OBSERVATION = "view"
 """This project's observation encoding (PPOConfig's default, raw, is the paper's: ``--paper``)."""
 PAPER_COMPOSITE_STEPS = PAPER_SETTINGS["composite_max_steps"]
 """The paper measured the composed system with rollouts of at most 200 steps (docs/labyrinth.md,

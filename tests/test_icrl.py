@@ -283,7 +283,7 @@ def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
     world = get_world("labyrinth")
     ours = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x"]), world)
     assert (ours.estimator, ours.keep_best, ours.composite_max_steps) == ("exact", True, None)
-    assert (ours.ppo.observation, ours.ppo.n_envs, ours.ppo.train_horizon) == ("onehot", 4, 1600)
+    assert (ours.ppo.observation, ours.ppo.n_envs, ours.ppo.train_horizon) == ("view", 4, 1600)
     assert (ours.n_train, ours.n_max, ours.n_rollouts, ours.threshold) == (25_000, 500_000, 300, 0.95)
     assert (ours.plateau_patience, ours.restart_patience, ours.confidence) == (2, 4, 0.95)
     paper = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x", "--paper"]), world)

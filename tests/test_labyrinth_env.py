@@ -292,18 +292,34 @@ def test_observation_encodings(observation: str) -> None:
     env = FastLabyrinthEnv(observation=observation)  # type: ignore[arg-type]
     obs, _ = env.reset(options={"state": (7, 3, 2)})
     assert space.contains(obs) and env.observation_space == space
-    if observation == "onehot":
-        assert obs.shape == (44,) and obs.sum() == 3
-        assert (obs[:20].argmax(), obs[20:40].argmax(), obs[40:].argmax()) == (7, 3, 2)
+    if observation in ("onehot", "view"):
+        assert obs.shape == ((44,) if observation == "onehot" else (53,)) and obs[:44].sum() == 3
+        assert (obs[:20].argmax(), obs[20:40].argmax(), obs[40:44].argmax()) == (7, 3, 2)
     else:
         assert obs.tolist() == [7, 3, 2]
     obs[:] = 0  # a copy: the table is untouched
     assert env.set_state((7, 3, 2)).tolist() == table[state_index((7, 3, 2))].tolist()
 
 
+@pytest.mark.parametrize(("state", "ahead", "left", "right"), [
+    ((1, 1, 3), "wall", "wall", "floor"),     # start room's top-left corner, facing north
+    ((6, 3, 2), "wall", "floor", "floor"),    # corridor, facing the start room's east wall
+    ((2, 6, 1), "lava", "floor", "floor"),    # upper lava room, lava (2, 7) ahead
+    ((4, 4, 1), "wall", "wall", "floor"),     # start room's bottom, facing the wall by its south door
+])
+def test_the_view_observation_sees_the_cells_ahead_left_and_right(
+        state: tuple[int, int, int], ahead: str, left: str, right: str) -> None:
+    """docs/labyrinth.md's map: rows y = 0 .. 19; dir 0 east, 1 south, 2 west, 3 north."""
+    _, table = observation_table("view")
+    obs = table[state_index(state)]
+    kinds = ("wall", "lava", "floor")
+    seen = [kinds[int(np.argmax(obs[44 + 3 * k:47 + 3 * k]))] for k in range(3)]
+    assert obs[44:].sum() == 3 and seen == [ahead, left, right]
+
+
 def test_unknown_encoding_and_bad_states_are_errors() -> None:
     with pytest.raises(ParameterError, match=re.escape("observation must be one of raw, onehot, "
-                                                       "multidiscrete, found 'image'")):
+                                                       "multidiscrete, view, found 'image'")):
         FastLabyrinthEnv(observation="image")  # type: ignore[arg-type]
     env = FastLabyrinthEnv()
     with pytest.raises(ParameterError, match=re.escape("state: (0, 0, 0) is in a wall")):

@@ -106,7 +106,7 @@ def test_config_validation_reports_every_problem() -> None:
     message = str(info.value)
     for part in ("steps_per_update (500) must be a multiple of n_envs (3)",
                  "gamma must be in [0, 1], found 1.5",
-                 "observation must be one of raw, onehot, multidiscrete, found 'pixels'",
+                 "observation must be one of raw, onehot, multidiscrete, view, found 'pixels'",
                  "train_horizon must be a positive integer or None, found 0",
                  "net_arch must be a non-empty tuple of positive integers, found ()",
                  "learning_rate must be a positive number, found -1.0"):
