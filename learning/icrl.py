@@ -718,25 +718,33 @@ class ICRLRun:
         progress.best = ev.value if progress.best is None else max(progress.best, ev.value)
         progress.trainer_file = self.folder.write_file(f"trainers/{name}.{iteration:04d}.zip",
                                                        outcome.trainer_zip)
-        if progress.cap_reason not in ("n_max", "plateau"):  # white-box and file caps give way to these
-            if progress.policy_steps >= cfg.n_max:
-                progress.cap, progress.cap_reason = progress.estimate, "n_max"
-            elif self._plateaued(progress) and self._feasible_with_cap(name, progress.estimate):
-                progress.cap, progress.cap_reason = progress.estimate, "plateau"
+        self._apply_cap(progress)
+
+    def _apply_cap(self, progress: SubsystemProgress) -> None:
+        """Cap a subsystem that has spent its budget (N_max), or whose estimate has stopped
+        improving while the task can do without more from it (a plateau; never after a lift)."""
+        if progress.cap_reason in ("n_max", "plateau"):  # white-box and file caps give way to these
+            return
+        if progress.policy_steps >= self.config.n_max:
+            progress.cap, progress.cap_reason = progress.estimate, "n_max"
+        elif (not progress.lifted and self._plateaued(progress)
+              and self._feasible_with_cap(progress.name, progress.estimate)):
+            progress.cap, progress.cap_reason = progress.estimate, "plateau"
 
     def _lift_plateau_caps(self) -> dict[str, float]:
         """Lift the plateau caps of subsystems with budget left; the caps lifted, by name.
 
         A plateau cap holds a subsystem at its estimate only because the task could do without
         more from it (:meth:`_feasible_with_cap`). Once the caps together make the task
-        infeasible that no longer holds, so those subsystems train again (and are not capped
-        for a plateau again while the task needs them).
+        infeasible that no longer holds, so those subsystems train again, and are never capped
+        for a plateau again (only their budget caps them): re-capping one as soon as another
+        lifted cap made the task look feasible again would undo the lift.
         """
         lifted = {n: float(p.cap) for n, p in self.progress.items()
                   if p.cap is not None and p.cap_reason == "plateau" and p.policy_steps < self.config.n_max}
         for name in lifted:
             progress = self.progress[name]
-            progress.cap, progress.cap_reason = None, None
+            progress.cap, progress.cap_reason, progress.lifted = None, None, True
             self.lower[name] = min(self.lower.get(name, progress.estimate), progress.estimate)
         return lifted
 

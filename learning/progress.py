@@ -41,6 +41,8 @@ class SubsystemProgress:
         policy_file: The table of the policy in use (``.npz``), relative to the run folder.
         reused_steps: Steps a reused subsystem's policy took before this run (they count
             towards its budget, not towards this run's steps).
+        lifted: Whether a plateau cap of it was lifted (the task turned out to need more from
+            it); it is not capped for a plateau again, only at N_max.
     """
 
     name: str
@@ -59,6 +61,7 @@ class SubsystemProgress:
     trainer_file: str = ""
     policy_file: str = ""
     reused_steps: int = 0
+    lifted: bool = False
 
     @property
     def policy_steps(self) -> int:

@@ -264,7 +264,8 @@ def test_flags_take_their_defaults_from_the_config() -> None:
              "start_from_file": "start_from_file", "max_steps": "max_total_steps",
              "composite_steps": "composite_max_steps", "confidence": "confidence"}
     resolved = config_from_args(args, get_world("labyrinth"))
-    assert {f: getattr(resolved, k) for f, k in flags.items()} == {f: getattr(default, k) for f, k in flags.items()}
+    assert {f: getattr(resolved, k) for f, k in flags.items()} == {
+        f: getattr(default, k) for f, k in flags.items()}
     assert args.stochastic is None  # the world decides: sampled actions on point-maze only
     assert config_from_args(args, get_world("labyrinth")).deterministic is default.deterministic
     maze = config_from_args(args, get_world("point-maze"))
@@ -364,6 +365,15 @@ def test_plateau_caps_are_lifted_when_the_caps_make_the_task_infeasible(tmp_path
     assert record.lifted == {"a2": a2_cap}  # the log says what was lifted (and why: format_record)
     assert run.progress["a2"].cap_reason is None and run.progress["b2"].cap_reason == "n_max"
     assert not run._lift_plateau_caps()  # nothing left to lift: the next infeasibility ends the run
+    a2 = run.progress["a2"]
+    assert a2.lifted and SubsystemProgress.from_json(a2.to_json()).lifted
+    run.progress["b2"].cap = run.progress["b2"].cap_reason = None  # route B could again do it all
+    a2.history = [a2.estimate] * 5  # no progress at all, and the task could do without a2 ...
+    twin = SubsystemProgress.from_json({**a2.to_json(), "lifted": False})
+    run._apply_cap(twin)
+    assert twin.cap_reason == "plateau"  # ... so a subsystem never lifted would be capped,
+    run._apply_cap(a2)
+    assert a2.cap is None  # a lifted one is not
 
 
 def test_a_subsystem_that_never_learns_is_restarted(tmp_path: Path) -> None:

@@ -56,7 +56,8 @@ def test_needed_value_is_the_closed_form_on_the_labyrinth() -> None:
     for t in (0.95, 0.9, 0.99**5):
         need = needed_value(hlm, p, "c10", t)
         assert need is not None and need == pytest.approx(t / 0.99**4, abs=2e-9)
-        assert max_reach_graph(hlm, [need if n == "c10" else v for n, v in zip(hlm.subsystems, p)]).meets(t)
+        params = [need if n == "c10" else v for n, v in zip(hlm.subsystems, p, strict=True)]
+        assert max_reach_graph(hlm, params).meets(t)
     assert needed_value(hlm, p, "c10", 0.8) == 0.0  # the lava route meets 0.8 alone
     assert needed_value(hlm, p, "c10", 0.99) is None  # even at 1 the safe route gives 0.99^4 < 0.99
     with pytest.raises(ParameterError, match="unknown subsystem 'c99'"):
