@@ -347,7 +347,7 @@ class ICRLRun:
             fresh.append((c, sub))
         calls = [(self.world, self.policies[sub.name], sub, cfg.estimator, cfg.n_rollouts,
                   derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic) for c, sub in fresh]
-        for (_c, sub), ev in zip(fresh, self._evaluate_all(calls), strict=True):
+        for (c, sub), ev in zip(fresh, self._evaluate_all(calls), strict=True):
             progress = self.progress[sub.name]
             self._set_estimate(progress, ev)
             progress.best = ev.value

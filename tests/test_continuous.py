@@ -24,8 +24,8 @@ from hlm_cli.train import main as hlm_train
 from tests.conftest import MODELS
 
 ARGS = ["--env", f"point-maze:{MODELS / 'small_maze_map.txt'}", "--n-train", "10240", "--rollouts", "100",
-        "--composite-rollouts", "300", "--plateau", "1", "--confidence", "0.95", "--max-steps", "250000",
-        "--quiet"]
+        "--composite-rollouts", "300", "--plateau", "1", "--restart", "off", "--confidence", "0.95",
+        "--max-steps", "250000", "--quiet"]
 
 
 @pytest.fixture(scope="module")
