@@ -153,6 +153,11 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--restart", type=_or_off(_positive), default=None, metavar="K|off",
                    help="restart a subsystem's PPO from a fresh network after K trainings that left its "
                         f"best value below --plateau-min (default {d.restart_patience}; --paper: off)")
+    g.add_argument("--plateau-restart", action=argparse.BooleanOptionalAction, default=None,
+                   help="restart a subsystem's PPO from a fresh network when the run trains it although "
+                        "its last --plateau trainings since its start made no progress (its best policy "
+                        f"stays in use meanwhile; default {'on' if d.plateau_restart else 'off'}; "
+                        "--paper: off)")
     g.add_argument("--optimal-caps", action="store_true", default=d.optimal_caps,
                    help="cap every subsystem at the best value any policy attains on the known MDP")
     g.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=None,
@@ -215,6 +220,7 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
         keep_best=_setting(args, "keep_best", "keep_best", paper),
         plateau_patience=_setting(args, "plateau", "plateau_patience", paper), plateau_tol=args.plateau_tol,
         plateau_min=args.plateau_min, restart_patience=_setting(args, "restart", "restart_patience", paper),
+        plateau_restart=_setting(args, "plateau_restart", "plateau_restart", paper),
         optimal_caps=args.optimal_caps,
         deterministic=not (continuous if args.stochastic is None else args.stochastic),
         start_from_file=args.start_from_file,

@@ -116,7 +116,8 @@ class PPOConfig:
 
 
 PAPER_SETTINGS: Mapping[str, Any] = {
-    "n_train": 50_000, "plateau_patience": None, "restart_patience": None, "confidence": None,
+    "n_train": 50_000, "plateau_patience": None, "restart_patience": None, "plateau_restart": False,
+    "confidence": None,
     "estimator": "rollouts", "keep_best": False, "composite_max_steps": 200}
 """The paper's settings where :class:`ICRLConfig`'s defaults differ (``hlm-train --paper``;
 ``docs/labyrinth.md``, "Training"): 50 k steps per iteration, caps only at N_max, no restarts, no
@@ -181,6 +182,13 @@ class ICRLConfig:
     since its last start without its best value reaching ``plateau_min``: PPO without an entropy bonus
     can collapse onto a policy that never reaches a far exit. The steps spent still count. None: never
     (the paper)."""
+    plateau_restart: bool = True
+    """Restart a subsystem's PPO from a fresh network (a new seed) when the run trains it although it
+    has made no progress (``plateau_tol``) over its last ``plateau_patience`` trainings since its start:
+    the task needs more from it and this network has stalled (PPO's outcome varies much more across
+    seeds than with more steps; ``docs/labyrinth.md``, "Why PPO stalls"). Its best policy stays in use
+    until the fresh network beats it; the steps spent still count. Needs ``plateau_patience``; False:
+    keep training the stalled network (the paper)."""
     optimal_caps: bool = False
     """Cap every subsystem from the start at the best value any policy attains on the known MDP
     (white-box knowledge: :func:`learning.envs.gridworld.optimal_values`)."""

@@ -676,17 +676,24 @@ class ICRLRun:
         return [evaluate(*args) for args in calls]
 
     def _restart_if_due(self, name: str) -> bool:
-        """Restart ``name``'s trainer from a fresh network if it has trained ``restart_patience``
-        times since its start without its best value reaching ``plateau_min``; whether it did."""
+        """Restart ``name``'s trainer from a fresh network if it is due; whether it was.
+
+        Due when it has trained ``restart_patience`` times since its start without its best value
+        reaching ``plateau_min`` (it has not learned), or, with ``plateau_restart``, when the run
+        trains it although its last ``plateau_patience`` trainings since its start made no
+        progress (it has stalled, and the task needs more from it).
+        """
         cfg = self.config
         progress = self.progress[name]
-        restarted = (cfg.restart_patience is not None and progress.since_start >= cfg.restart_patience
+        unlearned = (cfg.restart_patience is not None and progress.since_start >= cfg.restart_patience
                      and (progress.best or 0.0) < cfg.plateau_min)
-        if restarted:
+        since_start = progress.history[len(progress.history) - progress.since_start:]
+        stalled = cfg.plateau_restart and self._plateaued(progress, since_start)
+        if unlearned or stalled:
             progress.restarts += 1
             progress.since_start = 0
             progress.trainer_file = ""  # the old zip is deleted at the next commit
-        return restarted
+        return unlearned or stalled
 
     def _job(self, name: str, iteration: int, train_seed: int) -> TrainJob:
         """The training job of ``name`` in ``iteration`` (its trainer read from the run folder)."""
@@ -767,12 +774,14 @@ class ICRLRun:
                 for n, p in self.progress.items() if p.cap is not None}
         return infeasible_advice(self.hlm, self.config.threshold, caps)
 
-    def _plateaued(self, progress: SubsystemProgress) -> bool:
-        """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``."""
+    def _plateaued(self, progress: SubsystemProgress, history: Sequence[float] | None = None) -> bool:
+        """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``
+        (over ``history``: default all of the subsystem's evaluations after training)."""
         p = self.config.plateau_patience
-        if p is None or len(progress.history) <= p:
+        values = progress.history if history is None else history
+        if p is None or len(values) <= p:
             return False
-        return max(progress.history[-p:]) <= max(progress.history[:-p]) + self.config.plateau_tol
+        return max(values[-p:]) <= max(values[:-p]) + self.config.plateau_tol
 
     def _feasible_with_cap(self, name: str, cap: float) -> bool:
         """Whether some meta-policy could meet T with ``name`` capped at ``cap`` (others: cap or 1)."""

@@ -242,7 +242,7 @@ def test_items1_and_4_icrl_certifies_measured_values_and_measures_the_certified_
     model = tmp_path / "guessed.yaml"
     model.write_text(text)
     cfg = ICRLConfig(n_train=5_000, n_max=30_000, seed=0, confidence=0.95, start_from_file=True,
-                     plateau_patience=None, restart_patience=None,
+                     plateau_patience=None, restart_patience=None, plateau_restart=False,
                      ppo=PPOConfig(observation="onehot", train_horizon=None))
     run = ICRLRun.start(tmp_path / "run", str(model), get_world("small"), replace(cfg))
     first = run.records[0]

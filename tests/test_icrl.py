@@ -53,7 +53,8 @@ torch.set_num_threads(1)
 SMALL = str(MODELS / "small_labyrinth.yaml")
 LABYRINTH = str(MODELS / "labyrinth.yaml")
 FAST = ICRLConfig(n_train=5_000, n_max=30_000, seed=0, plateau_patience=None, restart_patience=None,
-                  confidence=None, ppo=PPOConfig(observation="onehot", train_horizon=None))
+                  plateau_restart=False, confidence=None,
+                  ppo=PPOConfig(observation="onehot", train_horizon=None))
 """The fast scenario's settings: 5 k steps per iteration, a 30 k cap, one-hot observations, best snapshots;
 no plateau caps, restarts or certificate unless a test asks for them."""
 VOLATILE = ("wall_time", "timings")
@@ -287,11 +288,13 @@ def test_flags_give_this_projects_defaults_or_the_papers_settings() -> None:
     assert (ours.ppo.observation, ours.ppo.n_envs, ours.ppo.train_horizon) == ("view", 4, 1600)
     assert (ours.n_train, ours.n_max, ours.n_rollouts, ours.threshold) == (25_000, 500_000, 300, 0.95)
     assert (ours.plateau_patience, ours.restart_patience, ours.confidence) == (2, 4, 0.95)
+    assert ours.plateau_restart
     paper = config_from_args(build_parser().parse_args([LABYRINTH, "--out", "x", "--paper"]), world)
     assert (paper.estimator, paper.keep_best, paper.composite_max_steps) == ("rollouts", False, 200)
     assert (paper.ppo.observation, paper.ppo.n_envs) == ("raw", 1)
     assert (paper.n_train, paper.plateau_patience, paper.restart_patience, paper.confidence) == (
         50_000, None, None, None)
+    assert not paper.plateau_restart
     off = config_from_args(build_parser().parse_args(
         [LABYRINTH, "--out", "x", "--plateau", "off", "--restart", "off", "--confidence", "off"]), world)
     assert (off.plateau_patience, off.restart_patience, off.confidence) == (None, None, None)
@@ -384,6 +387,25 @@ def test_a_subsystem_that_never_learns_is_restarted(tmp_path: Path) -> None:
     assert [r["restarted"] for r in run.records[1:]] == [False, False, True]
     assert run.records[-1]["steps"]["a2"] == 3 * 1024  # the steps before the restart still count
     assert run.progress["a2"].restarts == 1 and run.progress["a2"].since_start == 1
+
+
+def test_a_stalled_subsystem_the_run_still_trains_restarts_from_a_fresh_network(tmp_path: Path) -> None:
+    cfg = replace(FAST, plateau_patience=2, plateau_restart=True)
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
+    b2 = run.progress["b2"]
+    b2.history, b2.since_start, b2.best = [0.2, 0.95, 0.955, 0.951], 4, 0.955
+    assert run._restart_if_due("b2")  # 0.955 and 0.951 are within 0.01 of 0.95: stalled
+    assert (b2.restarts, b2.since_start, b2.trainer_file) == (1, 0, "")
+    b2.history += [0.3, 0.5]  # the fresh network, two trainings: too soon to judge it
+    b2.since_start = 2
+    assert not run._restart_if_due("b2")
+    b2.history.append(0.9)  # its third: still rising (the old 0.955 does not count against it)
+    b2.since_start = 3
+    assert not run._restart_if_due("b2")
+    off = ICRLRun.start(tmp_path / "off", SMALL, get_world("small"), replace(cfg, plateau_restart=False))
+    a1 = off.progress["a1"]
+    a1.history, a1.since_start, a1.best = [0.95, 0.95, 0.95], 3, 0.95
+    assert not off._restart_if_due("a1")
 
 
 def test_a_model_that_does_not_fit_the_environment_is_an_error(tmp_path: Path) -> None:
