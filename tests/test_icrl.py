@@ -415,13 +415,19 @@ def test_a_model_that_does_not_fit_the_environment_is_an_error(tmp_path: Path) -
     assert str(info.value).endswith("... and 17 more")
 
 
-def test_infeasible_caps_stop_the_run_and_say_so(tmp_path: Path) -> None:
+def capped_small(tmp_path: Path) -> Path:
+    """The fast scenario with a2 and b1 capped at 0.5 by the model file: both routes held at 0.5."""
     text = Path(SMALL).read_text()
     text = text.replace("    horizon: 20\n", "    horizon: 20\n    max_success_prob: 0.5\n")
     text = text.replace("    exit: east_door\n    horizon: 50\n",
                         "    exit: east_door\n    horizon: 50\n    max_success_prob: 0.5\n")
     model = tmp_path / "capped.yaml"
     model.write_text(text)
+    return model
+
+
+def test_infeasible_caps_stop_the_run_and_say_so(tmp_path: Path) -> None:
+    model = capped_small(tmp_path)
     run = ICRLRun.start(tmp_path / "run", str(model), get_world("small"), replace(FAST, start_from_file=True))
     assert run.run() == "infeasible"
     last = run.records[-1]
@@ -432,6 +438,18 @@ def test_infeasible_caps_stop_the_run_and_say_so(tmp_path: Path) -> None:
     assert "a2 would need >= 0.95, but no policy of it reaches more than 0.8914" in message
     assert "b1 needs >= 0.95 (now 0.5, the model file's max_success_prob)" in message
     assert message.endswith("or a threshold of at most 0.5 (the most these caps allow)")
+
+
+def test_hlm_train_ends_an_infeasible_run_with_what_to_try(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    from hlm_cli.train import main
+
+    model = capped_small(tmp_path)
+    assert main([str(model), "--env", "small", "--out", str(tmp_path / "run"), "--start-from-file",
+                 "--quiet"]) == 1
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("infeasible: under the caps the best achievable probability is 0.5 < 0.95")
+    assert "to try (other caps as they are): " in last and "b1 needs >= 0.95" in last
 
 
 def test_optimal_caps_skip_the_route_no_policy_can_make_good(tmp_path: Path) -> None:
