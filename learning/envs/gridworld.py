@@ -281,29 +281,23 @@ class GridLayout:
             space = spaces.Box(low=0.0, high=np.array([w - 1, h - 1, N_DIRECTIONS - 1], np.float32),
                                shape=(3,), dtype=np.float32)
             table = xyd.astype(np.float32)
-        elif observation == "onehot":
-            size = w + h + N_DIRECTIONS
+        elif observation in ("onehot", "view"):
+            view = observation == "view"
+            size = w + h + N_DIRECTIONS + (3 * len(VIEW_KINDS) if view else 0)
             space = spaces.Box(low=0.0, high=1.0, shape=(size,), dtype=np.float32)
             table = np.zeros((self.n_states, size), dtype=np.float32)
             rows = np.arange(self.n_states)
             table[rows, xyd[:, 0]] = 1.0
             table[rows, w + xyd[:, 1]] = 1.0
             table[rows, w + h + xyd[:, 2]] = 1.0
-        elif observation == "view":
-            size = w + h + N_DIRECTIONS + 3 * len(VIEW_KINDS)
-            space = spaces.Box(low=0.0, high=1.0, shape=(size,), dtype=np.float32)
-            table = np.zeros((self.n_states, size), dtype=np.float32)
-            rows = np.arange(self.n_states)
-            table[rows, xyd[:, 0]] = 1.0
-            table[rows, w + xyd[:, 1]] = 1.0
-            table[rows, w + h + xyd[:, 2]] = 1.0
-            kinds = self._cell_kinds()
-            vec = np.array(DIR_TO_VEC)
-            for k, turn in enumerate((0, -1, 1)):  # ahead, to the left, to the right
-                d = (xyd[:, 2] + turn) % N_DIRECTIONS
-                nx = np.clip(xyd[:, 0] + vec[d, 0], 0, w - 1)
-                ny = np.clip(xyd[:, 1] + vec[d, 1], 0, h - 1)
-                table[rows, w + h + N_DIRECTIONS + k * len(VIEW_KINDS) + kinds[nx, ny]] = 1.0
+            if view:
+                kinds = self._cell_kinds()
+                vec = np.array(DIR_TO_VEC)
+                for k, turn in enumerate((0, -1, 1)):  # ahead, to the left, to the right
+                    d = (xyd[:, 2] + turn) % N_DIRECTIONS
+                    nx = np.clip(xyd[:, 0] + vec[d, 0], 0, w - 1)
+                    ny = np.clip(xyd[:, 1] + vec[d, 1], 0, h - 1)
+                    table[rows, w + h + N_DIRECTIONS + k * len(VIEW_KINDS) + kinds[nx, ny]] = 1.0
         elif observation == "multidiscrete":
             space = spaces.MultiDiscrete([w, h, N_DIRECTIONS], dtype=np.int64)
             table = xyd
