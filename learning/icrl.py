@@ -7,7 +7,7 @@ The loop, one *iteration* at a time:
    estimates (with ``confidence``, the certified lower bounds), upper bounds
    the caps of subsystems whose budget is spent; infeasible: stop and say so;
 2. pick the subsystem with the largest gap p_c - est_c (the paper's rule,
-   :meth:`~verification.synthesis.SynthesisResult.largest_gap`);
+   :meth:`~verification.synthesis.SynthesisResult.largest_gaps`);
 3. train it ``n_train`` more steps with PPO (:class:`learning.train.SB3PPOTrainer`);
 4. re-estimate it: exact per-entry-state values on the environment's MDP
    (``estimator="exact"``, :func:`learning.estimate.exact_values`) or rollout
@@ -18,9 +18,12 @@ The loop, one *iteration* at a time:
 5. cap it once it has trained ``n_max`` steps (or, with ``plateau_patience``,
    once its estimate has stopped improving and the task can do without
    more from it; such caps are lifted again, budget permitting, once the
-   caps together make the task infeasible); the cap is its estimate; with
+   caps together make the task infeasible, and a lifted subsystem is not
+   capped for a plateau again); the cap is its estimate; with
    ``restart_patience``, a subsystem that has not learned restarts from a
-   fresh network;
+   fresh network, and with ``plateau_restart`` so does one that the run
+   trains although it has stalled; an infeasible end says which caps bind
+   and what each capped subsystem would need (:mod:`learning.advice`);
 6. re-plan the meta-policy on the estimates
    (:func:`verification.reachability.max_reach_graph`) and predict the task's
    success probability;
