@@ -371,10 +371,13 @@ def horizon_note(record: Mapping[str, Any]) -> str:
     each = "each subsystem runs to its exit or its horizon"
     if horizon:
         each += f" (at most {horizon:,} steps on this route)"
+    certified = bool(record.get("certificate"))
     if cap is None:
-        return f"task: {each}, for the prediction, the measurement and the certificate alike"
-    return (f"task: the measured rollouts stop after {cap:,} steps in all; the prediction and the "
-            f"certificate are about the task where {each}")
+        alike = ("the prediction, the measurement and the certificate" if certified
+                 else "the prediction and the measurement")
+        return f"task: {each}, for {alike} alike"
+    about = "the prediction and the certificate are" if certified else "the prediction is"
+    return f"task: the measured rollouts stop after {cap:,} steps in all; {about} about the task where {each}"
 
 
 def _train(argv: Sequence[str]) -> int:

@@ -216,8 +216,14 @@ def test_item7_each_number_says_which_task_it_is_about() -> None:
     capped = horizon_note({"measured": {"max_steps": 200, "route_horizon": 500}})
     assert "the measured rollouts stop after 200 steps in all" in capped
     assert "at most 500 steps on this route" in capped
-    same = horizon_note({"measured": {"max_steps": None, "route_horizon": 150}})
+    same = horizon_note({"measured": {"max_steps": None, "route_horizon": 150},
+                         "certificate": {"holds": True}})
     assert "for the prediction, the measurement and the certificate alike" in same
+    # a run without a certificate (--confidence off, --paper) does not speak of one
+    uncertified = horizon_note({"measured": {"max_steps": 200, "route_horizon": 500}, "certificate": None})
+    assert uncertified.endswith("the prediction is about the task where each subsystem runs to its exit or "
+                                "its horizon (at most 500 steps on this route)")
+    assert "certificate" not in horizon_note({"measured": {"max_steps": None, "route_horizon": 150}})
 
 
 # -- items 1 and 4 (ICRL) ---------------------------------------------------------------------------
