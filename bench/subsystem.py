@@ -36,44 +36,35 @@ import torch
 
 from hlm.io import load_model
 from learning.config import OBSERVATIONS, ICRLConfig
-from learning.envs.gridworld import executed_action_probs
 from learning.estimate import exact_values
 from learning.jobs import freeze, make_trainer
 from learning.tasks import SubsystemTask, subsystem_tasks
 from learning.worlds import World, get_world
+from verification.whitebox import ExplicitMDP, policy_chain
 
 
 def _horizon(text: str) -> int | None:
     return None if text == "horizon" else int(text)
 
 
-def explain(world: World, policy: Any, task: SubsystemTask, shown: int = 8) -> None:
+def explain(mdp: ExplicitMDP, policy: Any, task: SubsystemTask, shown: int = 8) -> None:
     """Where the mode policy's runs are after the horizon, from the entry states (uniform): at the
     exit, in lava, or still going; and the states holding most of the still-going probability,
-    with the mode's action there (0 left, 1 right, 2 forward)."""
-    table = world.table
-    n = table.next_state.shape[0]
-    live = list(world.live_states)
-    acts = np.zeros(n, dtype=np.int64)
-    acts[[world.state_index(x) for x in live]] = policy.actions(live)
-    exits = np.zeros(n, dtype=bool)
-    exits[[world.state_index(x) for x in task.exit_states]] = True
-    moving = np.zeros(n, dtype=bool)
-    moving[[world.state_index(x) for x in live]] = True
-    moving &= ~exits
-    probs = executed_action_probs(world.slip_prob)
-    d = np.zeros(n)
-    d[[world.state_index(x) for x in task.entry_states]] = 1.0 / len(task.entry_states)
+    with the mode's action there (0 left, 1 right, 2 forward). The chain is
+    :func:`verification.whitebox.policy_chain`'s (exit and lava absorbing)."""
+    acting = [x for x, acts in zip(mdp.states, mdp.actions, strict=True) if acts]
+    modes = dict(zip(acting, policy.actions(acting).tolist(), strict=True))
+    chain, exits = policy_chain(mdp, modes, task.exit_states)
+    d = np.zeros(mdp.n_states)
+    d[mdp.indices(task.entry_states, "entry states")] = 1.0 / len(task.entry_states)
     for _ in range(task.horizon):
-        nxt = np.where(moving, 0.0, d)  # exits, lava and walls keep their mass
-        for e in range(probs.shape[1]):
-            np.add.at(nxt, table.next_state[moving, e], d[moving] * probs[acts[moving], e])
-        d = nxt
-    at_exit, in_lava = d[exits].sum(), d[table.failure].sum()
-    going = d * moving
-    print(f"    after {task.horizon} steps: exit {at_exit:.4f}, lava {in_lava:.4f}, still going "
-          f"{going.sum():.4f}; most of the still going at: " + ", ".join(
-              f"{world.layout.index_state(int(i))} {going[i]:.4f} (mode {acts[i]})"
+        d = chain.T @ d
+    lava = np.zeros(mdp.n_states, dtype=bool)
+    lava[list(mdp.failure)] = True
+    going = np.where(exits | lava, 0.0, d)
+    print(f"    after {task.horizon} steps: exit {d[exits].sum():.4f}, lava {d[lava].sum():.4f}, still "
+          f"going {going.sum():.4f}; most of the still going at: " + ", ".join(
+              f"{mdp.states[i]} {going[i]:.4f} (mode {modes.get(mdp.states[i])})"
               for i in np.argsort(-going)[:shown] if going[i] > 0))
 
 
@@ -131,7 +122,7 @@ def main() -> None:
                   + f" | sampled final {sampled[-1]:.3f} | >=0.99 after "
                   + (f"{reach} chunks" if reach else "never") + f" | {wall:.0f} s", flush=True)
             if args.explain:
-                explain(world, policy, task)
+                explain(mdp, policy, task)
             results["runs"].append({"subsystem": name, "seed": seed, "mode": modes, "sampled": sampled,
                                     "wall": wall, "chunks_to_099": reach})
     runs = results["runs"]

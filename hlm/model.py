@@ -114,7 +114,6 @@ class Condition:
             return "superset"
         return "overlap" if a & b else "disjoint"
 
-
     def same_set(self, other: Condition) -> bool:
         """Whether the two conditions hold the same states (exactly; False where undecidable)."""
         try:
