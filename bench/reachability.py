@@ -21,7 +21,10 @@ and compares the values of all methods on every HLM state that Storm's PRISM
 route built (all states where that route was skipped: the explicit route
 builds all). Differences above 1e-9 are reported loudly (``--strict`` makes
 them fail the run). Ratios are our graph time over Storm's PRISM total and
-over Storm's explicit check (solver only, its Python build excluded).
+over Storm's explicit check (solver only, its Python build excluded); the
+last column is our whole route (HLM build plus graph check) over Storm's
+explicit one (its matrix build plus check; our MDP export, listed apart, is
+left out), the comparison issue 11 asks about.
 
 Timing: ``time.perf_counter``; a method is run up to ``--repeat`` times, but
 only as long as its runs so far took less than ``--repeat-budget`` seconds
@@ -236,7 +239,7 @@ def fmt_ratio(ours: float, theirs: float | str) -> str:
 HEADER = ["family", "size", "subsystems", "HLM states", "gen [s]", "build [s]", "graph [s]",
           "python [s]", "VI [s] (sweeps)", "PRISM total [s]", "PRISM export/parse+build/check/rest [s]",
           "explicit mdp/build/check [s]", "max abs diff (pair, states)", "graph/PRISM",
-          "graph/explicit-check"]
+          "graph/explicit-check", "(build+graph)/(explicit build+check)"]
 
 
 def cells(r: Row) -> list[str]:
@@ -253,7 +256,9 @@ def cells(r: Row) -> list[str]:
             fmt_t(r.build), fmt_t(r.graph), fmt_t(r.python), vi, fmt_t(r.prism), split, explicit,
             diff, fmt_ratio(r.graph, r.prism),
             fmt_ratio(r.graph, r.explicit_check if not isinstance(r.explicit_mdp, str)
-                      else r.explicit_mdp)]
+                      else r.explicit_mdp),
+            fmt_ratio(r.build + r.graph, r.explicit_build + r.explicit_check
+                      if not isinstance(r.explicit_mdp, str) else r.explicit_mdp)]
 
 
 def markdown(rows: list[Row]) -> str:

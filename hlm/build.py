@@ -21,9 +21,10 @@ conditions' membership step, :func:`_condition_members`) and does the rest
 with arrays: the (state, subsystem) pairs of the entry sets, sorted, give
 every state's key; equal keys give the classes; a condition is composable
 when all its states share the first one's key and target membership. Python
-objects are made only for what the model holds (states, labels, tuples) and,
-on the failure path, for the messages: those come from the plain check,
-:func:`_exit_problems`, run on the offending subsystems only.
+objects are made only for what the model holds and, on the failure path, for
+the messages: those come from the plain check, :func:`_exit_problems`, run on
+the offending subsystems only. The HLM's states (:class:`HLMState`) are made
+when first read (:class:`_ClassStates`), their labels when first asked for.
 :func:`_build_hlm_reference` is the plain construction (dictionaries and sets,
 one state at a time) that the tests hold it to, model for model and error
 for error.
@@ -42,13 +43,14 @@ target (:meth:`hlm.model.Condition.relation`). Both :func:`build_hlm` and
 from __future__ import annotations
 
 import gc
+import operator
 from collections.abc import Callable, Container, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import InitVar, dataclass, field
-from itertools import chain, pairwise, repeat
+from itertools import chain, pairwise
 from operator import attrgetter, itemgetter
 from types import MappingProxyType
-from typing import Literal, cast
+from typing import Literal, cast, overload
 
 import numpy as np
 
@@ -81,7 +83,8 @@ class HLMState:
             model with region conditions: the initial state, if it is in this class,
             then the listed states of the exit conditions in it (a region's states
             cannot be listed; see ``conditions``).
-        label: A short human name: ``{c0,c1}``, ``goal`` or ``fail``.
+        names: The HLM's subsystem names (:attr:`HighLevelModel.subsystems`, one shared
+            tuple), which :attr:`label` is made of.
         conditions: In a model with region conditions, the exit conditions whose sets
             make up the class (the sets the task is in when a subsystem starts), in
             file order of the subsystems; ``()`` in models without regions.
@@ -91,8 +94,112 @@ class HLMState:
     kind: StateKind
     available: tuple[int, ...]
     env_states: tuple[State, ...]
-    label: str
+    names: tuple[str, ...] = field(repr=False, compare=False)
     conditions: tuple[str, ...] = ()
+
+    @property
+    def label(self) -> str:
+        """A short human name: ``{c0,c1}`` (the available subsystems), ``goal`` or ``fail``.
+
+        Made on first use, then kept: a large HLM's labels take as long to write as its
+        classes take to find, and most checks never print them.
+        """
+        kept: str | None = self.__dict__.get("_label")
+        if kept is None:
+            names = self.names
+            kept = self.kind if self.kind != "inner" else _key_label([names[c] for c in self.available])
+            self.__dict__["_label"] = kept  # a cache, not a field: frozen, equality and repr ignore it
+        return kept
+
+
+class _ClassStates(Sequence[HLMState]):
+    """The HLM states of :func:`build_hlm`, each made when it is first read, then kept.
+
+    The classes are found with arrays; an :class:`HLMState` per class is a Python
+    object with tuples of its own, and at 5 x 10^5 subsystems making them all (and
+    the garbage collector's first look at them) took longer than finding the
+    classes. Checking a model reads a few of them, or none. Equal to any sequence
+    of equal states (a tuple included), in order.
+    """
+
+    __slots__ = ("_choice_bounds", "_choices", "_complete", "_held", "_made", "_member_bounds",
+                 "_members", "_names", "_objects", "_shared")
+
+    def __init__(self, names: tuple[str, ...], choices: np.ndarray, choice_bounds: np.ndarray,
+                 members: np.ndarray, member_bounds: np.ndarray, shared: np.ndarray,
+                 held: Sequence[tuple[State, ...]], objects: Sequence[State],
+                 ends: tuple[HLMState, HLMState]) -> None:
+        """Inner class j: subsystems ``choices[choice_bounds[j]:choice_bounds[j + 1]]``; its
+        states ``held[shared[j]]`` where ``shared[j] >= 0``, else the ``objects`` at ids
+        ``members[member_bounds[j]:member_bounds[j + 1]]``. ``ends``: goal and failure."""
+        n_inner = choice_bounds.size - 1
+        self._made: list[HLMState | None] = [None] * n_inner
+        self._made += ends
+        self._complete = False  # whether every state is made
+        self._names = names
+        self._choices, self._choice_bounds = choices, choice_bounds
+        self._members, self._member_bounds = members, member_bounds
+        self._shared, self._held = shared, held
+        self._objects = objects  # the environment states by id
+
+    def _make(self, j: int) -> HLMState:
+        cb, mb, k = self._choice_bounds, self._member_bounds, int(self._shared[j])
+        if k >= 0:
+            env_states = self._held[k]
+        else:
+            objects = self._objects
+            env_states = tuple([objects[i] for i in self._members[mb[j]:mb[j + 1]].tolist()])
+        state = HLMState(j, "inner", tuple(self._choices[cb[j]:cb[j + 1]].tolist()), env_states,
+                         self._names)
+        self._made[j] = state
+        return state
+
+    def __len__(self) -> int:
+        return len(self._made)
+
+    @overload
+    def __getitem__(self, i: int) -> HLMState: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> tuple[HLMState, ...]: ...
+
+    def __getitem__(self, i: int | slice) -> HLMState | tuple[HLMState, ...]:
+        if isinstance(i, slice):
+            return tuple(self[j] for j in range(*i.indices(len(self._made))))
+        state = self._made[i]  # IndexError as a tuple's
+        if state is None:
+            return self._make(operator.index(i) % len(self._made))
+        return state
+
+    def __iter__(self) -> Iterator[HLMState]:
+        if not self._complete:
+            self._make_all()
+        return cast(Iterator[HLMState], iter(self._made))
+
+    def _make_all(self) -> None:
+        """Make every state not made yet, at once (reading them all one by one took 3x longer)."""
+        with _gc_paused():
+            choices = self._choices.tolist()
+            cb = self._choice_bounds.tolist()
+            members = self._members.tolist()
+            mb = self._member_bounds.tolist()
+            objects, held, names = self._objects, self._held, self._names
+            made = self._made
+            for j, k in enumerate(self._shared.tolist()):
+                if made[j] is None:
+                    env_states = held[k] if k >= 0 else tuple([objects[i] for i in members[mb[j]:mb[j + 1]]])
+                    made[j] = HLMState(j, "inner", tuple(choices[cb[j]:cb[j + 1]]), env_states, names)
+        self._complete = True
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Sequence) or isinstance(other, str):
+            return NotImplemented
+        return len(self) == len(other) and all(a == b for a, b in zip(self, other, strict=True))
+
+    __hash__ = None  # type: ignore[assignment]  # equal to tuples, which hash differently
+
+    def __repr__(self) -> str:
+        return repr(tuple(self))
 
 
 @dataclass(frozen=True)
@@ -102,7 +209,8 @@ class HighLevelModel:
     Attributes:
         model: The model it was built from.
         subsystems: Subsystem names in file order; parameter vectors use this order.
-        states: The HLM states: inner classes (the initial one first), goal, fail.
+        states: The HLM states: inner classes (the initial one first), goal, fail. A
+            tuple, or (from :func:`build_hlm`) a sequence that makes each when first read.
         initial: Index of the class of the initial state.
         goal: Index of the goal class.
         fail: Index of the failure class.
@@ -115,7 +223,7 @@ class HighLevelModel:
 
     model: Model
     subsystems: tuple[str, ...]
-    states: tuple[HLMState, ...]
+    states: Sequence[HLMState]
     initial: int
     goal: int
     fail: int
@@ -442,10 +550,8 @@ def _build(spec: Model) -> HighLevelModel:
     bounds = np.zeros(n_states + 1, dtype=np.int64)
     np.cumsum(count, out=bounds[1:])
     kid, n_keys = _key_ids(pair_state, pair_sub, bounds, n)
-    sub_list = pair_sub.tolist()
-
     def key(x: int) -> tuple[int, ...]:
-        return tuple(sub_list[bounds[x]:bounds[x + 1]])
+        return tuple(pair_sub[bounds[x]:bounds[x + 1]].tolist())
 
     in_target = np.zeros(n_states, dtype=bool)
     t0 = int(m.start[target_c])
@@ -488,10 +594,7 @@ def _build(spec: Model) -> HighLevelModel:
     # inner sorted by class, within a class by id (the codes are distinct: no stable sort needed)
     grouped = inner[np.sort(cls * max(inner.size, 1) + np.arange(inner.size)) % max(inner.size, 1)]
     objs = m.states
-    members = [objs[i] for i in grouped.tolist()]
     reps = grouped[cls_bounds[:-1]]
-    available = [tuple(sub_list[i:j])
-                 for i, j in zip(bounds[reps].tolist(), bounds[reps + 1].tolist(), strict=True)]
     names = tuple(spec.subsystem_index)  # the names in order, unless some repeat
     index = spec.subsystem_index
     if len(names) != n:  # repeated names (io never makes them)
@@ -503,80 +606,26 @@ def _build(spec: Model) -> HighLevelModel:
     np.minimum.at(first_slot, m.slots, np.arange(m.slots.size, dtype=np.int64))
     own = slot_cond[np.minimum(first_slot[reps], m.slots.size - 1)]
     share = (np.diff(cls_bounds) == 1) & (reps > 0) & (m.size[own] == 1)
-    cb = cls_bounds.tolist()
-    env_states = [m.held[k] if k >= 0 else tuple(members[i:j])
-                  for k, i, j in zip(np.where(share, own, -1).tolist(), cb[:-1], cb[1:], strict=True)]
     choice_subsystem = pair_sub[_blocks(bounds, count, reps)]
     choice_state = np.repeat(np.arange(n_classes, dtype=np.int64), count[reps])
-    labels = _labels(names, choice_subsystem, count[reps])
-    # One int object per HLM state for the indices and succ (succ.tolist() makes one per subsystem).
-    class_ints = np.arange(n_classes + 2).astype(object)
-    inner_kind: repeat[StateKind] = repeat("inner")
-    states = list(map(HLMState, class_ints[:n_classes].tolist(), inner_kind, available, env_states,
-                      labels))
+    choice_bounds = np.zeros(n_classes + 1, dtype=np.int64)
+    np.cumsum(count[reps], out=choice_bounds[1:])
     goal, fail = n_classes, n_classes + 1
-    states.append(HLMState(goal, "goal", (), tuple(objs[i] for i in np.flatnonzero(in_target).tolist()),
-                           "goal"))
-    states.append(HLMState(fail, "fail", (),
-                           tuple(objs[i] for i in np.flatnonzero(~in_target & (count == 0)).tolist()),
-                           "fail"))
+    ends = (HLMState(goal, "goal", (), tuple(objs[i] for i in np.flatnonzero(in_target).tolist()), names),
+            HLMState(fail, "fail", (),
+                     tuple(objs[i] for i in np.flatnonzero(~in_target & (count == 0)).tolist()), names))
+    states = _ClassStates(names, choice_subsystem, choice_bounds, grouped, cls_bounds,
+                          np.where(share, own, -1), m.held, objs, ends)
 
     class_of = np.full(n_states, fail, dtype=np.int64)
     class_of[in_target] = goal
     class_of[inner] = cls
     succ = class_of[m.slots[m.start[exit_c]]]
-    succ_tuple = tuple(class_ints[succ].tolist())
-    hlm = HighLevelModel(model=spec, subsystems=names, states=tuple(states), initial=int(class_of[0]),
+    succ_tuple = tuple(succ.tolist())
+    hlm = HighLevelModel(model=spec, subsystems=names, states=states, initial=int(class_of[0]),
                          goal=goal, fail=fail, succ=succ_tuple,
                          _derived=(choice_state, choice_subsystem, succ, index))
     return hlm
-
-
-def _labels(names: Sequence[str], subs: np.ndarray, lengths: np.ndarray) -> list[str]:
-    """``{a,b}`` for each run of ``lengths[j]`` subsystem indices in ``subs``.
-
-    The labels are cut from one text rather than joined name by name (the names
-    of a class lie anywhere in memory): each (class, subsystem) pair copies its
-    ``,name`` from ``,a,b,...}``, a label's first comma becomes ``{`` and its
-    ``}`` is that text's last character. Labels go in chunks, which keeps the
-    temporary arrays small.
-    """
-    text = "," + ",".join(names) + "}"
-    if not text.isascii():  # one character per byte below
-        words = np.array(names, dtype=object)[subs].tolist()
-        ends = np.cumsum(lengths).tolist()
-        return ["{" + ",".join(words[i:j]) + "}" for i, j in zip([0, *ends][:-1], ends, strict=True)]
-    codes = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    size = np.fromiter(map(len, names), dtype=np.int64, count=len(names)) + 1  # ",name"
-    start = np.zeros(len(names), dtype=np.int64)
-    np.cumsum(size[:-1], out=start[1:])
-    pair_end = np.cumsum(lengths)
-    out: list[str] = []
-    chunk = 1 << 13  # labels
-    for j0 in range(0, lengths.size, chunk):
-        runs = lengths[j0:j0 + chunk]
-        p0 = int(pair_end[j0] - lengths[j0])
-        mine = subs[p0:p0 + int(runs.sum())]
-        # pieces: each pair's ",name", then "}" after each label's last pair
-        brace = np.zeros(mine.size + runs.size, dtype=bool)
-        brace[np.cumsum(runs) + np.arange(runs.size)] = True
-        src = np.full(brace.size, codes.size - 1, dtype=np.int64)
-        src[~brace] = start[mine]
-        width = np.ones(brace.size, dtype=np.int64)
-        width[~brace] = size[mine]
-        end = np.cumsum(width)
-        # the source of each output character: a jump at each piece's start, steps of one inside
-        step = np.ones(int(end[-1]), dtype=np.int64)
-        step[0] = src[0]
-        step[end[:-1]] = src[1:] - (src[:-1] + width[:-1] - 1)
-        chars = codes[np.cumsum(step, out=step)]
-        label_end = end[brace]
-        label_start = np.zeros_like(label_end)
-        label_start[1:] = label_end[:-1]
-        chars[label_start] = ord("{")
-        cut = chars.tobytes().decode("ascii")
-        out += [cut[i:j] for i, j in zip(label_start.tolist(), label_end.tolist(), strict=True)]
-    return out
 
 
 def _exit_problems(spec: Model, sub: Subsystem, key_of: Callable[[State], tuple[int, ...]],
@@ -682,16 +731,16 @@ def _build_hlm_reference(spec: Model) -> HighLevelModel:
             seen.add(x)
             place(x)
 
+    names = tuple(s.name for s in spec.subsystems)
     states: list[HLMState] = []
     class_of_key: dict[tuple[int, ...], int] = {}
     for k, xs in order.items():
         class_of_key[k] = len(states)
-        states.append(HLMState(len(states), "inner", k, tuple(xs),
-                               _key_label([spec.subsystems[c].name for c in k])))
+        states.append(HLMState(len(states), "inner", k, tuple(xs), names))
     goal = len(states)
-    states.append(HLMState(goal, "goal", (), tuple(goal_states), "goal"))
+    states.append(HLMState(goal, "goal", (), tuple(goal_states), names))
     fail = len(states)
-    states.append(HLMState(fail, "fail", (), tuple(fail_states), "fail"))
+    states.append(HLMState(fail, "fail", (), tuple(fail_states), names))
 
     succ: list[int] = []
     for sub in spec.subsystems:
@@ -699,9 +748,8 @@ def _build_hlm_reference(spec: Model) -> HighLevelModel:
         succ.append(goal if x in target else class_of_key.get(key_of(x), fail))
 
     initial = goal if spec.initial in target else class_of_key[key_of(spec.initial)]
-    return HighLevelModel(model=spec, subsystems=tuple(s.name for s in spec.subsystems),
-                          states=tuple(states), initial=initial, goal=goal, fail=fail,
-                          succ=tuple(succ))
+    return HighLevelModel(model=spec, subsystems=names, states=tuple(states), initial=initial,
+                          goal=goal, fail=fail, succ=tuple(succ))
 
 
 
@@ -920,16 +968,16 @@ def _build_region_hlm(spec: Model) -> HighLevelModel:
             if x not in members[0]:
                 members[0].append(x)
 
+    sub_names = tuple(s.name for s in subs)
     states: list[HLMState] = []
     class_of_key: dict[tuple[int, ...], int] = {}
     for k, (xs, names) in order.items():
         class_of_key[k] = len(states)
-        states.append(HLMState(len(states), "inner", k, tuple(xs), _key_label([subs[c].name for c in k]),
-                               tuple(names)))
+        states.append(HLMState(len(states), "inner", k, tuple(xs), sub_names, tuple(names)))
     goal = len(states)
-    states.append(HLMState(goal, "goal", (), tuple(goal_members[0]), "goal", tuple(goal_members[1])))
+    states.append(HLMState(goal, "goal", (), tuple(goal_members[0]), sub_names, tuple(goal_members[1])))
     fail = len(states)
-    states.append(HLMState(fail, "fail", (), tuple(fail_members[0]), "fail", tuple(fail_members[1])))
+    states.append(HLMState(fail, "fail", (), tuple(fail_members[0]), sub_names, tuple(fail_members[1])))
 
     def class_of(cell: tuple[tuple[int, ...], bool]) -> int:
         key, in_target = cell
@@ -941,5 +989,5 @@ def _build_region_hlm(spec: Model) -> HighLevelModel:
         assert cell is not None
         succ.append(class_of(cell))
     initial = class_of((initial_key, initial_in_target))
-    return HighLevelModel(model=spec, subsystems=tuple(s.name for s in subs), states=tuple(states),
+    return HighLevelModel(model=spec, subsystems=sub_names, states=tuple(states),
                           initial=initial, goal=goal, fail=fail, succ=tuple(succ))

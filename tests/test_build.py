@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import hlm.build
 from hlm import load_hlm, load_model, parse_model
-from hlm.build import HighLevelModel, HLMState, _build_hlm_reference, _key_label, _labels, build_hlm
+from hlm.build import HighLevelModel, HLMState, _build_hlm_reference, build_hlm
 from hlm.errors import HLMError, ModelValidationError
 from hlm.model import Condition, Model, State, Subsystem
 from tests.conftest import MODELS
@@ -349,16 +349,29 @@ def test_keys_that_share_a_hash_are_told_apart(monkeypatch: pytest.MonkeyPatch) 
     _assert_same_outcome(parse_model((MODELS / "labyrinth.yaml").read_text()))
 
 
-@pytest.mark.parametrize("names", [[f"c{i}" * (i % 3 + 1) for i in range(50)], [f"é{i}" for i in range(50)],
-                                   ["", "a,b", "{x}"] * 10])
-def test_labels_equal_the_plain_join(names: list[str]) -> None:
-    rng = np.random.default_rng(len(names))
-    lengths = rng.integers(1, 6, 20_000)  # more labels than one chunk
-    subs = rng.integers(0, len(names), int(lengths.sum()))
-    ends = np.cumsum(lengths)
-    expected = [_key_label([names[c] for c in subs[j - k:j]]) for j, k in zip(ends, lengths, strict=True)]
-    assert _labels(names, subs, lengths) == expected
-    assert _labels(names, subs[:0], lengths[:0]) == []
+def test_labels_name_the_available_subsystems() -> None:
+    conditions = {n: Condition(n, (x,)) for n, x in (("s", 0), ("t", 1), ("g", 2))}
+    subs = (Subsystem("a,b", ("s",), "t", 1, 0.5), Subsystem("{x}", ("s", "t"), "g", 1, 0.5),
+            Subsystem("é", ("t",), "g", 1, 0.5))
+    hlm = build_hlm(Model(name="m", initial=0, target="g", conditions=conditions, subsystems=subs))
+    assert "_label" not in vars(hlm.states[0])  # made on first use, then kept
+    assert [s.label for s in hlm.states] == ["{a,b,{x}}", "{{x},é}", "goal", "fail"]
+    assert hlm.states[0].label is hlm.states[0].label
+
+
+def test_states_are_made_when_first_read() -> None:
+    spec = _random_large_spec(4, 300, 1200)
+    fast, ref = build_hlm(spec), _build_hlm_reference(spec)
+    states = fast.states
+    assert not isinstance(states, tuple) and len(states) == len(ref.states)
+    assert states[-1] == ref.states[-1] and states[-2].kind == "goal"  # goal and failure end it
+    assert states[3] is states[3] and states[3].index == 3
+    assert states[1:4] == ref.states[1:4] and states[::-50] == ref.states[::-50]
+    with pytest.raises(IndexError):
+        states[len(states)]
+    assert list(states) == list(ref.states) and states == ref.states and ref.states == states
+    assert states != ref.states[:-1] and states != "not a sequence"
+    assert repr(states) == repr(ref.states)
 
 
 # Models with region conditions (issue 8): classes of the initial state and the exit sets,

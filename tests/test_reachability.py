@@ -18,6 +18,7 @@ from tests.conftest import MODELS, requires_storm
 from tests.strategies import random_specs
 from verification.mdp import SparseMDP, max_reach_interval_iteration
 from verification.reachability import (
+    _edges,
     max_reach_graph,
     max_reach_graph_python,
     max_reach_probability,
@@ -172,6 +173,24 @@ def _check_agreement(hlm: HighLevelModel, p: np.ndarray) -> None:
 def test_graph_equals_value_iteration_random(spec) -> None:  # type: ignore[no-untyped-def]
     hlm = build_hlm(spec)
     _check_agreement(hlm, hlm.estimates())
+
+
+@given(random_specs(max_locations=3, max_subsystems=14),
+       st.lists(st.sampled_from([0.0, 0.5, 1.0]), min_size=14, max_size=14))
+@settings(max_examples=300, deadline=None)
+def test_edges_keep_the_best_choice_per_pair(spec, draws) -> None:  # type: ignore[no-untyped-def]
+    """Few locations and three probabilities: many parallel choices and ties."""
+    hlm = build_hlm(spec)
+    p = np.array(draws[:len(hlm.subsystems)])
+    best: dict[tuple[int, int], int] = {}
+    for s, c in zip(hlm.choice_state.tolist(), hlm.choice_subsystem.tolist(), strict=True):
+        t = hlm.succ[c]
+        if p[c] > 0 and t != hlm.fail and ((s, t) not in best or p[c] > p[best[s, t]]):
+            best[s, t] = c  # strictly better only: the first in file order wins a tie
+    pairs = sorted(best)
+    src, dst, sub = _edges(hlm, p)
+    assert list(zip(src.tolist(), dst.tolist(), strict=True)) == pairs
+    assert sub.tolist() == [best[k] for k in pairs]
 
 
 @given(random_specs(), st.data())

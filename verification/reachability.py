@@ -107,11 +107,22 @@ def _edges(hlm: HighLevelModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     succ = hlm.succ_array[cc]
     keep = (p[cc] > 0) & (succ != hlm.fail)
     cs, cc, succ = cs[keep], cc[keep], succ[keep]
-    # Choices are in state order with subsystems in file order: a stable sort on -p keeps
-    # file order among ties, and np.unique keeps the first occurrence of each pair.
-    order = np.argsort(-p[cc], kind="stable")
-    _, first = np.unique(cs[order] * hlm.n_states + succ[order], return_index=True)
-    pick = order[first]
+    code = cs * hlm.n_states + succ
+    order = np.argsort(code)  # one sort of the pairs; most pairs have one choice
+    sorted_code = code[order]
+    repeated = sorted_code[1:] == sorted_code[:-1]
+    if not repeated.any():
+        return cs[order], succ[order], cc[order]
+    head = np.append(True, ~repeated)  # the first position of each pair's group
+    group = np.cumsum(head) - 1
+    size = np.bincount(group)
+    pick = order[head]
+    # Pairs with several choices: by pair, then -p_c, then position (within a state the
+    # choices are in file order), so each group's first is the one to keep.
+    multi = order[size[group] > 1]
+    multi = multi[np.lexsort((multi, -p[cc[multi]], code[multi]))]
+    first = np.append(True, code[multi[1:]] != code[multi[:-1]])
+    pick[size > 1] = multi[first]
     return cs[pick], succ[pick], cc[pick]
 
 
