@@ -25,14 +25,17 @@ overhead, so it stays in the driver (``bench/icrl.py --workers`` measures
 both). Composed rollouts stay in the driver: they are one batched simulation
 whose random streams would change if split.
 
-A local cluster listens on the loopback interface only, without the
-dashboard. Nothing here imports Ray until a pool is made: a run with one
-worker never imports it.
+A run with workers starts its pool before its first iteration, and the pool
+has each worker load torch and Stable-Baselines3 at once, while the driver
+works on that iteration. A local cluster listens on the loopback interface
+only, without the dashboard. Nothing here imports Ray until a pool is made:
+a run with one worker never imports it.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -46,6 +49,11 @@ __all__ = ["DistributedError", "RayPool"]
 
 class DistributedError(HLMError):
     """Ray is missing, or a cluster cannot be reached."""
+
+
+def _loaded() -> int:
+    """A task that does nothing: running it imports this module, hence torch and SB3, in its worker."""
+    return os.getpid()
 
 
 class RayPool:
@@ -87,6 +95,9 @@ class RayPool:
         self.startup_seconds = time.perf_counter() - t0
         self._train = ray.remote(num_cpus=1, max_retries=retries)(run_job)
         self._eval = ray.remote(num_cpus=1, max_retries=retries)(evaluate)
+        # A worker imports torch and Stable-Baselines3 with its first task (seconds); one task per
+        # CPU makes them do it now, while the driver prepares the first iteration. Not awaited.
+        self._warming = [ray.remote(num_cpus=1)(_loaded).remote() for _ in range(workers)]
 
     def train(self, jobs: Sequence[TrainJob]) -> list[TrainOutcome]:
         """Run the jobs as tasks; their outcomes in the jobs' order."""

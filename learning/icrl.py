@@ -795,6 +795,8 @@ class ICRLRun:
     def run(self, reporter: Reporter | None = None, max_iterations: int | None = None) -> Status:
         """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``)."""
         k = 0
+        if self.config.workers > 1 and self.status == "running":
+            self._pool()  # Ray starts, and its workers load torch, while the first iteration runs here
         while self.status == "running":
             if max_iterations is not None and k >= max_iterations:
                 self.status = "stopped"
