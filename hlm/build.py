@@ -142,17 +142,21 @@ class _ClassStates(Sequence[HLMState]):
         self._shared, self._held = shared, held
         self._objects = objects  # the environment states by id
 
-    def _make(self, j: int) -> HLMState:
-        cb, mb, k = self._choice_bounds, self._member_bounds, int(self._shared[j])
-        if k >= 0:
-            env_states = self._held[k]
+    def _new(self, j: int, available: list[int], shared: int, ids: list[int]) -> HLMState:
+        """Inner class j from its subsystems, ``shared[j]`` and its states' ids (unread if shared)."""
+        if shared >= 0:
+            env_states = self._held[shared]
         else:
             objects = self._objects
-            env_states = tuple([objects[i] for i in self._members[mb[j]:mb[j + 1]].tolist()])
-        state = HLMState(j, "inner", tuple(self._choices[cb[j]:cb[j + 1]].tolist()), env_states,
-                         self._names)
+            env_states = tuple([objects[i] for i in ids])
+        state = HLMState(j, "inner", tuple(available), env_states, self._names)
         self._made[j] = state
         return state
+
+    def _make(self, j: int) -> HLMState:
+        cb, mb = self._choice_bounds, self._member_bounds
+        return self._new(j, self._choices[cb[j]:cb[j + 1]].tolist(), int(self._shared[j]),
+                         self._members[mb[j]:mb[j + 1]].tolist())
 
     def __len__(self) -> int:
         return len(self._made)
@@ -177,18 +181,13 @@ class _ClassStates(Sequence[HLMState]):
         return cast(Iterator[HLMState], iter(self._made))
 
     def _make_all(self) -> None:
-        """Make every state not made yet, at once (reading them all one by one took 3x longer)."""
+        """Make every state not made yet, at once (one by one took 1.3-2.3x as long at 5 x 10^5)."""
         with _gc_paused():
-            choices = self._choices.tolist()
-            cb = self._choice_bounds.tolist()
-            members = self._members.tolist()
-            mb = self._member_bounds.tolist()
-            objects, held, names = self._objects, self._held, self._names
-            made = self._made
+            choices, cb = self._choices.tolist(), self._choice_bounds.tolist()
+            members, mb = self._members.tolist(), self._member_bounds.tolist()
             for j, k in enumerate(self._shared.tolist()):
-                if made[j] is None:
-                    env_states = held[k] if k >= 0 else tuple([objects[i] for i in members[mb[j]:mb[j + 1]]])
-                    made[j] = HLMState(j, "inner", tuple(choices[cb[j]:cb[j + 1]]), env_states, names)
+                if self._made[j] is None:
+                    self._new(j, choices[cb[j]:cb[j + 1]], k, members[mb[j]:mb[j + 1]])
         self._complete = True
 
     def __eq__(self, other: object) -> bool:
@@ -550,6 +549,7 @@ def _build(spec: Model) -> HighLevelModel:
     bounds = np.zeros(n_states + 1, dtype=np.int64)
     np.cumsum(count, out=bounds[1:])
     kid, n_keys = _key_ids(pair_state, pair_sub, bounds, n)
+
     def key(x: int) -> tuple[int, ...]:
         return tuple(pair_sub[bounds[x]:bounds[x + 1]].tolist())
 
@@ -621,7 +621,8 @@ def _build(spec: Model) -> HighLevelModel:
     class_of[in_target] = goal
     class_of[inner] = cls
     succ = class_of[m.slots[m.start[exit_c]]]
-    succ_tuple = tuple(succ.tolist())
+    # One int object per HLM state for succ (succ.tolist() makes one per subsystem).
+    succ_tuple = tuple(np.arange(n_classes + 2).astype(object)[succ].tolist())
     hlm = HighLevelModel(model=spec, subsystems=names, states=states, initial=int(class_of[0]),
                          goal=goal, fail=fail, succ=succ_tuple,
                          _derived=(choice_state, choice_subsystem, succ, index))
