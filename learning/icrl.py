@@ -7,7 +7,10 @@ The loop, one *iteration* at a time:
    estimates (with ``confidence``, the certified lower bounds), upper bounds
    the caps of subsystems whose budget is spent; infeasible: stop and say so;
 2. pick the subsystem with the largest gap p_c - est_c (the paper's rule,
-   :meth:`~verification.synthesis.SynthesisResult.largest_gaps`);
+   :meth:`~verification.synthesis.SynthesisResult.largest_gaps`); with N
+   workers, up to N with the largest positive gaps, and where fewer than N
+   gaps are positive, route subsystems that can still improve fill the idle
+   workers (:meth:`~verification.synthesis.SynthesisResult.training_picks`);
 3. train it ``n_train`` more steps with PPO (:class:`learning.train.SB3PPOTrainer`);
 4. re-estimate it: exact per-entry-state values on the environment's MDP
    (``estimator="exact"``, :func:`learning.estimate.exact_values`) or rollout
@@ -576,7 +579,7 @@ class ICRLRun:
             self.status = "infeasible"
             record = replace(self._record(iteration, None, synthesis, timings, t0),
                              message=self._infeasible_advice())
-        elif not (picks := synthesis.largest_gaps(cfg.workers)):  # the lower bounds already meet T
+        elif not (picks := synthesis.training_picks(cfg.workers)):  # the lower bounds already meet T
             record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0))
         elif cfg.workers == 1:
             restarted = self._train(picks[0][0], iteration, timings, reporter)
@@ -585,8 +588,9 @@ class ICRLRun:
         else:
             names = tuple(n for n, _ in picks)
             restarted = self._train_parallel(names, iteration, timings, reporter)
+            filled = tuple(n for n, gap in picks if gap <= 0) or None
             record = replace(self._record(iteration, names[0], synthesis, timings, t0), restarted=restarted,
-                             trained_together=names)
+                             trained_together=names, filled=filled)
         if cfg.workers > 1:
             record = replace(record, variant=f"parallel ICRL, up to {cfg.workers} subsystems per iteration")
         if lifted:

@@ -324,6 +324,9 @@ class IterationRecord:
             and no ``end_to_end`` key).
         trained_together: Parallel ICRL (workers > 1): every subsystem the iteration trained, largest
             gap first (``trained`` is the first); else None, and no key.
+        filled: Parallel ICRL: the subsystems of ``trained_together`` that met their specification
+            already and trained because a worker would otherwise have been idle
+            (:meth:`~verification.synthesis.SynthesisResult.training_picks`); else None, and no key.
         variant: Parallel ICRL: which variant ran (``parallel ICRL, up to N subsystems per
             iteration``); else None, and no key: Algorithm 1.
         lifted: The plateau caps this iteration lifted, by subsystem, because with them no
@@ -359,6 +362,7 @@ class IterationRecord:
     trained_together: tuple[str, ...] | None = None
     variant: str | None = None
     lifted: Mapping[str, float] | None = None
+    filled: tuple[str, ...] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -390,6 +394,8 @@ class IterationRecord:
             data["variant"] = self.variant
         if self.lifted is not None:
             data["lifted"] = dict(self.lifted)
+        if self.filled is not None:
+            data["filled"] = list(self.filled)
         return data
 
     @classmethod
@@ -422,4 +428,5 @@ class IterationRecord:
                     else None),
             trained_together=tuple(data["trained_together"]) if data.get("trained_together") else None,
             variant=data.get("variant"),
-            lifted=dict(data["lifted"]) if data.get("lifted") else None)
+            lifted=dict(data["lifted"]) if data.get("lifted") else None,
+            filled=tuple(data["filled"]) if data.get("filled") else None)

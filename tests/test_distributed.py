@@ -69,6 +69,29 @@ def test_largest_gaps_extend_the_paper_rule() -> None:
     assert {n for n, _ in gaps} <= set(result.route)
 
 
+def test_idle_workers_train_route_subsystems_that_can_still_improve() -> None:
+    from hlm.build import build_hlm
+    from hlm.io import load_model
+    from verification.synthesis import SynthesisProblem, synthesize
+
+    hlm = build_hlm(load_model(MODELS / "labyrinth.yaml"))
+    estimates = {n: 0.0 for n in hlm.subsystems} | {"c0": 0.99, "c4": 0.2, "c5": 0.999, "c9": 1.0}
+    problem = SynthesisProblem.from_model(hlm, 0.95, estimates=estimates)
+    result = synthesize(hlm, 0.95, problem=problem)
+    assert result.route == ("c0", "c4", "c5", "c9")
+    # min sum p s.t. the route's product meets 0.95 and p >= estimates: only c4 rises
+    assert result.spec_of("c4") == pytest.approx(0.95 / (0.99 * 0.999), abs=1e-9)
+    assert result.largest_gaps(3) == [("c4", pytest.approx(0.95 / (0.99 * 0.999) - 0.2, abs=1e-9))]
+    assert result.training_picks(1) == result.largest_gaps(1)  # Algorithm 1 is unchanged
+    # the fill: most room first (c0 0.01, then c5 0.001); c9 is at 1 and has none
+    names = [n for n, _ in result.training_picks(4)]
+    assert names == ["c4", "c0", "c5"]
+    assert [g for _, g in result.training_picks(3)[1:]] == [pytest.approx(0.0, abs=1e-9)] * 2
+    met = synthesize(hlm, 0.95, problem=SynthesisProblem.from_model(
+        hlm, 0.95, estimates=estimates | {"c4": 0.97}))
+    assert met.training_picks(2) == []  # the lower bounds meet the threshold: nothing to train
+
+
 @pytest.mark.skipif(INNER, reason="the outer test")
 def test_ray_scenarios_in_a_loopback_only_namespace() -> None:
     if not _has_ray():

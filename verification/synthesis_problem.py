@@ -204,6 +204,27 @@ class SynthesisResult:
         names = self.problem.hlm.subsystems
         return [(names[c], float(gaps[c])) for c in order[:n] if gaps[c] > 0]
 
+    def training_picks(self, n: int) -> list[tuple[str, float]]:
+        """Parallel ICRL's round: :meth:`largest_gaps`, then, if that leaves workers idle, route
+        subsystems that already meet their specification but can still improve.
+
+        The fill is for a round that has some positive gap but fewer than ``n``: subsystems on the
+        route whose gap is not positive and whose lower bound is below its upper bound (by more than
+        1e-9), most room (upper - lower) first, ties in HLM order. Raising one of them lowers what
+        the next specification asks of the others. Without a positive gap there is no round: the
+        lower bounds already meet the threshold.
+        """
+        picks = self.largest_gaps(n)
+        if not picks or len(picks) >= n:
+            return picks
+        assert self.spec is not None  # a positive gap needs a specification
+        hlm, lower, upper = self.problem.hlm, self.problem.lower, self.problem.upper
+        taken = {name for name, _ in picks}
+        room = [(float(upper[c] - lower[c]), c) for c in (hlm.index[name] for name in self.route)
+                if hlm.subsystems[c] not in taken and upper[c] - lower[c] > 1e-9]
+        room.sort(key=lambda rc: (-rc[0], rc[1]))
+        return picks + [(hlm.subsystems[c], float(self.spec[c] - lower[c])) for _, c in room[:n - len(picks)]]
+
     def describe(self) -> str:
         """One line: status, objective and gap."""
         if self.status == "infeasible":
