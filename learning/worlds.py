@@ -170,9 +170,11 @@ POINT_MAZE = "point-maze"
 SPEED_BOUND = 5.0
 """Bound of the velocity coordinates that a region leaves free, for drawing entry states
 (PointMaze clips each velocity component to [-5, 5] m/s)."""
-CONTINUOUS_REWARDS = ("paper", "sparse")
-"""Subsystem rewards on the continuous labyrinth: ``paper`` (minus the distance to the exit per step,
-+100 on reaching it, -10,000 in lava; ``docs/labyrinth.md``) or ``sparse`` (1 at the exit)."""
+CONTINUOUS_REWARDS = ("paper", "path", "sparse")
+"""Subsystem rewards on the continuous labyrinth: ``paper`` (minus the straight-line distance to the
+exit per step, +100 on reaching it, -10,000 in lava; ``docs/labyrinth.md``), ``path`` (the same with
+the length of the shortest way to the exit around walls and lava instead,
+:class:`~learning.envs.maze_distance.PathDistance`) or ``sparse`` (1 at the exit)."""
 
 
 @dataclass(frozen=True)
@@ -287,7 +289,8 @@ class ContinuousWorld:
 
     def subtask_reward(self, state: State, exit_condition: Condition, success: bool, failure: bool
                        ) -> float:
-        """The paper's reward: minus the distance to the exit's centre, +100 there, -10,000 in lava."""
+        """The paper's reward: minus the distance to the exit's centre, +100 there, -10,000 in lava
+        (``path``: the distance is the shortest way's length, :data:`CONTINUOUS_REWARDS`)."""
         if self.reward == "sparse":
             return 1.0 if success else 0.0
         if success:
@@ -296,6 +299,8 @@ class ContinuousWorld:
             return -10_000.0
         x, y = float(state[0]), float(state[1])  # type: ignore[index]
         cx, cy = _position_centre(exit_condition)
+        if self.reward == "path":
+            return -float(_path_distance(self.rows, cx, cy).at(x, y))
         return -math.hypot(x - cx, y - cy)
 
     def check_model(self, subsystems: Sequence[SubsystemTask]) -> None:
@@ -339,6 +344,13 @@ def _maze_geometry(rows: tuple[str, ...]) -> Any:
     from learning.envs.point_maze import MazeGeometry
 
     return MazeGeometry(rows)
+
+
+@cache
+def _path_distance(rows: tuple[str, ...], cx: float, cy: float) -> Any:
+    from learning.envs.maze_distance import PathDistance
+
+    return PathDistance(rows, (cx, cy))
 
 
 def _position_centre(condition: Condition) -> tuple[float, float]:

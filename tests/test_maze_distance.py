@@ -1,0 +1,105 @@
+"""Path distance through a maze map (``learning.envs.maze_distance``), against hand-solved ways."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium", reason="needs gymnasium: pip install 'hlm-toolkit[learning]'")
+
+from hlm.errors import ParameterError
+from learning.envs.maze_distance import PathDistance
+
+from .conftest import MODELS
+
+OCTILE = 1.0 / math.cos(math.pi / 8)  # the most eight directions overestimate a straight line
+OPEN = ("#" * 12, *(["#" + "." * 10 + "#"] * 10), "#" * 12)
+# a wall x in [3, 4], y in [1, 3] between (1.5, 1.5) and (5.5, 1.5); the way goes round its foot
+WALL = ("#######",
+        "#..#..#",
+        "#..#..#",
+        "#.....#",
+        "#######")
+# lava squares x in [1, 4], y in [2, 3] and x in [5, 8], y in [4, 5]: the way zigzags
+LAVA = ("#########",
+        "#.......#",
+        "#LLL....#",
+        "#.......#",
+        "#....LLL#",
+        "#.......#",
+        "#########")
+
+
+def test_in_the_open_it_is_the_straight_line_within_the_grid_error() -> None:
+    d = PathDistance(OPEN, (1.5, 1.5))
+    pts = np.random.default_rng(0).uniform(1.0, 11.0, size=(20_000, 2))
+    euclid = np.hypot(pts[:, 0] - 1.5, pts[:, 1] - 1.5)
+    got = d(pts)
+    assert np.all(got >= euclid - 1e-12)
+    assert np.all(got <= OCTILE * euclid + 2 * d.h)
+    assert d([1.5, 1.5]) == 0.0 and d.at(1.5, 1.5) == 0.0
+    # from a grid point along a grid row, column or diagonal the grid is exact
+    on_grid = PathDistance(OPEN, (1.55, 1.55))
+    assert float(on_grid([9.55, 1.55])) == pytest.approx(8.0, abs=1e-9)
+    assert float(on_grid([5.55, 5.55])) == pytest.approx(4.0 * math.sqrt(2.0), abs=1e-9)
+
+
+def test_around_a_wall_the_way_is_hand_solved() -> None:
+    d = PathDistance(WALL, (5.5, 1.5))
+    way = 2 * math.hypot(1.5, 1.5) + 1.0  # to the wall's foot (3, 3), along it to (4, 3), up again
+    got = float(d([1.5, 1.5]))
+    assert way <= got <= OCTILE * way + 2 * d.h
+    assert got > 4.0 + 1.0  # well above the straight line through the wall
+
+
+def test_lava_is_not_crossed() -> None:
+    d = PathDistance(LAVA, (6.5, 5.5))
+    # the straight line from (2.5, 1.5) crosses the upper lava; the taut way passes the upper
+    # lava's corner (4, 2) and the lower lava's corner (5, 5)
+    way = math.hypot(1.5, 0.5) + math.hypot(1.0, 3.0) + math.hypot(1.5, 0.5)
+    got = float(d([2.5, 1.5]))
+    assert way <= got <= OCTILE * way + 2 * d.h
+    assert got > math.hypot(4.0, 4.0) + 0.5
+    assert math.isinf(float(d([2.5, 2.5])))  # in lava: no free corner
+    assert math.isinf(float(d([0.5, 0.5])))  # in a wall
+
+
+def test_one_position_and_many_agree() -> None:
+    d = PathDistance(WALL, (5.5, 1.5))
+    pts = np.random.default_rng(1).uniform(1.0, 6.0, size=(500, 2))
+    many = d(pts)
+    one = np.array([d.at(float(x), float(y)) for x, y in pts])
+    assert np.array_equal(np.isinf(many), np.isinf(one))
+    fin = np.isfinite(many)
+    assert np.allclose(many[fin], one[fin], rtol=0, atol=1e-12)
+
+
+def test_a_target_off_the_floor_or_a_bad_resolution_is_an_error() -> None:
+    with pytest.raises(ParameterError, match="not on the floor"):
+        PathDistance(WALL, (3.5, 1.5))
+    with pytest.raises(ParameterError, match="not on the floor"):
+        PathDistance(LAVA, (2.5, 2.5))
+    with pytest.raises(ParameterError, match="resolution"):
+        PathDistance(OPEN, (1.5, 1.5), resolution=0.3)
+
+
+def test_the_path_reward_goes_round_the_lava() -> None:
+    from hlm.io import load_model
+    from learning.tasks import subsystem_tasks
+    from learning.worlds import continuous_world
+
+    tasks = {t.name: t for t in subsystem_tasks(load_model(MODELS / "continuous_labyrinth.yaml"))}
+    exit_c4 = tasks["c4"].exit_condition  # the lava room's lower door (5.5, 10.5)
+    assert exit_c4 is not None
+    paper, path = continuous_world("point-maze"), continuous_world("point-maze", reward="path")
+    start = (3.5, 5.5, 0.0, 0.0)  # c4's entry, the start room's south door
+    straight = -math.hypot(2.0, 5.0)  # through the lava at x in [2, 5], y in [7, 8]
+    assert paper.subtask_reward(start, exit_c4, False, False) == pytest.approx(straight, abs=1e-12)
+    way = -float(PathDistance(paper.rows, (5.5, 10.5))([3.5, 5.5]))
+    assert path.subtask_reward(start, exit_c4, False, False) == pytest.approx(way, abs=1e-12)
+    assert way < straight - 0.3
+    # at the exit and in lava both give the paper's +100 and -10,000
+    assert path.subtask_reward(start, exit_c4, True, False) == 100.0
+    assert path.subtask_reward(start, exit_c4, False, True) == -10_000.0
