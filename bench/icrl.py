@@ -101,7 +101,7 @@ def parallel_profile(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     composed rollouts, certificates, files); and how many subsystems had positive gaps (could have
     trained at once)."""
     driver = train = 0.0
-    jobs = 0
+    jobs = rounds = filled = 0
     widths = []
     previous_wall = 0.0
     for r in records:
@@ -113,11 +113,14 @@ def parallel_profile(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         driver += wall - phase
         if r.get("trained") is not None:
             jobs += len(r.get("trained_together") or [r["trained"]])
+            rounds += 1
+            filled += len(r.get("filled") or ())
         syn = r.get("synthesis")
         if syn and syn.get("spec") and r["iteration"] > 0:
             lower = records[r["iteration"] - 1]["lower"]
             widths.append(sum(1 for n, v in syn["spec"].items() if v > lower.get(n, 0.0) + 1e-12))
-    return {"driver_seconds": driver, "training_seconds": train, "jobs": jobs,
+    return {"driver_seconds": driver, "training_seconds": train, "jobs": jobs, "rounds": rounds,
+            "filled": filled,
             "mean_positive_gaps": statistics.mean(widths) if widths else 0.0,
             "max_positive_gaps": max(widths) if widths else 0}
 
@@ -178,7 +181,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{100 * row['measure_seconds'] / max(total, 1e-9):.1f}% of training plus measuring",
               flush=True)
         par = row["parallel"]
-        print(f"    wall: training phase {par['training_seconds']:.0f} s ({par['jobs']} jobs), driver "
+        print(f"    wall: training phase {par['training_seconds']:.0f} s ({par['jobs']} jobs in "
+              f"{par['rounds']} rounds, {par['filled']} of them filling an idle worker), driver "
               f"{par['driver_seconds']:.0f} s; positive gaps per iteration: mean "
               f"{par['mean_positive_gaps']:.2f}, max {par['max_positive_gaps']}"
               + (f"; Ray started in {run.pool.startup_seconds:.1f} s" if run.pool is not None else ""),
