@@ -108,9 +108,9 @@ class BatchDynamics(Protocol):
 class ShapedReward(Protocol):
     """An adapter with its own subsystem reward (default: 1 on reaching the exit, else 0)."""
 
-    def subtask_reward(self, state: State, exit_condition: Condition, success: bool, failure: bool
-                       ) -> float:
-        """The reward of a step of a subsystem's training that ended in ``state``."""
+    def subtask_reward(self, previous: State, state: State, exit_condition: Condition, success: bool,
+                       failure: bool) -> float:
+        """The reward of a step of a subsystem's training from ``previous`` to ``state``."""
 
 
 def condition_contains(condition: Condition, states: StateBatch) -> np.ndarray:

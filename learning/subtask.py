@@ -84,6 +84,7 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         self._done = False
         self._adapter: EnvAdapter | None = None
         self._task: SubsystemTask | None = None
+        self._state: Any = None  # with an adapter: the state before the next step (for its reward)
 
     @classmethod
     def from_subsystem(cls, env: gym.Env[Any, Any], subsystem: SubsystemTask,
@@ -122,6 +123,7 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         env._done = False
         env._adapter = adapter
         env._task = task
+        env._state = None
         return env
 
     def _draw_entry(self) -> Any:
@@ -147,9 +149,11 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         success = bool(adapter.contains(self._task.exit_condition, [state])[0])
         failure = not success and bool(adapter.is_failure([state])[0])
         if isinstance(adapter, ShapedReward):
-            reward = float(adapter.subtask_reward(state, self._task.exit_condition, success, failure))
+            reward = float(adapter.subtask_reward(self._state, state, self._task.exit_condition, success,
+                                                  failure))
         else:
             reward = 1.0 if success else 0.0
+        self._state = state
         return state, success, failure, reward
 
     def _problems(self) -> list[str]:
@@ -196,6 +200,7 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         entry = self._draw_entry()
         if self._adapter is not None:
             obs = self._adapter.reset_to(self.env, entry, seed)
+            self._state = self._adapter.state_of(self.env)
             self._steps = 0
             self._done = False
             return obs, {"entry_state": entry}

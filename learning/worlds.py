@@ -170,11 +170,14 @@ POINT_MAZE = "point-maze"
 SPEED_BOUND = 5.0
 """Bound of the velocity coordinates that a region leaves free, for drawing entry states
 (PointMaze clips each velocity component to [-5, 5] m/s)."""
-CONTINUOUS_REWARDS = ("paper", "path", "sparse")
+CONTINUOUS_REWARDS = ("paper", "path", "progress", "sparse")
 """Subsystem rewards on the continuous labyrinth: ``paper`` (minus the straight-line distance to the
 exit per step, +100 on reaching it, -10,000 in lava; ``docs/labyrinth.md``), ``path`` (the same with
 the length of the shortest way to the exit around walls and lava instead,
-:class:`~learning.envs.maze_distance.PathDistance`) or ``sparse`` (1 at the exit)."""
+:class:`~learning.envs.maze_distance.PathDistance`), ``progress`` (the metres a step gains along that
+way, +100 at the exit, -10,000 in lava: potential-based shaping of the exit and lava rewards with
+minus the way's length as the potential, so an episode's progress adds up to the way's length at
+its start less that at its end) or ``sparse`` (1 at the exit)."""
 
 
 @dataclass(frozen=True)
@@ -287,10 +290,11 @@ class ContinuousWorld:
 
         return _MazeSimulator(PointMazeBatch(self.rows, n))
 
-    def subtask_reward(self, state: State, exit_condition: Condition, success: bool, failure: bool
-                       ) -> float:
-        """The paper's reward: minus the distance to the exit's centre, +100 there, -10,000 in lava
-        (``path``: the distance is the shortest way's length, :data:`CONTINUOUS_REWARDS`)."""
+    def subtask_reward(self, previous: State, state: State, exit_condition: Condition, success: bool,
+                       failure: bool) -> float:
+        """The paper's reward for a step from ``previous`` to ``state``: minus the distance to the
+        exit's centre, +100 there, -10,000 in lava (``path`` and ``progress``:
+        :data:`CONTINUOUS_REWARDS`)."""
         if self.reward == "sparse":
             return 1.0 if success else 0.0
         if success:
@@ -299,9 +303,15 @@ class ContinuousWorld:
             return -10_000.0
         x, y = float(state[0]), float(state[1])  # type: ignore[index]
         cx, cy = _position_centre(exit_condition)
+        if self.reward == "paper":
+            return -math.hypot(x - cx, y - cy)
+        way = _path_distance(self.rows, cx, cy)
+        after = float(way.at(x, y))
         if self.reward == "path":
-            return -float(_path_distance(self.rows, cx, cy).at(x, y))
-        return -math.hypot(x - cx, y - cy)
+            return -after
+        before = float(way.at(float(previous[0]), float(previous[1])))  # type: ignore[index]
+        # a position with no free grid corner (never the ball's centre off lava) gains nothing
+        return before - after if math.isfinite(before) and math.isfinite(after) else 0.0
 
     def check_model(self, subsystems: Sequence[SubsystemTask]) -> None:
         """Every condition must be over (x, y, vx, vy) (a region, or listed 4-vectors).

@@ -96,10 +96,36 @@ def test_the_path_reward_goes_round_the_lava() -> None:
     paper, path = continuous_world("point-maze"), continuous_world("point-maze", reward="path")
     start = (3.5, 5.5, 0.0, 0.0)  # c4's entry, the start room's south door
     straight = -math.hypot(2.0, 5.0)  # through the lava at x in [2, 5], y in [7, 8]
-    assert paper.subtask_reward(start, exit_c4, False, False) == pytest.approx(straight, abs=1e-12)
+    assert paper.subtask_reward(start, start, exit_c4, False, False) == pytest.approx(straight, abs=1e-12)
     way = -float(PathDistance(paper.rows, (5.5, 10.5))([3.5, 5.5]))
-    assert path.subtask_reward(start, exit_c4, False, False) == pytest.approx(way, abs=1e-12)
+    assert path.subtask_reward(start, start, exit_c4, False, False) == pytest.approx(way, abs=1e-12)
     assert way < straight - 0.3
     # at the exit and in lava both give the paper's +100 and -10,000
-    assert path.subtask_reward(start, exit_c4, True, False) == 100.0
-    assert path.subtask_reward(start, exit_c4, False, True) == -10_000.0
+    assert path.subtask_reward(start, start, exit_c4, True, False) == 100.0
+    assert path.subtask_reward(start, start, exit_c4, False, True) == -10_000.0
+
+
+def test_progress_adds_up_to_the_way_gained_over_an_episode() -> None:
+    pytest.importorskip("gymnasium_robotics", reason="needs gymnasium-robotics and MuJoCo")
+    from hlm.io import load_model
+    from learning.subtask import SubtaskEnv
+    from learning.tasks import subsystem_tasks
+    from learning.worlds import continuous_world
+
+    world = continuous_world("point-maze", reward="progress")
+    task = {t.name: t for t in subsystem_tasks(load_model(MODELS / "continuous_labyrinth.yaml"))}["c8"]
+    env = SubtaskEnv.for_adapter(world, task, seed=3)
+    way = PathDistance(world.rows, (16.5, 15.5))  # c8's exit, the right room's bottom door
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        _, info = env.reset()
+        start = info["entry_state"]
+        total, steps, done = 0.0, 0, False
+        while not done:
+            _, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, size=2))
+            total += float(reward)
+            steps += 1
+            done = terminated or truncated
+        assert not info["is_success"] and steps == task.horizon  # random forces: no exit, no lava here
+        end = info["state"]
+        assert total == pytest.approx(float(way(start[:2])) - float(way(np.asarray(end[:2]))), abs=1e-9)
