@@ -579,18 +579,19 @@ class ICRLRun:
             self.status = "infeasible"
             record = replace(self._record(iteration, None, synthesis, timings, t0),
                              message=self._infeasible_advice())
-        elif not (picks := synthesis.training_picks(cfg.workers)):  # the lower bounds already meet T
+        elif not (picks := self._picks(synthesis)):  # the lower bounds already meet T
             record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0))
         elif cfg.workers == 1:
             restarted = self._train(picks[0][0], iteration, timings, reporter)
             record = replace(self._record(iteration, picks[0][0], synthesis, timings, t0),
-                             restarted=restarted)
+                             restarted=restarted, for_end_to_end=self._for_end_to_end(picks))
         else:
             names = tuple(n for n, _ in picks)
             restarted = self._train_parallel(names, iteration, timings, reporter)
-            filled = tuple(n for n, gap in picks if gap <= 0) or None
+            beyond = self._for_end_to_end(picks)
+            filled = None if beyond else (tuple(n for n, gap in picks if gap <= 0) or None)
             record = replace(self._record(iteration, names[0], synthesis, timings, t0), restarted=restarted,
-                             trained_together=names, filled=filled)
+                             trained_together=names, filled=filled, for_end_to_end=beyond)
         if cfg.workers > 1:
             record = replace(record, variant=f"parallel ICRL, up to {cfg.workers} subsystems per iteration")
         if lifted:
@@ -598,19 +599,48 @@ class ICRLRun:
         self._commit(record)
         return record
 
+    def _picks(self, synthesis: SynthesisResult) -> list[tuple[str, float]]:
+        """What this iteration trains: the largest gaps (:meth:`SynthesisResult.training_picks`); if
+        no gap is positive but the run needs an end-to-end certificate that the last look did not
+        give, the route's subsystems with the most room (:meth:`SynthesisResult.room_on_route`)."""
+        picks = synthesis.training_picks(self.config.workers)
+        if picks or not self._end_to_end_short():
+            return picks
+        return synthesis.room_on_route(self.config.workers)
+
+    def _end_to_end_needed(self) -> bool:
+        """Whether the run stops only on the end-to-end certificate (``end_to_end_threshold``, or a
+        confidence on a model whose HLM certificate bounds only averaged successes)."""
+        cfg = self.config
+        return cfg.end_to_end_threshold is not None or (bool(self.sampled) and cfg.confidence is not None)
+
+    def _end_to_end_short(self) -> bool:
+        """The run needs the end-to-end certificate and the last look's did not hold."""
+        last = self.history[-1].end_to_end if self.history else None
+        return self._end_to_end_needed() and last is not None and not bool(last.holds)
+
+    def _for_end_to_end(self, picks: list[tuple[str, float]]) -> tuple[str, ...] | None:
+        """The picks, where they train only because the end-to-end certificate fell short (no gap is
+        positive); else None."""
+        if all(gap <= 0 for _, gap in picks) and self._end_to_end_short():
+            return tuple(n for n, _ in picks)
+        return None
+
     def _nothing_to_train(self, record: IterationRecord) -> IterationRecord:
         """The record of an iteration whose lower bounds meet T: met, unless only caps lift them."""
         cert = record.certificate
         if record.status == "met":
             return record
-        if self.sampled and self.config.confidence is not None:
-            # the bounds meet T, the composed system's own certificate does not (yet): no training helps
+        if self._end_to_end_needed():
+            # the bounds meet T, the composed system's own certificate does not, and no subsystem of
+            # the route can still improve
             self.status = "infeasible"
             e2e = record.end_to_end
             return replace(record, status=self.status, message=(
                 "the subsystems' bounds meet the threshold but the composed system's end-to-end "
-                f"certificate does not ({e2e.statement if e2e else 'none'}); more composed rollouts "
-                "(--composite-rollouts) would tighten it"))
+                f"certificate does not ({e2e.statement if e2e else 'none'}), and every subsystem of the "
+                "route is at its cap; more composed rollouts (--composite-rollouts) would tighten the "
+                "certificate"))
         if cert is None or cert.holds:
             self.status = "met"
             return replace(record, status=self.status)

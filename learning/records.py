@@ -327,6 +327,9 @@ class IterationRecord:
         filled: Parallel ICRL: the subsystems of ``trained_together`` that met their specification
             already and trained because a worker would otherwise have been idle
             (:meth:`~verification.synthesis.SynthesisResult.training_picks`); else None, and no key.
+        for_end_to_end: The subsystems this iteration trained although every gap was 0, because the
+            run needs the end-to-end certificate and the last look's fell short (the route's
+            subsystems with the most room); else None, and no key.
         variant: Parallel ICRL: which variant ran (``parallel ICRL, up to N subsystems per
             iteration``); else None, and no key: Algorithm 1.
         lifted: The plateau caps this iteration lifted, by subsystem, because with them no
@@ -363,6 +366,7 @@ class IterationRecord:
     variant: str | None = None
     lifted: Mapping[str, float] | None = None
     filled: tuple[str, ...] | None = None
+    for_end_to_end: tuple[str, ...] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -396,6 +400,8 @@ class IterationRecord:
             data["lifted"] = dict(self.lifted)
         if self.filled is not None:
             data["filled"] = list(self.filled)
+        if self.for_end_to_end is not None:
+            data["for_end_to_end"] = list(self.for_end_to_end)
         return data
 
     @classmethod
@@ -429,4 +435,5 @@ class IterationRecord:
             trained_together=tuple(data["trained_together"]) if data.get("trained_together") else None,
             variant=data.get("variant"),
             lifted=dict(data["lifted"]) if data.get("lifted") else None,
-            filled=tuple(data["filled"]) if data.get("filled") else None)
+            filled=tuple(data["filled"]) if data.get("filled") else None,
+            for_end_to_end=tuple(data["for_end_to_end"]) if data.get("for_end_to_end") else None)

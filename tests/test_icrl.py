@@ -557,6 +557,33 @@ def test_caps_that_meet_the_task_without_a_certificate_end_the_run(tmp_path: Pat
     assert "more rollouts per entry state (--rollouts)" in record.message
 
 
+def test_a_short_end_to_end_certificate_trains_the_route_on(tmp_path: Path) -> None:
+    """The estimates of route B meet T, so no gap is positive; the run stops only on an end-to-end
+    certificate of 0.99, which 20 composed rollouts cannot give: it trains the route's subsystem
+    with the most room (first in HLM order on a tie), and, once every subsystem of the route is at
+    its cap, ends infeasible and says why, instead of reporting the task met."""
+    cfg = replace(FAST, composite_rollouts=20, end_to_end_confidence=0.95, end_to_end_threshold=0.99)
+    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
+    assert run.history[0].end_to_end is not None and not run.history[0].end_to_end.holds
+    for n in ("b1", "b2", "b3"):
+        run.progress[n].estimate = 0.999
+    run._update_lower(0)
+    record = run.iterate()
+    assert record.route == ("b1", "b2", "b3") and record.trained == "b1"
+    assert record.for_end_to_end == ("b1",) and record.to_json()["for_end_to_end"] == ["b1"]
+    assert record.status == "running"
+
+    capped = ICRLRun.start(tmp_path / "capped", SMALL, get_world("small"), cfg)
+    for n in ("b1", "b2", "b3"):
+        capped.progress[n].cap, capped.progress[n].cap_reason = 1.0, "n_max"
+        capped.progress[n].estimate = 1.0
+    capped._update_lower(0)
+    record = capped.iterate()
+    assert capped.status == "infeasible" and record.trained is None and record.message is not None
+    assert "the composed system's end-to-end certificate does not" in record.message
+    assert "every subsystem of the route is at its cap" in record.message
+
+
 def test_log_and_checkpoint_hold_every_iteration(fast_run: ICRLRun) -> None:
     log = read_log(fast_run.out)
     assert [strip(r) for r in log] == [strip(r) for r in fast_run.records]

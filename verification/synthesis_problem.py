@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -206,24 +206,29 @@ class SynthesisResult:
 
     def training_picks(self, n: int) -> list[tuple[str, float]]:
         """Parallel ICRL's round: :meth:`largest_gaps`, then, if that leaves workers idle, route
-        subsystems that already meet their specification but can still improve.
+        subsystems that already meet their specification but can still improve
+        (:meth:`room_on_route`).
 
-        The fill is for a round that has some positive gap but fewer than ``n``: subsystems on the
-        route whose gap is not positive and whose lower bound is below its upper bound (by more than
-        1e-9), most room (upper - lower) first, ties in HLM order. Raising one of them lowers what
-        the next specification asks of the others. Without a positive gap there is no round: the
-        lower bounds already meet the threshold.
+        The fill is for a round that has some positive gap but fewer than ``n``. Raising one of the
+        fill lowers what the next specification asks of the others. Without a positive gap there is
+        no round: the lower bounds already meet the threshold.
         """
         picks = self.largest_gaps(n)
         if not picks or len(picks) >= n:
             return picks
-        assert self.spec is not None  # a positive gap needs a specification
+        return picks + self.room_on_route(n - len(picks), skip={name for name, _ in picks})
+
+    def room_on_route(self, n: int, skip: Collection[str] = ()) -> list[tuple[str, float]]:
+        """Up to ``n`` subsystems of the route, not in ``skip``, whose lower bound lies below their
+        upper bound by more than 1e-9: most room (upper - lower) first, ties in HLM order; each
+        with its gap p_c - lower_c (0 where the specification asks no more than the bound)."""
+        if self.spec is None:
+            return []
         hlm, lower, upper = self.problem.hlm, self.problem.lower, self.problem.upper
-        taken = {name for name, _ in picks}
         room = [(float(upper[c] - lower[c]), c) for c in (hlm.index[name] for name in self.route)
-                if hlm.subsystems[c] not in taken and upper[c] - lower[c] > 1e-9]
+                if hlm.subsystems[c] not in skip and upper[c] - lower[c] > 1e-9]
         room.sort(key=lambda rc: (-rc[0], rc[1]))
-        return picks + [(hlm.subsystems[c], float(self.spec[c] - lower[c])) for _, c in room[:n - len(picks)]]
+        return [(hlm.subsystems[c], float(self.spec[c] - lower[c])) for _, c in room[:n]]
 
     def describe(self) -> str:
         """One line: status, objective and gap."""
