@@ -95,7 +95,8 @@ def main() -> None:
     p.add_argument("--steps-per-update", type=int, default=512)
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--observation", choices=OBSERVATIONS, default="onehot")
-    p.add_argument("--reward", choices=CONTINUOUS_REWARDS, default="paper", help="point-maze's reward")
+    p.add_argument("--reward", choices=CONTINUOUS_REWARDS, default="progress",
+                   help="point-maze's reward (default progress, hlm-train's)")
     p.add_argument("--rollouts", type=int, default=200, help="point-maze: rollouts per evaluation")
     p.add_argument("--explain", action="store_true",
                    help="after the last chunk, say where the mode policy's missing probability is")

@@ -181,12 +181,12 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--n-envs", type=_positive, default=None, metavar="N",
                    help=f"vectorised environments per trainer (default {d.ppo.n_envs}; --paper: "
                         f"{PAPER_PPO['n_envs']})")
-    t.add_argument("--reward", choices=("paper", "path", "progress", "sparse"), default="paper",
-                   help="subsystem reward on point-maze: the paper's (minus the straight-line distance to "
-                        "the exit per step, +100 at the exit, -10,000 in lava; default), 'path' (the same "
-                        "with the shortest way's length around walls and lava), 'progress' (the metres "
-                        "gained along that way per step, +100 at the exit, -10,000 in lava) or 1 at the "
-                        "exit ('sparse')")
+    t.add_argument("--reward", choices=("paper", "path", "progress", "sparse"), default="progress",
+                   help="subsystem reward on point-maze: 'progress' (the metres gained per step along the "
+                        "shortest way to the exit around walls and lava, +100 at the exit, -10,000 in "
+                        "lava; default), the paper's (minus the straight-line distance to the exit per "
+                        "step, +100 at the exit, -10,000 in lava), 'path' (the paper's with the shortest "
+                        "way's length) or 1 at the exit ('sparse')")
     t.add_argument("--normalize", dest="normalize_reward", action=argparse.BooleanOptionalAction,
                    default=None, help="standardise observations and scale rewards by running estimates "
                                       "while training (VecNormalize; default: on for point-maze)")

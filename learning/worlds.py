@@ -171,7 +171,8 @@ SPEED_BOUND = 5.0
 """Bound of the velocity coordinates that a region leaves free, for drawing entry states
 (PointMaze clips each velocity component to [-5, 5] m/s)."""
 CONTINUOUS_REWARDS = ("paper", "path", "progress", "sparse")
-"""Subsystem rewards on the continuous labyrinth: ``paper`` (minus the straight-line distance to the
+"""Subsystem rewards on the continuous labyrinth (default ``progress``, measured better than the
+paper's: README, "The continuous labyrinth"): ``paper`` (minus the straight-line distance to the
 exit per step, +100 on reaching it, -10,000 in lava; ``docs/labyrinth.md``), ``path`` (the same with
 the length of the shortest way to the exit around walls and lava instead,
 :class:`~learning.envs.maze_distance.PathDistance`), ``progress`` (the metres a step gains along that
@@ -201,7 +202,7 @@ class ContinuousWorld:
 
     name: str
     rows: tuple[str, ...] = field(repr=False)
-    reward: str = "paper"
+    reward: str = "progress"
     map_text: str | None = field(default=None, repr=False)
     train_horizon: int | None = None
 
@@ -379,7 +380,7 @@ def _position_centre(condition: Condition) -> tuple[float, float]:
                          "(the paper's reward needs the exit's centre)")
 
 
-def continuous_world(spec: str = POINT_MAZE, reward: str = "paper") -> ContinuousWorld:
+def continuous_world(spec: str = POINT_MAZE, reward: str = "progress") -> ContinuousWorld:
     """The continuous labyrinth (``point-maze``) or a map file's maze (``point-maze:FILE``).
 
     Raises:
