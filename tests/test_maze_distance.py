@@ -93,7 +93,8 @@ def test_the_path_reward_goes_round_the_lava() -> None:
     tasks = {t.name: t for t in subsystem_tasks(load_model(MODELS / "continuous_labyrinth.yaml"))}
     exit_c4 = tasks["c4"].exit_condition  # the lava room's lower door (5.5, 10.5)
     assert exit_c4 is not None
-    paper, path = continuous_world("point-maze", reward="paper"), continuous_world("point-maze", reward="path")
+    paper = continuous_world("point-maze", reward="paper")
+    path = continuous_world("point-maze", reward="path")
     assert continuous_world("point-maze").reward == "progress"  # the default
     start = (3.5, 5.5, 0.0, 0.0)  # c4's entry, the start room's south door
     straight = -math.hypot(2.0, 5.0)  # through the lava at x in [2, 5], y in [7, 8]
