@@ -540,15 +540,20 @@ def test_rollout_certificates_look_with_spent_confidence_and_bound_the_true_valu
                if p.suffix == ".png")
 
 
-def test_caps_that_meet_the_task_without_a_certificate_end_the_run(tmp_path: Path) -> None:
-    """Route B capped at 1.0 (budgets spent) lifts the synthesis' lower bounds to T, but the untrained
-    policies' rollouts certify nothing: no training can help, so the run ends and says why."""
-    cfg = replace(FAST, estimator="rollouts", confidence=0.9, n_rollouts=20)
-    run = ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg)
+def cap_route_b(run: ICRLRun) -> ICRLRun:
+    """Route B's subsystems at estimate 1.0 and capped there (budgets spent), as if trained."""
     for n in ("b1", "b2", "b3"):
         run.progress[n].cap, run.progress[n].cap_reason = 1.0, "n_max"
         run.progress[n].estimate = 1.0
     run._update_lower(0)
+    return run
+
+
+def test_caps_that_meet_the_task_without_a_certificate_end_the_run(tmp_path: Path) -> None:
+    """Route B capped at 1.0 (budgets spent) lifts the synthesis' lower bounds to T, but the untrained
+    policies' rollouts certify nothing: no training can help, so the run ends and says why."""
+    cfg = replace(FAST, estimator="rollouts", confidence=0.9, n_rollouts=20)
+    run = cap_route_b(ICRLRun.start(tmp_path / "run", SMALL, get_world("small"), cfg))
     record = run.iterate()
     assert run.status == "infeasible" and record.status == "infeasible"
     assert record.trained is None and record.certificate is not None and not record.certificate.holds
@@ -573,11 +578,7 @@ def test_a_short_end_to_end_certificate_trains_the_route_on(tmp_path: Path) -> N
     assert record.for_end_to_end == ("b1",) and record.to_json()["for_end_to_end"] == ["b1"]
     assert record.status == "running"
 
-    capped = ICRLRun.start(tmp_path / "capped", SMALL, get_world("small"), cfg)
-    for n in ("b1", "b2", "b3"):
-        capped.progress[n].cap, capped.progress[n].cap_reason = 1.0, "n_max"
-        capped.progress[n].estimate = 1.0
-    capped._update_lower(0)
+    capped = cap_route_b(ICRLRun.start(tmp_path / "capped", SMALL, get_world("small"), cfg))
     record = capped.iterate()
     assert capped.status == "infeasible" and record.trained is None and record.message is not None
     assert "the composed system's end-to-end certificate does not" in record.message
