@@ -580,7 +580,8 @@ class ICRLRun:
             record = replace(self._record(iteration, None, synthesis, timings, t0),
                              message=self._infeasible_advice())
         elif not (picks := self._picks(synthesis)):  # the lower bounds already meet T
-            record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0))
+            record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0),
+                                            capped=not synthesis.room_on_route(1))
         elif cfg.workers == 1:
             restarted = self._train(picks[0][0], iteration, timings, reporter)
             record = replace(self._record(iteration, picks[0][0], synthesis, timings, t0),
@@ -626,8 +627,9 @@ class ICRLRun:
             return tuple(n for n, _ in picks)
         return None
 
-    def _nothing_to_train(self, record: IterationRecord) -> IterationRecord:
-        """The record of an iteration whose lower bounds meet T: met, unless only caps lift them."""
+    def _nothing_to_train(self, record: IterationRecord, capped: bool) -> IterationRecord:
+        """The record of an iteration whose lower bounds meet T: met, unless only caps lift them
+        (``capped``: no subsystem of the route can still improve)."""
         cert = record.certificate
         if record.status == "met":
             return record
@@ -636,19 +638,19 @@ class ICRLRun:
             # the route can still improve
             self.status = "infeasible"
             e2e = record.end_to_end
+            at_caps = ", and every subsystem of the route is at its cap" if capped else ""
             return replace(record, status=self.status, message=(
                 "the subsystems' bounds meet the threshold but the composed system's end-to-end "
-                f"certificate does not ({e2e.statement if e2e else 'none'}), and every subsystem of the "
-                "route is at its cap; more composed rollouts (--composite-rollouts) would tighten the "
-                "certificate"))
+                f"certificate does not ({e2e.statement if e2e else 'none'}){at_caps}; more composed "
+                "rollouts (--composite-rollouts) would tighten the certificate"))
         if cert is None or cert.holds:
             self.status = "met"
             return replace(record, status=self.status)
         # only the caps (spent budgets) lift the lower bounds to T; no training can help
         self.status = "infeasible"
-        capped = [n for n, p in self.progress.items() if p.cap is not None and cert.lower[n] < p.cap]
+        lifted_by_caps = [n for n, p in self.progress.items() if p.cap is not None and cert.lower[n] < p.cap]
         which = "; ".join(f"{n}: certified >= {lower_sig(cert.lower[n], 4)}, cap "
-                          f"{upper_sig(self.progress[n].cap or 0.0, 4)}" for n in capped)
+                          f"{upper_sig(self.progress[n].cap or 0.0, 4)}" for n in lifted_by_caps)
         return replace(record, status=self.status, message=(
             f"the bounds meet {self.config.threshold:g} only with capped subsystems at their caps "
             f"({which}), and their budgets are spent; {cert.statement}; more rollouts per entry state "
