@@ -639,10 +639,17 @@ class ICRLRun:
             self.status = "infeasible"
             e2e = record.end_to_end
             at_caps = ", and every subsystem of the route is at its cap" if capped else ""
+            need = self.config.end_to_end_threshold
+            need = self.config.threshold if need is None else need
+            m = record.measured
+            advice = ("more composed rollouts (--composite-rollouts) would tighten the certificate"
+                      if m.rate >= need else
+                      f"the composed system itself succeeded in {m.successes}/{m.trials} rollouts, below "
+                      f"{need:g}: the subsystems' estimates overstate it (they average over entry states "
+                      "drawn from the entry sets, not the states the task hands over)")
             return replace(record, status=self.status, message=(
                 "the subsystems' bounds meet the threshold but the composed system's end-to-end "
-                f"certificate does not ({e2e.statement if e2e else 'none'}){at_caps}; more composed "
-                "rollouts (--composite-rollouts) would tighten the certificate"))
+                f"certificate does not ({e2e.statement if e2e else 'none'}){at_caps}; {advice}"))
         if cert is None or cert.holds:
             self.status = "met"
             return replace(record, status=self.status)

@@ -583,6 +583,8 @@ def test_a_short_end_to_end_certificate_trains_the_route_on(tmp_path: Path) -> N
     assert capped.status == "infeasible" and record.trained is None and record.message is not None
     assert "the composed system's end-to-end certificate does not" in record.message
     assert "every subsystem of the route is at its cap" in record.message
+    # untrained policies: the composed system itself is far below 0.99, so more rollouts cannot help
+    assert f"succeeded in {record.measured.successes}/20 rollouts, below 0.99" in record.message
 
 
 def test_log_and_checkpoint_hold_every_iteration(fast_run: ICRLRun) -> None:
