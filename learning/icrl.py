@@ -579,18 +579,19 @@ class ICRLRun:
             self.status = "infeasible"
             record = replace(self._record(iteration, None, synthesis, timings, t0),
                              message=self._infeasible_advice())
-        elif not (picks := self._picks(synthesis)):  # the lower bounds already meet T
+        elif not (picks := self._picks(synthesis))[0]:  # the lower bounds already meet T
             record = self._nothing_to_train(self._record(iteration, None, synthesis, timings, t0),
                                             capped=not synthesis.room_on_route(1))
         elif cfg.workers == 1:
-            restarted = self._train(picks[0][0], iteration, timings, reporter)
-            record = replace(self._record(iteration, picks[0][0], synthesis, timings, t0),
-                             restarted=restarted, for_end_to_end=self._for_end_to_end(picks))
+            name = picks[0][0][0]
+            restarted = self._train(name, iteration, timings, reporter)
+            record = replace(self._record(iteration, name, synthesis, timings, t0),
+                             restarted=restarted, for_end_to_end=(name,) if picks[1] else None)
         else:
-            names = tuple(n for n, _ in picks)
+            names = tuple(n for n, _ in picks[0])
             restarted = self._train_parallel(names, iteration, timings, reporter)
-            beyond = self._for_end_to_end(picks)
-            filled = None if beyond else (tuple(n for n, gap in picks if gap <= 0) or None)
+            beyond = names if picks[1] else None
+            filled = None if beyond else (tuple(n for n, gap in picks[0] if gap <= 0) or None)
             record = replace(self._record(iteration, names[0], synthesis, timings, t0), restarted=restarted,
                              trained_together=names, filled=filled, for_end_to_end=beyond)
         if cfg.workers > 1:
@@ -600,14 +601,15 @@ class ICRLRun:
         self._commit(record)
         return record
 
-    def _picks(self, synthesis: SynthesisResult) -> list[tuple[str, float]]:
-        """What this iteration trains: the largest gaps (:meth:`SynthesisResult.training_picks`); if
-        no gap is positive but the run needs an end-to-end certificate that the last look did not
-        give, the route's subsystems with the most room (:meth:`SynthesisResult.room_on_route`)."""
+    def _picks(self, synthesis: SynthesisResult) -> tuple[list[tuple[str, float]], bool]:
+        """What this iteration trains, and whether only for the end-to-end certificate: the largest
+        gaps (:meth:`SynthesisResult.training_picks`); if no gap is positive but the run needs an
+        end-to-end certificate that the last look did not give, the route's subsystems with the most
+        room (:meth:`SynthesisResult.room_on_route`)."""
         picks = synthesis.training_picks(self.config.workers)
         if picks or not self._end_to_end_short():
-            return picks
-        return synthesis.room_on_route(self.config.workers)
+            return picks, False
+        return synthesis.room_on_route(self.config.workers), True
 
     def _end_to_end_needed(self) -> bool:
         """Whether the run stops only on the end-to-end certificate (``end_to_end_threshold``, or a
@@ -619,13 +621,6 @@ class ICRLRun:
         """The run needs the end-to-end certificate and the last look's did not hold."""
         last = self.history[-1].end_to_end if self.history else None
         return self._end_to_end_needed() and last is not None and not bool(last.holds)
-
-    def _for_end_to_end(self, picks: list[tuple[str, float]]) -> tuple[str, ...] | None:
-        """The picks, where they train only because the end-to-end certificate fell short (no gap is
-        positive); else None."""
-        if all(gap <= 0 for _, gap in picks) and self._end_to_end_short():
-            return tuple(n for n, _ in picks)
-        return None
 
     def _nothing_to_train(self, record: IterationRecord, capped: bool) -> IterationRecord:
         """The record of an iteration whose lower bounds meet T: met, unless only caps lift them
