@@ -7,6 +7,7 @@ Usage::
         [--observation onehot] [--n-epochs 10] [--steps-per-update 512] [--json OUT.json]
     python bench/subsystem.py --env point-maze --model models/continuous_labyrinth.yaml \
         --subsystems c8 --seeds 50 --steps 301056 --chunk 25088 --reward progress [--rollouts 200]
+        [--horizon 300]
 
 For each (subsystem, seed) a fresh PPO trainer (the settings ``hlm-train`` uses,
 changed only by the flags given) trains ``--chunk`` steps at a time; after each
@@ -98,6 +99,8 @@ def main() -> None:
     p.add_argument("--reward", choices=CONTINUOUS_REWARDS, default="progress",
                    help="point-maze's reward (default progress, hlm-train's)")
     p.add_argument("--rollouts", type=int, default=200, help="point-maze: rollouts per evaluation")
+    p.add_argument("--horizon", type=int, default=None,
+                   help="the subsystems' horizon, for training and evaluation (default: the model's)")
     p.add_argument("--explain", action="store_true",
                    help="after the last chunk, say where the mode policy's missing probability is")
     p.add_argument("--json", default=None, help="write the curves here")
@@ -125,7 +128,7 @@ def main() -> None:
     print(f"settings: {ppo}")
     results: dict[str, Any] = {"settings": vars(args), "runs": []}
     for name in args.subsystems:
-        task = tasks[name]
+        task = tasks[name] if args.horizon is None else replace(tasks[name], horizon=args.horizon)
         for seed in args.seeds:
             t0 = time.perf_counter()
             trainer = make_trainer(world, config, task, seed, None)

@@ -12,9 +12,10 @@
 # c7 ends facing north at the middle room's door, where no subsystem starts; a continuous
 # condition has no direction, so c7 ends in c6's entry set and c6 <-> c7 is a real cycle here.
 #
-# Horizon: 300 steps per subsystem (one MuJoCo step is 0.01 s; a hand PD controller crosses a
-# room in about 150 steps). No success figures yet: hlm-check needs them (train, or give
-# success_prob / --instantiate NAME=P).
+# Horizon: 600 steps (6 s) per subsystem. One MuJoCo step is 0.01 s; a hand PD controller
+# (bench/hand_controller.py) needs at most 297 steps on the slowest subsystem (c3) and 264 on c8,
+# so 600 is about twice the slowest, as 300 is for the start room's exits (at most 149 steps).
+# No success figures yet: hlm-check needs them (train, or give success_prob / --instantiate NAME=P).
 version: 1
 name: continuous_labyrinth
 state: [x, y, vx, vy]
@@ -67,15 +68,15 @@ conditions:
       - {ball: [x, y], center: [1.5, 18.5], radius: 0.5}
       - {ball: [vx, vy], center: [0, 0], radius: 0.5}
 subsystems:
-  c0: {entry: start, exit: start_south_door, horizon: 300}
-  c1: {entry: start, exit: start_east_door, horizon: 300}
-  c2: {entry: start_east_door, exit: middle_door, horizon: 300}
-  c3: {entry: start_east_door, exit: right_door, horizon: 300}
-  c4: {entry: start_south_door, exit: lava_lower_door, horizon: 300}
-  c5: {entry: lava_lower_door, exit: lava_exit_door, horizon: 300}
-  c6: {entry: middle_door, exit: middle_bottom, horizon: 300}
-  c7: {entry: middle_bottom, exit: middle_door, horizon: 300}
-  c8: {entry: right_door, exit: right_exit_door, horizon: 300}
-  c9: {entry: lava_exit_door, exit: goal, horizon: 300}
-  c10: {entry: right_exit_door, exit: corridor, horizon: 300}
-  c11: {entry: corridor, exit: goal, horizon: 300}
+  c0: {entry: start, exit: start_south_door, horizon: 600}
+  c1: {entry: start, exit: start_east_door, horizon: 600}
+  c2: {entry: start_east_door, exit: middle_door, horizon: 600}
+  c3: {entry: start_east_door, exit: right_door, horizon: 600}
+  c4: {entry: start_south_door, exit: lava_lower_door, horizon: 600}
+  c5: {entry: lava_lower_door, exit: lava_exit_door, horizon: 600}
+  c6: {entry: middle_door, exit: middle_bottom, horizon: 600}
+  c7: {entry: middle_bottom, exit: middle_door, horizon: 600}
+  c8: {entry: right_door, exit: right_exit_door, horizon: 600}
+  c9: {entry: lava_exit_door, exit: goal, horizon: 600}
+  c10: {entry: right_exit_door, exit: corridor, horizon: 600}
+  c11: {entry: corridor, exit: goal, horizon: 600}

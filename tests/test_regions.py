@@ -366,7 +366,7 @@ def _with(tmp_path: Path, values: dict[str, str]) -> Path:
 def test_continuous_labyrinth_loads_and_builds() -> None:
     spec = load_model(CONTINUOUS)
     assert spec.coordinates == ("x", "y", "vx", "vy") and spec.initial == (1.5, 1.5, 0.0, 0.0)
-    assert spec.threshold == 0.95 and all(s.horizon == 300 for s in spec.subsystems)
+    assert spec.threshold == 0.95 and all(s.horizon == 600 for s in spec.subsystems)
     door = spec.conditions["start_east_door"]
     assert door.states == () and door.region is not None
     assert door.region.describe() == ("ball [x, y] center [5.5, 2.5] radius 0.5 and "
