@@ -11,8 +11,9 @@ last waypoint; it fails in lava or after ``--max-steps`` steps. Printed per subs
 successes, and the median and largest number of steps of the successful runs.
 
 The waypoints go around the corners that a straight line to the exit would cut (c3: the end of
-the top room's wall; c4, c5: along the 1 m slots between the lava strips). The controller is neither time-optimal nor robust;
-it shows what a 300- or 600-step horizon asks of a policy, nothing more.
+the top room's wall; c4, c5: along the 1 m slots between the lava strips). The controller is
+neither time-optimal nor robust; it shows what a 300- or 600-step horizon asks of a policy,
+nothing more.
 
 Usage::
 

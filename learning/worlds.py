@@ -291,6 +291,23 @@ class ContinuousWorld:
 
         return _MazeSimulator(PointMazeBatch(self.rows, n))
 
+    def _reward_problems(self, subsystems: Sequence[SubsystemTask]) -> list[str]:
+        """Exits the subsystem reward cannot measure a distance to: no centre over (x, y) (every
+        reward but ``sparse``), or, for ``path`` and ``progress``, a centre off the floor or in lava."""
+        problems = []
+        for sub in subsystems:
+            exit_condition = sub.exit_condition
+            if exit_condition is None:
+                continue
+            try:
+                cx, cy = _position_centre(exit_condition)
+                if self.reward != "paper":
+                    _path_distance(self.rows, cx, cy)
+            except ParameterError as exc:
+                problems.append(f"exit condition '{exit_condition.name}' of '{sub.name}', for the "
+                                f"'{self.reward}' reward: {exc}")
+        return problems
+
     def subtask_reward(self, previous: State, state: State, exit_condition: Condition, success: bool,
                        failure: bool) -> float:
         """The paper's reward for a step from ``previous`` to ``state``: minus the distance to the
@@ -330,6 +347,8 @@ class ContinuousWorld:
                 elif region is not None and region.dim != 4:
                     problems.append(f"condition '{c.name}' of '{sub.name}' is a region over {region.dim} "
                                     "coordinates; the continuous labyrinth has 4 (x, y, vx, vy)")
+        if not problems and self.reward != "sparse":
+            problems = self._reward_problems(subsystems)
         if problems:
             raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(problems))
 

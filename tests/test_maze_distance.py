@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,3 +132,23 @@ def test_progress_adds_up_to_the_way_gained_over_an_episode() -> None:
         assert not info["is_success"] and steps == task.horizon  # random forces: no exit, no lava here
         end = info["state"]
         assert total == pytest.approx(float(way(start[:2])) - float(way(np.asarray(end[:2]))), abs=1e-9)
+
+
+def test_an_exit_the_reward_cannot_measure_is_a_located_error_before_training(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hlm_cli.train import main
+
+    text = (MODELS / "small_maze.yaml").read_text()
+    # 'east' moved up into the corridor's top wall: the regions still load, but no way leads there
+    assert "center: [4.5, 1.5]" in text
+    (tmp_path / "m.yaml").write_text(text.replace("center: [4.5, 1.5]", "center: [4.5, 0.5]"))
+    env = f"point-maze:{MODELS / 'small_maze_map.txt'}"
+    for reward in ("progress", "path"):
+        out = tmp_path / reward
+        assert main([str(tmp_path / "m.yaml"), "--env", env, "--reward", reward, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "the model does not fit the environment" in err
+        for sub in ("dash", "c1"):
+            assert (f"exit condition 'east' of '{sub}', for the '{reward}' reward: the target (4.5, 0.5) "
+                    "is not on the floor outside lava") in err
+        assert "'c0'" not in err and not out.exists()
