@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from hlm.errors import ParameterError, did_you_mean
+from hlm.errors import ParameterError, RegionError, did_you_mean
 from hlm.model import Condition, Model, State
 from learning.adapter import EnvAdapter, StateBatch, condition_contains, sample_condition
 from learning.envs.gridworld import SLIP_PROB, SMALL_LAYOUT, GridLayout, TransitionTable
@@ -384,19 +384,17 @@ def _path_distance(rows: tuple[str, ...], cx: float, cy: float) -> Any:
 
 
 def _position_centre(condition: Condition) -> tuple[float, float]:
-    """The centre of a condition's constraint on (x, y) (its first listed point's position if listed)."""
+    """The centre of a condition's region over (x, y) (its first listed point's position if listed)."""
     region = getattr(condition, "region", None)
     if region is None:
         first = condition.states[0]
         return float(first[0]), float(first[1])  # type: ignore[index]
-    for constraint in region.constraints:
-        if tuple(constraint.coords) == (0, 1):
-            centre = getattr(constraint, "center", None)
-            if centre is None:
-                centre = [(lo + hi) / 2.0 for lo, hi in zip(constraint.low, constraint.high, strict=True)]
-            return float(centre[0]), float(centre[1])
-    raise ParameterError(f"condition '{condition.name}' has no constraint on the position [x, y] "
-                         "(the paper's reward needs the exit's centre)")
+    try:
+        cx, cy = region.center((0, 1))
+    except RegionError as exc:
+        raise ParameterError(f"condition '{condition.name}' has no centre over the position [x, y], "
+                             f"which the subsystem rewards measure distances to ({exc})") from None
+    return float(cx), float(cy)
 
 
 def continuous_world(spec: str = POINT_MAZE, reward: str = "progress") -> ContinuousWorld:

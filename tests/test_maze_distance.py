@@ -152,3 +152,25 @@ def test_an_exit_the_reward_cannot_measure_is_a_located_error_before_training(
             assert (f"exit condition 'east' of '{sub}', for the '{reward}' reward: the target (4.5, 0.5) "
                     "is not on the floor outside lava") in err
         assert "'c0'" not in err and not out.exists()
+
+
+def test_an_exit_with_no_centre_over_the_position_is_a_located_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hlm_cli.train import main
+
+    text = (MODELS / "small_maze.yaml").read_text()
+    ball = "- {ball: [x, y], center: [4.5, 1.5], radius: 0.5}"
+    assert text.count(ball) == 1
+    # 'east' as the strip x in [4, 5] at any y: a region, but no centre to measure a distance to
+    (tmp_path / "m.yaml").write_text(text.replace(ball, "- {box: [x], low: [4.0], high: [5.0]}"))
+    env = f"point-maze:{MODELS / 'small_maze_map.txt'}"
+    assert main([str(tmp_path / "m.yaml"), "--env", env, "--reward", "paper",
+                 "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert ("exit condition 'east' of 'c1', for the 'paper' reward: condition 'east' has no centre over "
+            "the position [x, y], which the subsystem rewards measure distances to (") in err
+    assert "leaves [y] unconstrained" in err and not (tmp_path / "r").exists()
+    # the sparse reward measures no distance, so the same model trains
+    assert main([str(tmp_path / "m.yaml"), "--env", env, "--reward", "sparse", "--out", str(tmp_path / "s"),
+                 "--n-train", "512", "--rollouts", "8", "--composite-rollouts", "8", "--max-iterations", "1",
+                 "--quiet"]) in (0, 1)
