@@ -383,8 +383,12 @@ def _path_distance(rows: tuple[str, ...], cx: float, cy: float) -> Any:
     return PathDistance(rows, (cx, cy))
 
 
+@cache
 def _position_centre(condition: Condition) -> tuple[float, float]:
-    """The centre of a condition's region over (x, y) (its first listed point's position if listed)."""
+    """The centre of a condition's region over (x, y) (its first listed point's position if listed).
+
+    Cached: the subsystem rewards ask for their exit's centre at every step.
+    """
     region = getattr(condition, "region", None)
     if region is None:
         first = condition.states[0]
