@@ -430,7 +430,8 @@ def _key_weights(n: int) -> np.ndarray:
     z = np.arange(1, n + 1, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
+    out: np.ndarray = z ^ (z >> np.uint64(31))
+    return out
 
 
 def _look_up(ids: Mapping[str, int], names: Iterable[str], count: int) -> np.ndarray:
@@ -444,7 +445,9 @@ def _blocks(start: np.ndarray, size: np.ndarray, which: np.ndarray) -> np.ndarra
     """Positions ``start[k] .. start[k] + size[k] - 1`` for every k in ``which``, concatenated."""
     lengths = size[which]
     ends = np.cumsum(lengths)
-    return np.repeat(start[which] - (ends - lengths), lengths) + np.arange(ends[-1] if ends.size else 0)
+    offsets = np.arange(ends[-1] if ends.size else 0)
+    out: np.ndarray = np.repeat(start[which] - (ends - lengths), lengths) + offsets
+    return out
 
 
 def _first_appearance(values: np.ndarray, n: int) -> np.ndarray:
