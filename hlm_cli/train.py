@@ -383,6 +383,19 @@ def horizon_note(record: Mapping[str, Any]) -> str:
     return f"task: the measured rollouts stop after {cap:,} steps in all; {about} about the task where {each}"
 
 
+def verdict_line(record: Mapping[str, Any]) -> str:
+    """Every threshold the stopping rule checked at a record, and whether the run met them all.
+
+    E.g. ``met: certificate P(task) >= 0.991 >= T = 0.99; end-to-end bound 0.93 >= the end-to-end
+    threshold 0.2``; ``not met: ...`` where one falls short.
+    """
+    from learning.records import CheckRecord
+
+    checks = [CheckRecord(**c) for c in record.get("checks") or ()]
+    met = bool(checks) and all(c.holds for c in checks)
+    return f"{'met' if met else 'not met'}: " + "; ".join(c.describe() for c in checks)
+
+
 def _train(argv: Sequence[str]) -> int:
     import torch
 
@@ -456,13 +469,17 @@ def _train(argv: Sequence[str]) -> int:
         print(f"certificate: {cert['statement']}; route {' -> '.join(cert['route']) or 'none'}")
     if last.get("end_to_end"):
         print(f"end-to-end certificate: {last['end_to_end']['statement']}")
+    if last.get("checks"):
+        print(verdict_line(last))
     if status == "stopped":
         print(f"stopped after --max-iterations; continue with: hlm-train {args.model} --out {args.out} "
               "--resume")
     print(f"log: {run.out / 'log.jsonl'}")
     if status == "infeasible":  # last, so that the reason and what to try end the output
         print(f"infeasible: {last.get('message', '')}")
-    return EXIT_MET if status == "met" else EXIT_NOT_MET
+    checks = last.get("checks")
+    met = status == "met" and (checks is None or all(c["holds"] for c in checks))
+    return EXIT_MET if met else EXIT_NOT_MET
 
 
 def _plot(argv: Sequence[str]) -> int:

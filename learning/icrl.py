@@ -90,6 +90,7 @@ from learning.progress import SubsystemProgress
 from learning.records import (
     CapRecord,
     CertificateRecord,
+    CheckRecord,
     EndToEndRecord,
     IterationRecord,
     MeasuredPolicy,
@@ -494,8 +495,8 @@ class ICRLRun:
         timings = {**timings, "composite": time.perf_counter() - t1}
         lo, hi = comp.interval(0.99)
         e2e = self._end_to_end(iteration, comp)
-        met = self._met(cert, plan.meets(cfg.threshold), e2e)
-        if met:
+        checks = self._checks(cert, plan.value, plan.meets(cfg.threshold), e2e)
+        if all(c.holds for c in checks):
             self.status = "met"
         elif cfg.max_total_steps is not None and self.total_steps() >= cfg.max_total_steps:
             self.status = "budget"
@@ -517,42 +518,61 @@ class ICRLRun:
             measured=MeasuredRollouts(comp.successes, comp.trials, comp.rate, (float(lo), float(hi)),
                                       comp.steps, cfg.composite_max_steps, route_horizon),
             certificate=cert, status=self.status, timings=timings, wall_time=self.elapsed,
-            end_to_end=e2e)
+            end_to_end=e2e, checks=checks)
 
-    def _met(self, cert: CertificateRecord | None, predicted_meets: bool, e2e: EndToEndRecord | None) -> bool:
-        """Whether the run has met its goal.
+    def _checks(self, cert: CertificateRecord | None, plan_value: float, predicted_meets: bool,
+                e2e: EndToEndRecord | None) -> tuple[CheckRecord, ...]:
+        """Every threshold the run must meet to stop with "met", as checked at this iteration.
 
-        Without a confidence: the prediction meets T. With one: the certificate holds; on models
-        with regions, whose HLM certificate bounds only averaged successes, the end-to-end
-        certificate holds instead. With ``end_to_end_threshold``, the end-to-end certificate must
-        also meet that.
+        The model's threshold T is always checked: without a confidence by the prediction; with
+        one by the HLM certificate, or on models with regions (whose HLM certificate bounds only
+        averaged successes) by the end-to-end certificate. An ``end_to_end_threshold`` adds the
+        end-to-end certificate against it; it never replaces T.
         """
         cfg = self.config
+        t = cfg.threshold
+        checks: list[CheckRecord] = []
         if cfg.confidence is None:
-            met = predicted_meets
+            checks.append(CheckRecord("prediction", float(plan_value), t, "T", bool(predicted_meets)))
         elif self.sampled:
-            met = e2e is not None and e2e.holds
+            value = 0.0 if e2e is None else e2e.value
+            checks.append(CheckRecord("end-to-end bound", value, t, "T", e2e is not None and value >= t))
         else:
-            met = cert is not None and cert.holds
+            value = 0.0 if cert is None else cert.value
+            checks.append(CheckRecord("certificate", value, t, "T", cert is not None and cert.holds))
         if cfg.end_to_end_threshold is not None:
-            met = met and e2e is not None and e2e.holds
-        return met
+            need = cfg.end_to_end_threshold
+            value = 0.0 if e2e is None else e2e.value
+            checks.append(CheckRecord("end-to-end bound", value, need, "end-to-end threshold",
+                                      e2e is not None and e2e.trials > 0 and value >= need))
+        return tuple(checks)
+
+    def _end_to_end_level(self) -> float | None:
+        """The least value the end-to-end certificate must reach to count as holding: T on models
+        with regions and a confidence, the end-to-end threshold if one is set, the larger of the two
+        if both; None where the run does not require it."""
+        cfg = self.config
+        needs = [cfg.threshold] if self.sampled and cfg.confidence is not None else []
+        if cfg.end_to_end_threshold is not None:
+            needs.append(cfg.end_to_end_threshold)
+        return max(needs) if needs else None
 
     def _end_to_end(self, iteration: int, comp: CompositeCounts) -> EndToEndRecord | None:
         """The composed system's own certificate from this iteration's measured rollouts, if asked for.
 
         Each iteration is one look of the run: look k = iteration + 1 gets alpha / (k (k + 1)) of
         the error (:func:`verification.certify.look_confidence`), so all looks together err with
-        probability <= alpha = 1 - confidence.
+        probability <= alpha = 1 - confidence. It holds when it meets every threshold the run
+        requires of it (:meth:`_end_to_end_level`; T where it requires none).
         """
         level = self.config.end_to_end_confidence
         if level is None and (self.sampled or self.config.end_to_end_threshold is not None):
             level = self.config.confidence
         if level is None:
             return None
-        threshold = self.config.end_to_end_threshold
+        need = self._end_to_end_level()
         return end_to_end_certificate(comp.successes, comp.trials, level, iteration + 1,
-                                      self.config.threshold if threshold is None else threshold, comp.route)
+                                      self.config.threshold if need is None else need, comp.route)
 
     def iterate(self, reporter: Reporter | None = None) -> IterationRecord:
         """Run one iteration and commit it; returns its record.
@@ -634,7 +654,7 @@ class ICRLRun:
             self.status = "infeasible"
             e2e = record.end_to_end
             at_caps = ", and every subsystem of the route is at its cap" if capped else ""
-            need = self.config.end_to_end_threshold
+            need = self._end_to_end_level()
             need = self.config.threshold if need is None else need
             m = record.measured
             advice = ("more composed rollouts (--composite-rollouts) would tighten the certificate"

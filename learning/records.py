@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 from typing import Any, Literal, cast
 
 from hlm.model import State
+from verification.rounding import lower_sig
 
 SCHEMA = 2
 """The schema of the records this version writes."""
@@ -273,6 +274,33 @@ class EndToEndRecord:
 
 
 @dataclass(frozen=True)
+class CheckRecord:
+    """One threshold a run's stopping rule checked at an iteration: "met" needs every one to hold.
+
+    Attributes:
+        what: What was compared: ``certificate`` (the HLM certificate), ``end-to-end bound`` (the
+            composed system's own certificate) or ``prediction`` (no confidence asked for).
+        value: Its value.
+        threshold: The threshold it was compared with.
+        against: ``T`` (the model's threshold, or ``--threshold``) or ``end-to-end threshold``.
+        holds: Whether it meets the threshold (the certificate and the prediction decided exactly).
+    """
+
+    what: str
+    value: float
+    threshold: float
+    against: str
+    holds: bool
+
+    def describe(self) -> str:
+        """E.g. ``certificate P(task) >= 0.991 >= T = 0.99``."""
+        label = "T = " if self.against == "T" else "the end-to-end threshold "
+        what = "certificate P(task) >=" if self.what == "certificate" else self.what
+        value = lower_sig(self.value) if self.what != "prediction" else f"{self.value:.6g}"
+        return f"{what} {value} {'>=' if self.holds else '<'} {label}{self.threshold:g}"
+
+
+@dataclass(frozen=True)
 class ReusedRecord:
     """Where a reused subsystem came from (iteration 0 of a run with reused subsystems).
 
@@ -330,6 +358,8 @@ class IterationRecord:
         for_end_to_end: The subsystems this iteration trained although every gap was 0, because the
             run needs the end-to-end certificate and the last look's fell short (the route's
             subsystems with the most room); else None, and no key.
+        checks: Every threshold the stopping rule checked (:class:`CheckRecord`): the run met its
+            goal iff all hold; None in logs older than this field.
         variant: Parallel ICRL: which variant ran (``parallel ICRL, up to N subsystems per
             iteration``); else None, and no key: Algorithm 1.
         lifted: The plateau caps this iteration lifted, by subsystem, because with them no
@@ -367,6 +397,7 @@ class IterationRecord:
     lifted: Mapping[str, float] | None = None
     filled: tuple[str, ...] | None = None
     for_end_to_end: tuple[str, ...] | None = None
+    checks: tuple[CheckRecord, ...] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record as one JSON object of schema :data:`SCHEMA` (``schema`` first)."""
@@ -402,6 +433,8 @@ class IterationRecord:
             data["filled"] = list(self.filled)
         if self.for_end_to_end is not None:
             data["for_end_to_end"] = list(self.for_end_to_end)
+        if self.checks is not None:
+            data["checks"] = [asdict(c) for c in self.checks]
         return data
 
     @classmethod
@@ -436,4 +469,6 @@ class IterationRecord:
             variant=data.get("variant"),
             lifted=dict(data["lifted"]) if data.get("lifted") else None,
             filled=tuple(data["filled"]) if data.get("filled") else None,
-            for_end_to_end=tuple(data["for_end_to_end"]) if data.get("for_end_to_end") else None)
+            for_end_to_end=tuple(data["for_end_to_end"]) if data.get("for_end_to_end") else None,
+            checks=(tuple(CheckRecord(**c) for c in data["checks"]) if data.get("checks") is not None
+                    else None))

@@ -1,0 +1,114 @@
+"""Issue 22: verdicts a user can trust (items 2 and 3 of "Why", point 5 of "What to build").
+
+Item 2: a library's figures never become a certificate by themselves: ``hlm-train`` measures a
+reused subsystem's policy before its figures certify anything, and ``hlm-check`` says which
+figures are a library's own. Item 3: "met" means every certificate the run requires meets the
+model's threshold T; an end-to-end threshold adds a requirement and never replaces T. Point 5:
+anything unexpected exits 2 with one line (``--debug``: the traceback), never 1.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, SupportsFloat
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gymnasium", reason="needs gymnasium: pip install 'hlm-toolkit[learning]'")
+pytest.importorskip("stable_baselines3",
+                    reason="needs stable-baselines3: pip install 'hlm-toolkit[learning]'")
+
+import gymnasium as gym
+import torch
+
+from hlm_cli.train import verdict_line
+from learning.adapter import GymAdapter
+from learning.config import ICRLConfig
+from learning.icrl import ICRLRun
+from learning.train import PPOConfig
+
+torch.set_num_threads(1)
+
+
+# -- item 3: "met" below the model's threshold ---------------------------------------------------
+
+
+class Walk(gym.Env[np.ndarray, np.int64]):
+    """x on a line; action 1 moves it +1 with probability 1/2, action 0 leaves it."""
+
+    def __init__(self) -> None:
+        self.observation_space = gym.spaces.Box(-1.0, 100.0, (1,), np.float64)
+        self.action_space = gym.spaces.Discrete(2)
+        self.x = 0.0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        return np.array([self.x]), {}
+
+    def step(self, action: np.int64) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        if int(action) == 1 and self.np_random.random() < 0.5:
+            self.x += 1.0
+        return np.array([self.x]), 0.0, False, False, {}
+
+
+def _put(env: Any, state: Any, seed: int | None) -> np.ndarray:
+    env.reset(seed=seed)
+    env.unwrapped.x = float(state[0])
+    return np.array([env.unwrapped.x])
+
+
+WALK = GymAdapter(name="walk", make=Walk, start=_put, read_state=lambda env: (float(env.unwrapped.x),),
+                  observe_states=lambda states: np.asarray(states, dtype=np.float64).reshape(-1, 1))
+REGION_MODEL = """\
+version: 1
+name: walk
+state: [x]
+initial: [0.0]
+target: far
+threshold: 0.99
+conditions:
+  near: {region: [{box: x, low: -0.5, high: 0.5}]}
+  far: {region: [{box: x, low: 1.5, high: 100.0}]}
+subsystems:
+  c0: {entry: near, exit: far, horizon: 10}
+"""
+"""A region model whose untrained policy (each action half the time) reaches the exit in about
+3/4 of the rollouts: an end-to-end bound well above 0.2 and well below the threshold 0.99."""
+WALK_CONFIG = ICRLConfig(
+    threshold=0.99, n_train=256, n_max=512, n_rollouts=100, composite_rollouts=300,
+    estimator="rollouts", confidence=0.95, end_to_end_threshold=0.2, deterministic=False, seed=0,
+    plateau_patience=None, restart_patience=None, plateau_restart=False,
+    ppo=PPOConfig(n_envs=1, train_horizon=None))
+
+
+def test_item3_an_end_to_end_threshold_never_replaces_the_models_threshold(tmp_path: Path) -> None:
+    """Item 3: on a region model (threshold 0.99) with --confidence 0.95 --end-to-end-threshold 0.2,
+    an end-to-end bound between 0.2 and 0.99 is not "met"."""
+    model = tmp_path / "walk.yaml"
+    model.write_text(REGION_MODEL)
+    run = ICRLRun.start(tmp_path / "run", str(model), WALK, WALK_CONFIG)
+    first = run.history[0]
+    assert first.end_to_end is not None and 0.2 <= first.end_to_end.value < 0.99
+    status = run.run(max_iterations=1)
+    assert status != "met" and run.status != "met"
+    assert all(r.status != "met" for r in run.history)
+
+
+def test_item3_the_summary_names_every_threshold_it_checked(tmp_path: Path) -> None:
+    """Item 3: the verdict line names T and the end-to-end threshold, and says "not met" while the
+    end-to-end bound is below T though above the end-to-end threshold."""
+    model = tmp_path / "walk.yaml"
+    model.write_text(REGION_MODEL)
+    run = ICRLRun.start(tmp_path / "run", str(model), WALK, WALK_CONFIG)
+    record = run.history[0]
+    assert record.checks is not None
+    assert [(c.what, c.against, c.threshold, c.holds) for c in record.checks] == [
+        ("end-to-end bound", "T", 0.99, False), ("end-to-end bound", "end-to-end threshold", 0.2, True)]
+    line = verdict_line(record.to_json())
+    assert line.startswith("not met: end-to-end bound ") and "< T = 0.99" in line
+    assert ">= the end-to-end threshold 0.2" in line
+    assert record.end_to_end is not None and not record.end_to_end.holds
+    met = {**record.to_json(), "checks": [{**c, "holds": True} for c in record.to_json()["checks"]]}
+    assert verdict_line(met).startswith("met: end-to-end bound ")
