@@ -43,6 +43,7 @@ from learning.config import OBSERVATIONS, PAPER_PPO, PAPER_SETTINGS, ICRLConfig
 from verification.rounding import lower_fixed, upper_fixed
 
 if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
+    from learning.icrl import ICRLRun
     from learning.records import IterationRecord
     from learning.worlds import ContinuousWorld, World
 
@@ -383,6 +384,19 @@ def horizon_note(record: Mapping[str, Any]) -> str:
     return f"task: the measured rollouts stop after {cap:,} steps in all; {about} about the task where {each}"
 
 
+def reused_line(run: ICRLRun) -> str:
+    """The reused subsystems, each with the value this run measured on the policy it loaded and,
+    for comparison only, the library's own figure (which certifies nothing here)."""
+    first = run.history[0]
+    parts = []
+    for n, r in run.reused.items():
+        part = f"{n} ({r.name} of {r.library}, measured by this run {first.estimates[n]:.4f}"
+        if r.library_value is not None:
+            part += f"; the library's figure {r.library_value:.4f}, not used"
+        parts.append(part + ")")
+    return "reused: " + ", ".join(parts)
+
+
 def verdict_line(record: Mapping[str, Any]) -> str:
     """Every threshold the stopping rule checked at a record, and whether the run met them all.
 
@@ -423,9 +437,7 @@ def _train(argv: Sequence[str]) -> int:
         reuse = None if args.reuse is None else library_of(args.reuse)
         run = ICRLRun.start(args.out, args.model, world, config, reporter=display, reuse=reuse)
         if run.reused:
-            shown = ", ".join(f"{n} ({r.name} of {r.library}, figures {r.figures})"
-                              for n, r in run.reused.items())
-            print(f"reused: {shown}", file=sys.stderr if display else sys.stdout)
+            print(reused_line(run), file=sys.stderr if display else sys.stdout)
     if args.ray_address is not None and run.config.workers == 1:
         raise UsageError("--ray-address needs --workers N with N > 1")
     if run.config.workers > 1:

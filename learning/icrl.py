@@ -78,8 +78,6 @@ from learning.evaluation import CompositeCounts, Evaluation, composite_rollouts,
 from learning.jobs import TrainJob, TrainOutcome, freeze, make_trainer, policy_bytes, run_job
 from learning.library import (
     ReuseSource,
-    counts_of,
-    entry_values_of,
     figures_fit,
     library_text,
     reuse_sources,
@@ -338,26 +336,35 @@ class ICRLRun:
     # -- the algorithm ---------------------------------------------------------------------
 
     def _initialise(self) -> None:
+        """Make or adopt every subsystem's trainer and policy, and measure every policy.
+
+        Reused subsystems are measured like new ones: a library's figures never enter this run's
+        estimates, lower bounds or certificates (a library can name any genuine policy file with
+        its true hash beside figures that are not that policy's).
+        """
         cfg = self.config
         file_subs = {s.name: s for s in self.model_spec.subsystems}
-        fresh = []
+        measure = []
         for c, sub in enumerate(self.subsystems):
             progress = self.progress[sub.name]
             if sub.name in self.reuse:
-                self._adopt(progress, self.reuse[sub.name], c)
-                continue
-            trainer = self._trainer(sub.name)
-            policy, snapshot = self._freeze(trainer)
-            progress.trainer_file = self.folder.save_trainer(sub.name, 0, trainer)
-            progress.policy_file = self._save_policy(sub.name, policy, 0, trainer, snapshot)
-            self.policies[sub.name] = policy
-            fresh.append((c, sub))
+                self._adopt(progress, self.reuse[sub.name])
+            else:
+                trainer = self._trainer(sub.name)
+                policy, snapshot = self._freeze(trainer)
+                progress.trainer_file = self.folder.save_trainer(sub.name, 0, trainer)
+                progress.policy_file = self._save_policy(sub.name, policy, 0, trainer, snapshot)
+                self.policies[sub.name] = policy
+            measure.append((c, sub))
         calls = [(self.world, self.policies[sub.name], sub, cfg.estimator, cfg.n_rollouts,
-                  derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic) for c, sub in fresh]
-        for (c, sub), ev in zip(fresh, self._evaluate_all(calls), strict=True):
+                  derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic) for c, sub in measure]
+        for (c, sub), ev in zip(measure, self._evaluate_all(calls), strict=True):
             progress = self.progress[sub.name]
             self._set_estimate(progress, ev)
             progress.best = ev.value
+            if sub.name in self.reuse:
+                self._adopted(progress, self.reuse[sub.name])
+                continue
             if cfg.optimal_caps and self.grid is not None:
                 progress.optimum = self._optimum(c)
                 progress.cap, progress.cap_reason = progress.optimum, "optimal"
@@ -368,51 +375,46 @@ class ICRLRun:
                 if fs.max_success_prob is not None:
                     progress.cap, progress.cap_reason = float(fs.max_success_prob), "file"
 
-    def _adopt(self, progress: SubsystemProgress, source: ReuseSource, c: int) -> None:
-        """Start a reused subsystem from its library's policy, trainer and figures.
+    def _adopt(self, progress: SubsystemProgress, source: ReuseSource) -> None:
+        """Start a reused subsystem from its library's policy and trainer (measured afterwards).
 
-        The files are copied into the run folder (their hashes were checked). The figures are
-        reused where the library obtained them as this run would (estimator and actions);
-        otherwise the stored policy is measured again. The trainer is reused where it was made
-        with this run's observation encoding; otherwise a fresh one trains it, if it needs
-        training, while the stored policy stays in use until a better one is found. Its budget
-        counts the library's steps; a library cap for a spent budget stays, a plateau cap does not.
+        The files are copied into the run folder (their hashes were checked). The trainer is
+        reused where it was made with this run's observation encoding; otherwise a fresh one
+        trains it, if it needs training, while the stored policy stays in use until a better one
+        is found. The library's figures are not taken: :meth:`_initialise` measures the policy
+        that was loaded, as this run measures its own, and :meth:`_adopted` records both.
         """
-        cfg = self.config
         sub = source.subsystem
         if sub.policy is None:
             raise RunError(f"{source.library}: subsystem '{source.source}' has no policy file to reuse")
         ext = Path(sub.policy.file).suffix
         progress.policy_file = f"policies/{progress.name}.0000{ext}"
         shutil.copyfile(sub.policy.path, self.folder.file(progress.policy_file))
-        fits_trainer = (sub.trainer is not None
-                        and sub.training.get("observation") == cfg.ppo.observation)
-        if fits_trainer:
+        if self._fits_trainer(source):
             assert sub.trainer is not None
             progress.trainer_file = "trainers/" + f"{progress.name}.0000.zip"
             shutil.copyfile(sub.trainer.path, self.folder.file(progress.trainer_file))
         else:
             progress.trainer_file = self.folder.save_trainer(progress.name, 0, self._trainer(progress.name))
         progress.reused_steps = sub.steps
-        policy = self._load_policy(progress.policy_file)
-        self.policies[progress.name] = policy
-        if figures_fit(sub.figures, cfg):
-            fig = sub.figures
-            assert fig.estimate is not None
-            progress.estimate = progress.measured = progress.best = float(fig.estimate)
-            progress.entry_values = entry_values_of(fig)
-            progress.counts = counts_of(fig)
-            how = "reused"
-        else:
-            ev = evaluate(self.world, policy, self.subsystems[c], cfg.estimator, cfg.n_rollouts,
-                          derive_seed(cfg.seed, _EVAL, 0, c), cfg.deterministic)
-            self._set_estimate(progress, ev)
-            progress.best = ev.value
-            how = "measured"
-        if progress.policy_steps >= cfg.n_max:
+        self.policies[progress.name] = self._load_policy(progress.policy_file)
+
+    def _fits_trainer(self, source: ReuseSource) -> bool:
+        """Whether a library's trainer was made with this run's observation encoding."""
+        sub = source.subsystem
+        return sub.trainer is not None and sub.training.get("observation") == self.config.ppo.observation
+
+    def _adopted(self, progress: SubsystemProgress, source: ReuseSource) -> None:
+        """A reused subsystem, just measured: its budget counts the library's steps (a spent budget
+        caps it at the measured value; a library's plateau cap does not carry over), and its record
+        keeps the library's own value beside this run's measurement, for comparison only."""
+        sub = source.subsystem
+        if progress.policy_steps >= self.config.n_max:
             progress.cap, progress.cap_reason = progress.estimate, "n_max"
-        self.reused[progress.name] = ReusedRecord(source.library, source.source, sub.steps, how,
-                                                  fits_trainer)
+        library_value = None if sub.figures.estimate is None else float(sub.figures.estimate)
+        comparable = figures_fit(sub.figures, self.config)
+        self.reused[progress.name] = ReusedRecord(source.library, source.source, sub.steps, "measured",
+                                                  self._fits_trainer(source), library_value, comparable)
 
     @staticmethod
     def _set_estimate(progress: SubsystemProgress, ev: Evaluation) -> None:

@@ -44,7 +44,7 @@ from hlm.library import (
     load_library,
     sha256_of,
 )
-from hlm.model import Model, RolloutCounts, State, Subsystem
+from hlm.model import Model, RolloutCounts, Subsystem
 from learning.adapter import EnvAdapter
 from learning.config import ICRLConfig
 from learning.progress import SubsystemProgress
@@ -276,25 +276,10 @@ def reuse_sources(model: Model, world: EnvAdapter, reuse: Library | None) -> dic
 
 
 def figures_fit(figures: Figures, config: ICRLConfig) -> bool:
-    """Whether a library's figures were obtained as this run obtains its own (estimator, actions)."""
+    """Whether a library's figures were obtained as this run obtains its own (estimator, actions).
+
+    Such figures are comparable with the run's own measurement of the stored policy; they are
+    never taken in its place (a run measures every policy it loads, :meth:`learning.icrl.ICRLRun.start`).
+    """
     return figures.estimator == config.estimator and figures.actions == _actions(config) and \
         figures.estimate is not None
-
-
-def _counts_behind(figures: Figures) -> tuple[RolloutCounts, ...]:
-    """The counts behind :attr:`Figures.estimate`: the fresh ones if any, else the estimate's."""
-    return figures.rollouts or figures.estimate_rollouts
-
-
-def entry_values_of(figures: Figures) -> list[tuple[State, float]]:
-    """A library subsystem's per-entry-state values: exact ones, else its counts' rates."""
-    if figures.exact_values:
-        return list(figures.exact_values)
-    return [(r.state, r.success_rate) for r in _counts_behind(figures) if r.state is not None]
-
-
-def counts_of(figures: Figures) -> list[tuple[int, int]]:
-    """A library subsystem's counts as the run keeps them ((successes, trials) per state)."""
-    return [] if figures.exact_values else [(r.successes, r.trials) for r in _counts_behind(figures)]
-
-

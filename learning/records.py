@@ -308,9 +308,14 @@ class ReusedRecord:
         library: The library file.
         name: The subsystem's name there.
         steps: Training steps its policy took before this run.
-        figures: ``reused`` (the library's figures, obtained as this run obtains its own) or
-            ``measured`` (the stored policy measured again by this run).
+        figures: ``measured``: this run measured the stored policy, as it measures its own, and
+            uses only that measurement (logs of older versions may say ``reused``: they took the
+            library's figures when obtained as the run obtains its own).
         trainer: Whether its trainer was reused too (else a fresh one trains it, if needed).
+        library_value: The library's own figure for the subsystem (None: it has none), kept for
+            comparison only; it enters no estimate, bound or certificate of the run.
+        comparable: Whether the library obtained it as this run measures (estimator, actions), so
+            that it should equal the run's measurement up to the rollouts' noise.
     """
 
     library: str
@@ -318,6 +323,8 @@ class ReusedRecord:
     steps: int
     figures: str
     trainer: bool
+    library_value: float | None = None
+    comparable: bool | None = None
 
 
 @dataclass(frozen=True)

@@ -241,7 +241,7 @@ def test_reuse_trains_nothing_when_the_library_meets_the_task(tmp_path: Path,
     log = read_log(out)
     assert len(log) == 1 and log[0]["status"] == "met" and log[0]["total_steps"] == 0
     assert set(log[0]["reused"]) == {"c1", "c3", "c8", "c10"}
-    assert all(r["figures"] == "reused" for r in log[0]["reused"].values())
+    assert all(r["figures"] == "measured" for r in log[0]["reused"].values())
     assert log[0]["certificate"]["statement"].startswith("P(task) >= 0.953016 (exact")
     run_model = yaml.safe_load((out / "model.yaml").read_text())
     assert "library" not in run_model and set(run_model["subsystems"]) == {"c1", "c3", "c8", "c10"}

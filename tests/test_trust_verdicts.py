@@ -9,6 +9,9 @@ anything unexpected exits 2 with one line (``--debug``: the traceback), never 1.
 
 from __future__ import annotations
 
+import json
+import shutil
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -22,13 +25,71 @@ pytest.importorskip("stable_baselines3",
 import gymnasium as gym
 import torch
 
+from hlm.library import dump_library, load_library
+from hlm_cli.check import main as check
+from hlm_cli.train import main as train
 from hlm_cli.train import verdict_line
 from learning.adapter import GymAdapter
 from learning.config import ICRLConfig
 from learning.icrl import ICRLRun
+from learning.run_folder import read_log
 from learning.train import PPOConfig
 
+from .conftest import MODELS
+
 torch.set_num_threads(1)
+TRANSFER = MODELS / "transfer"
+FAST = ["--n-train", "512", "--n-max", "1024", "--rollouts", "20", "--seed", "1", "--quiet"]
+
+
+# -- item 2: a library's figures become an "exact" certificate -----------------------------------
+
+
+def swapped_library(tmp_path: Path) -> Path:
+    """The bundled library and tasks copied to tmp_path, with c3's policy the genuine file of c2
+    (its true SHA-256, so every hash checks) and c3's figures left as they were."""
+    folder = tmp_path / "transfer"
+    shutil.copytree(TRANSFER, folder)
+    lib = load_library(folder / "lab.yaml")
+    c2, c3 = lib.subsystems["c2"], lib.subsystems["c3"]
+    assert c2.policy is not None and c3.figures.value is not None and c3.figures.value > 0.99
+    tampered = replace(lib, subsystems={**lib.subsystems, "c3": replace(c3, policy=c2.policy)})
+    (folder / "lab.yaml").write_text(dump_library(tampered))
+    again = load_library(folder / "lab.yaml")
+    again.check_files(again.subsystems)  # every file is genuine and matches its hash
+    return folder
+
+
+def test_item2_hlm_train_measures_a_reused_policy_before_it_certifies(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Item 2: corridor.yaml from a library whose c3 points at c2's genuine policy file: the run
+    measures the policy it loaded, certifies from that (far below the library's 0.953016) and
+    does not exit 0."""
+    folder = swapped_library(tmp_path)
+    out = tmp_path / "run"
+    status = train([str(folder / "corridor.yaml"), "--env", "labyrinth", "--out", str(out),
+                    "--confidence", "0.95", "--max-iterations", "1", *FAST])
+    printed = capsys.readouterr().out
+    assert status == 1
+    assert "0.953016" not in printed
+    first = read_log(out)[0]
+    assert first["reused"]["c3"]["figures"] == "measured"
+    assert first["estimates"]["c3"] < 0.5  # c2's policy, measured on c3's task
+    assert first["certificate"]["value"] < 0.5 and first["status"] != "met"
+    assert first["reused"]["c3"]["library_value"] == pytest.approx(0.9975341570831872)
+
+
+def test_item2_a_genuine_library_still_certifies_from_values_the_run_measured(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Item 2: the untampered library's policies, measured by the run, give the library's values
+    (the same exact computation), so the corridor task is certified at iteration 0 as before."""
+    out = tmp_path / "run"
+    assert train([str(TRANSFER / "corridor.yaml"), "--env", "labyrinth", "--out", str(out),
+                  "--confidence", "0.95", *FAST]) == 0
+    capsys.readouterr()
+    (first,) = read_log(out)
+    assert all(r["figures"] == "measured" for r in first["reused"].values())
+    assert first["certificate"]["statement"].startswith("P(task) >= 0.953016 (exact")
 
 
 # -- item 3: "met" below the model's threshold ---------------------------------------------------
