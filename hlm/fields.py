@@ -12,15 +12,31 @@ bad input. :func:`state_data`, :func:`condition_data` and
 from __future__ import annotations
 
 import math
+import os
+import stat
+import unicodedata
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any, cast
 
 import yaml
 
 from hlm.errors import ModelFileError, ModelReadError, ModelSchemaError, ModelSyntaxError, did_you_mean
 from hlm.model import Condition, RolloutCounts, Scalar, State
+from hlm.numbers import Exact, from_text
 from hlm.regions import Ball, Box, Constraint, Region
+
+MAX_FILE_BYTES = 32 * 1024 * 1024
+"""Largest model or library file read (32 MiB); a larger file (or text) is refused before parsing."""
+MAX_DEPTH = 64
+"""Deepest nesting of lists and mappings a document may have; deeper documents are refused."""
+MAX_INTEGER = 2 ** 53
+"""Counts (rollouts, steps, horizons) must lie below this: every integer up to it is a float exactly."""
+MAX_NAME_LENGTH = 100
+"""Longest name (subsystem, condition, library, model, coordinate)."""
+NAME_RULE = (f"a name is 1 to {MAX_NAME_LENGTH} characters: letters, digits, spaces and _ - . : +, "
+             "starting with a letter, a digit or _, not ending with a space")
+"""The rule :func:`identifier` enforces, as its messages state it."""
+_NAME_PUNCTUATION = frozenset("_-.:+ ")
 
 POOLED_KEYS = {"successes": True, "trials": True}
 PER_STATE_KEYS = {"state": True, "successes": True, "trials": True}
@@ -60,7 +76,11 @@ class Doc:
             return out
         if isinstance(node, yaml.SequenceNode):
             return [self.convert(item, f"{path}[{i}]", loader) for i, item in enumerate(node.value)]
-        return loader.construct_object(node)
+        try:
+            return loader.construct_object(node)
+        except ValueError as exc:  # an integer of more digits than Python converts (4300)
+            raise ModelSchemaError(f"cannot read the value '{str(node.value)[:40]}...': {exc}",
+                                   file=self.file, path=path, line=node.start_mark.line + 1) from None
 
 
 def located_error(lines: Mapping[str, int], file: str, problem: str, path: str,
@@ -84,8 +104,27 @@ def describe(value: Any) -> str:
     if isinstance(value, list):
         return "a list"
     if isinstance(value, str):
-        return f"the text '{value}'"
+        return f"the text {shown_text(value)}"
+    if isinstance(value, Exact):
+        return f"the float {value!r}"
+    if isinstance(value, int) and abs(value) >= 10 ** 30:
+        return f"the int {shown_number(value)}"
     return f"the {type(value).__name__} {value!r}"
+
+
+def shown_number(value: float) -> str:
+    """A number for a message: as written, an integer of many digits cut short."""
+    if isinstance(value, int) and abs(value) >= 10 ** 30:
+        return f"{str(value)[:12]}... ({len(str(abs(value)))} digits)"
+    return str(value)
+
+
+def shown_text(value: str, width: int = 80) -> str:
+    """Text for a message: quoted, control characters escaped, cut to ``width`` characters."""
+    if value.isprintable() and len(value) <= width and "'" not in value:
+        return f"'{value}'"
+    out = repr(value[:width])
+    return out + ("..." if len(value) > width else "")
 
 
 def check_keys(doc: Doc, value: Any, path: str, keys: dict[str, bool], what: str) -> dict[str, Any]:
@@ -103,25 +142,85 @@ def check_keys(doc: Doc, value: Any, path: str, keys: dict[str, bool], what: str
 
 
 def name_field(doc: Doc, value: Any, path: str) -> str:
+    """Non-empty text (a reference, a file, a setting); names that are defined use :func:`identifier`."""
     if not isinstance(value, str) or not value:
         raise doc.error(f"expected a non-empty name, found {describe(value)}", path)
     return value
 
 
-def integer(doc: Doc, value: Any, path: str, minimum: int, what: str) -> int:
+def name_problem(value: str) -> str | None:
+    """Why ``value`` breaks :data:`NAME_RULE`, or None if it is a valid name.
+
+    Names become parts of file names (run folders, policy files) and of PRISM
+    comments, so none may hold a path separator, be ``.`` or ``..``, or hold a
+    control character.
+    """
+    if not value:
+        return "it is empty"
+    if len(value) > MAX_NAME_LENGTH:
+        return f"it has {len(value)} characters"
+    for ch in value:
+        if not (ch.isalnum() or ch in _NAME_PUNCTUATION):
+            code = f"U+{ord(ch):04X}"
+            label = unicodedata.name(ch, "").lower() or "a control character"
+            return f"it holds {label} ({code})" if ch.isprintable() else \
+                f"it holds a control character ({code})"
+    if not (value[0].isalnum() or value[0] == "_"):
+        return f"it starts with '{value[0]}'"
+    if value.endswith(" "):
+        return "it ends with a space"
+    return None
+
+
+def as_name(text: str) -> str:
+    """``text`` made a valid name (characters outside :data:`NAME_RULE` become ``_``); for defaults."""
+    out = "".join(ch if ch.isalnum() or ch in _NAME_PUNCTUATION else "_" for ch in text)
+    out = out[:MAX_NAME_LENGTH].rstrip(" ")
+    if not out:
+        return "model"
+    return out if out[0].isalnum() or out[0] == "_" else "_" + out[1:]
+
+
+def identifier(doc: Doc, value: Any, path: str, what: str = "name") -> str:
+    """A name the file defines (a subsystem, condition, library, coordinate or the model's name).
+
+    Raises:
+        ModelSchemaError: It is no text or breaks :data:`NAME_RULE` (the message states the rule).
+    """
+    if not isinstance(value, str):
+        raise doc.error(f"expected a {what} (text), found {describe(value)}", path)
+    problem = name_problem(value)
+    if problem is not None:
+        raise doc.error(f"expected a {what} ({NAME_RULE}), found {shown_text(value)}: {problem}", path)
+    return value
+
+
+def check_names(doc: Doc, value: dict[str, Any], path: str, what: str) -> None:
+    """Every key of the mapping at ``path`` is a valid name (:func:`identifier`)."""
+    for key in value:
+        identifier(doc, key, f"{path}.{key}" if path else key, what)
+
+
+def integer(doc: Doc, value: Any, path: str, minimum: int, what: str, maximum: int = MAX_INTEGER - 1
+            ) -> int:
+    """An integer in [minimum, maximum] (by default below :data:`MAX_INTEGER`, 2^53)."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise doc.error(f"expected {what} (an integer), found {describe(value)}", path)
     if value < minimum:
         raise doc.error(f"expected {what} >= {minimum}, found {value}", path)
+    if value > maximum:
+        limit = "2^53 - 1" if maximum == MAX_INTEGER - 1 else str(maximum)
+        raise doc.error(f"expected {what} <= {limit}, found {shown_number(value)}", path)
     return value
 
 
 def probability(doc: Doc, value: Any, path: str) -> float:
+    """A number in [0, 1]; a decimal keeps its exact rational (:class:`hlm.numbers.Exact`)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise doc.error(f"expected a probability (a number in [0, 1]), found {describe(value)}", path)
     if not (0.0 <= value <= 1.0) or math.isnan(value):
-        raise doc.error(f"expected a probability in [0, 1], found {value}", path)
-    return float(value)
+        raise doc.error(f"expected a probability in [0, 1], found {shown_number(value)}", path)
+    return value if isinstance(value, Exact) else float(value)
 
 
 def plain_state(doc: Doc, value: Any, path: str) -> State:
@@ -130,6 +229,8 @@ def plain_state(doc: Doc, value: Any, path: str) -> State:
             raise doc.error(
                 "expected a state (a scalar or a list of scalars such as [1, 1, 0]), "
                 f"found {describe(v) if not isinstance(v, list) else 'a nested list'}", p)
+        if isinstance(v, int) and not isinstance(v, bool):
+            number(doc, v, p, "a state's integer")
         return cast(Scalar, v)
 
     if isinstance(value, list):
@@ -144,7 +245,7 @@ def coordinates(doc: Doc, value: Any) -> tuple[str, ...]:
     if not isinstance(value, list) or not value:
         raise doc.error("expected a non-empty list of coordinate names (state: [x, y, ...]), found "
                         f"{describe(value)}", "state")
-    names = tuple(name_field(doc, v, f"state[{i}]") for i, v in enumerate(value))
+    names = tuple(identifier(doc, v, f"state[{i}]", "coordinate name") for i, v in enumerate(value))
     for i, name in enumerate(names):
         if name in names[:i]:
             raise doc.error(f"coordinate '{name}' is named twice", f"state[{i}]")
@@ -160,8 +261,23 @@ def state_list(coords: Sequence[str]) -> str:
 
 
 def number(doc: Doc, value: Any, path: str, what: str) -> float:
+    """A finite number that a float holds exactly (an integer beyond 2^53 may not be one).
+
+    States are compared with regions, and regions are kept in floats: an integer a float
+    rounds (2^53 + 1 to 2^53) would fall into sets it is not in, so it is refused.
+    """
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise doc.error(f"expected a number ({what}), found {describe(value)}", path)
+    if isinstance(value, int):
+        try:
+            exact = float(value) == value
+        except OverflowError:
+            exact = False
+        if not exact:
+            raise doc.error(f"expected a number ({what}) that a float holds exactly (every integer of "
+                            f"magnitude at most 2^53 = {MAX_INTEGER} is one), found {describe(value)}",
+                            path)
+        return value
     if not math.isfinite(value):
         raise doc.error(f"expected a finite number ({what}), found {value}", path)
     return value
@@ -321,8 +437,60 @@ def format_state(state: State) -> str:
 
 
 
+class _Loader(yaml.SafeLoader):
+    """The safe loader, refusing anchors, aliases and nesting deeper than :data:`MAX_DEPTH`.
+
+    Aliases let a few hundred bytes stand for billions of nodes (or for a node inside
+    itself); no model or library needs them. The composer recurses per level, so the
+    depth is bounded before it recurses further. Decimals become :class:`hlm.numbers.Exact`.
+    """
+
+    def __init__(self, text: str, file: str) -> None:
+        super().__init__(text)
+        self.file = file
+        self.depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        event = self.peek_event()  # type: ignore[no-untyped-call]
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            kind = "alias" if isinstance(event, yaml.AliasEvent) else "anchor"
+            sign = "*" if kind == "alias" else "&"
+            raise ModelSyntaxError(
+                f"expected plain YAML without anchors and aliases (&name, *name), found the {kind} "
+                f"{sign}{str(getattr(event, 'anchor', ''))[:40]}; write the value out",
+                file=self.file, line=event.start_mark.line + 1)
+        self.depth += 1
+        try:
+            if self.depth > MAX_DEPTH:
+                raise ModelSyntaxError(f"expected lists and mappings nested at most {MAX_DEPTH} deep, "
+                                       "found deeper nesting", file=self.file,
+                                       line=event.start_mark.line + 1)
+            return super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+
+
+def _construct_float(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> float:
+    value = float(loader.construct_yaml_float(node))
+    return from_text(str(node.value), value)
+
+
+_Loader.add_constructor("tag:yaml.org,2002:float", _construct_float)
+
+
+def _represent_exact(dumper: yaml.SafeDumper, data: Exact) -> yaml.Node:
+    return dumper.represent_scalar("tag:yaml.org,2002:float", data.decimal())
+
+
+# Every safe dumper (yaml.safe_dump too) writes a number read from a file as it was written.
+yaml.SafeDumper.add_representer(Exact, _represent_exact)
+
+
 def read_document(text: str, file: str, what: str, as_mapping: str) -> tuple[Doc, dict[str, Any]]:
     """Parse one YAML document that must be a mapping; the document (with its lines) and its data.
+
+    The safe loader only, without anchors or aliases, nested at most :data:`MAX_DEPTH`
+    deep, of at most :data:`MAX_FILE_BYTES` characters.
 
     Args:
         text: The YAML text.
@@ -331,11 +499,14 @@ def read_document(text: str, file: str, what: str, as_mapping: str) -> tuple[Doc
         as_mapping: The same as a mapping (``a model (a mapping with version: 1, ...)``).
 
     Raises:
-        ModelSyntaxError: The text is not YAML.
+        ModelSyntaxError: The text is not YAML, is too large or too deep, or uses anchors or aliases.
         ModelSchemaError: The file is empty or not a mapping.
     """
+    if len(text) > MAX_FILE_BYTES:
+        raise ModelSyntaxError(f"expected {what} of at most {MAX_FILE_BYTES // 2 ** 20} MiB, found "
+                               f"{len(text)} characters", file=file)
     doc = Doc(file)
-    loader = yaml.SafeLoader(text)
+    loader = _Loader(text, file)
     try:
         node = loader.get_single_node()
         if node is None:
@@ -355,17 +526,64 @@ def read_document(text: str, file: str, what: str, as_mapping: str) -> tuple[Doc
     return doc, raw
 
 
-def read_file_text(path: str, what: str) -> str:
-    """The UTF-8 text of a file.
+def read_file_bytes(path: str, what: str, limit: int = MAX_FILE_BYTES, pipes: bool = False) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes, read with that cap.
+
+    Opening does not block (a FIFO without a writer would), and devices such as
+    ``/dev/zero`` are refused before reading.
+
+    Args:
+        path: The file.
+        what: What it holds, for messages.
+        limit: The most bytes read.
+        pipes: Also read a pipe (``hlm-check <(...)``), up to ``limit`` bytes.
 
     Raises:
-        ModelReadError: It cannot be read or is not UTF-8 text.
+        ModelReadError: It is missing, unreadable, no regular file (a directory, a device,
+            a FIFO unless ``pipes``) or larger than ``limit``.
     """
     try:
-        return Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise ModelReadError(f"cannot read the {what}: {reason}", file=path) from None
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise ModelReadError(f"cannot read the {what}: {exc.strerror or exc}", file=path) from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if pipes and stat.S_ISFIFO(mode):
+            os.set_blocking(fd, True)
+        elif not stat.S_ISREG(mode):
+            kind = ("a directory" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                    else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "no regular file")
+            raise ModelReadError(f"cannot read the {what}: expected a regular file, found {kind}",
+                                 file=path)
+        chunks: list[bytes] = []
+        size = 0
+        while size <= limit:
+            block = os.read(fd, min(1 << 20, limit + 1 - size))
+            if not block:
+                break
+            chunks.append(block)
+            size += len(block)
+    except OSError as exc:
+        raise ModelReadError(f"cannot read the {what}: {exc.strerror or exc}", file=path) from None
+    finally:
+        os.close(fd)
+    if size > limit:
+        raise ModelReadError(f"cannot read the {what}: expected at most {limit // 2 ** 20} MiB, "
+                             f"found a larger file", file=path)
+    return b"".join(chunks)
+
+
+def read_file_text(path: str, what: str, pipes: bool = False) -> str:
+    """The UTF-8 text of a regular file (or, with ``pipes``, a pipe) of at most :data:`MAX_FILE_BYTES` bytes.
+
+    Raises:
+        ModelReadError: It cannot be read, is no regular file, is too large or is not UTF-8 text.
+    """
+    data = read_file_bytes(path, what, pipes=pipes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelReadError(f"cannot read the {what}: {exc}", file=path) from None
 
 
 def condition(doc: Doc, name: str, value: Any, path: str, coords: tuple[str, ...] | None) -> Condition:

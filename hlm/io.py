@@ -34,7 +34,9 @@ from hlm.errors import (
 from hlm.fields import (
     Doc,
     any_state,
+    as_name,
     check_keys,
+    check_names,
     condition,
     condition_data,
     coordinates,
@@ -43,6 +45,7 @@ from hlm.fields import (
     exact_values,
     exact_values_data,
     format_state,
+    identifier,
     integer,
     name_field,
     names,
@@ -92,6 +95,7 @@ def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) 
         raise doc.error("expected a mapping of library names to library files (lab: runs/lab/"
                         f"subsystems.yaml), found {describe(value)}", "library")
     folder = Path(file).parent if file != "<string>" else Path(".")
+    check_names(doc, value, "library", "library name")
     out: dict[str, Library] = {}
     for name, path in value.items():
         where = f"library.{name}"
@@ -221,6 +225,7 @@ def parse_model(text: str, file: str = "<string>") -> Model:
     if not isinstance(conditions_raw, dict) or (not conditions_raw and not libraries):
         raise doc.error(f"expected a non-empty mapping of conditions, found {describe(conditions_raw)}",
                         "conditions")
+    check_names(doc, conditions_raw, "conditions", "condition name")
     conditions = {name: condition(doc, name, v, f"conditions.{name}", coords)
                   for name, v in conditions_raw.items()}
 
@@ -228,15 +233,16 @@ def parse_model(text: str, file: str = "<string>") -> Model:
     if not isinstance(subsystems_raw, dict) or not subsystems_raw:
         raise doc.error(f"expected a non-empty mapping of subsystems, found {describe(subsystems_raw)}",
                         "subsystems")
+    check_names(doc, subsystems_raw, "subsystems", "subsystem name")
     subsystems = tuple(
         _from_library(doc, name, v, f"subsystems.{name}", libraries, conditions)
         if isinstance(v, dict) and "from" in v else _subsystem(doc, name, v, f"subsystems.{name}", coords)
         for name, v in subsystems_raw.items())
 
-    name = raw.get("name", Path(file).stem if file != "<string>" else "model")
+    name = raw.get("name", as_name(Path(file).stem) if file != "<string>" else "model")
     envs = [lib.environment for lib in libraries.values()]
     spec = Model(
-        name=name_field(doc, name, "name"),
+        name=identifier(doc, name, "name", "model name"),
         initial=any_state(doc, raw["initial"], "initial", coords),
         target=name_field(doc, raw["target"], "target"),
         conditions=conditions,
@@ -259,7 +265,7 @@ def load_model(path: str | os.PathLike[str]) -> Model:
         ModelReadError: The file (or a library it names) cannot be read or is not UTF-8 text.
     """
     file = os.fspath(path)
-    return parse_model(read_file_text(file, "model file"), file)
+    return parse_model(read_file_text(file, "model file", pipes=True), file)
 
 
 def model_data(model: Model) -> dict[str, Any]:

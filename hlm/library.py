@@ -53,6 +53,7 @@ from hlm.errors import ModelFileError, UnknownNameError, did_you_mean
 from hlm.fields import (
     Doc,
     check_keys,
+    check_names,
     condition,
     condition_data,
     coordinates,
@@ -244,6 +245,7 @@ def _single(doc: Doc, value: Any, path: str, coords: tuple[str, ...] | None, wha
     if not isinstance(value, dict) or not value:
         raise doc.error(f"expected {what}: a mapping of condition names to their states or regions, "
                         f"found {describe(value)}", path)
+    check_names(doc, value, path, "condition name")
     return [condition(doc, name, v, f"{path}.{name}", coords) for name, v in value.items()]
 
 
@@ -294,6 +296,7 @@ def parse_library(text: str, file: str = "<string>") -> Library:
     subs_raw = raw["subsystems"]
     if not isinstance(subs_raw, dict):
         raise doc.error(f"expected a mapping of subsystems, found {describe(subs_raw)}", "subsystems")
+    check_names(doc, subs_raw, "subsystems", "subsystem name")
     subsystems: dict[str, LibrarySubsystem] = {}
     for name, value in subs_raw.items():
         path = f"subsystems.{name}"

@@ -348,7 +348,7 @@ REGION_CASES = {
         "state[3]: coordinate 'x' is named twice", 2),
     "coordinate not a name": (
         _region("state: [x, y, vx, vy]", "state: [x, y, vx, 4]"), ModelSchemaError,
-        "state[3]: expected a non-empty name, found the int 4", 2),
+        "state[3]: expected a coordinate name (text), found the int 4", 2),
     "initial of the wrong length": (
         _region("initial: [1.5, 1.5, 0.0, 0.0]", "initial: [1.5, 1.5, 0.0]"), ModelSchemaError,
         "initial: expected a state of 4 numbers (one per coordinate of state: [x, y, vx, vy]), found 3", 3),

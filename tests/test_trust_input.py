@@ -1,0 +1,245 @@
+"""Untrusted input (issue 22, items 4-9 and the library digest): each test names its item.
+
+Every test first reproduces what the issue reports (a hang, a traceback, a file outside the
+library, a wrong verdict) and then shows the located error or the right answer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import sys
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hlm import build_hlm
+from hlm.errors import ModelReadError, ModelSchemaError, ModelSyntaxError
+from hlm.fields import MAX_DEPTH, MAX_FILE_BYTES, NAME_RULE
+from hlm.io import dump_model, load_model, parse_model
+from hlm.library import load_library
+from hlm.numbers import Exact, exact_of, parse_decimal
+from hlm_cli.check import main as check
+from tests.conftest import MODELS
+
+TRANSFER = MODELS / "transfer"
+
+BASE = """\
+version: 1
+initial: a
+target: goal
+conditions:
+  a: [a]
+  b: [b]
+  goal: [goal]
+subsystems:
+  s1: {entry: a, exit: b, horizon: 10, success_prob: 0.9}
+  s2: {entry: b, exit: goal, horizon: 10, success_prob: 0.9}
+"""
+
+
+# -- item 4: unbounded input --------------------------------------------------------------------
+
+
+def laughs(levels: int = 9) -> str:
+    lines = ['a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for i in range(1, levels):
+        lines.append(f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 9) + "]")
+    return "version: 1\n" + "\n".join(lines) + "\n"
+
+
+def test_item4_alias_bomb_refused_at_once() -> None:
+    text = laughs()
+    assert len(text) < 600
+    start = time.perf_counter()
+    with pytest.raises(ModelSyntaxError, match=re.escape(
+            "bomb.yaml:2: expected plain YAML without anchors and aliases (&name, *name), found the "
+            "anchor &a0; write the value out")):
+        parse_model(text, "bomb.yaml")
+    assert time.perf_counter() - start < 1.0
+
+
+def test_item4_recursive_alias_refused() -> None:
+    text = BASE.replace("initial: a", "initial: &a [*a]")
+    with pytest.raises(ModelSyntaxError, match=re.escape("m.yaml:2: expected plain YAML without anchors "
+                                                         "and aliases (&name, *name), found the anchor &a")):
+        parse_model(text, "m.yaml")
+
+
+def test_item4_alias_without_anchor_in_a_value_refused() -> None:
+    text = BASE + "x: *nothing\n"
+    with pytest.raises(ModelSyntaxError, match=re.escape("found the alias *nothing")):
+        parse_model(text, "m.yaml")
+
+
+def test_item4_deep_nesting_refused_without_recursion_error() -> None:
+    depth = 100_000
+    text = "version: 1\ninitial: " + "[" * depth + "]" * depth + "\n"
+    start = time.perf_counter()
+    with pytest.raises(ModelSyntaxError, match=re.escape(
+            f"m.yaml:2: expected lists and mappings nested at most {MAX_DEPTH} deep, found deeper nesting")):
+        parse_model(text, "m.yaml")
+    assert time.perf_counter() - start < 10.0
+    # As deep as allowed still loads (and then fails on its content, not on its depth).
+    ok = "version: 1\ninitial: " + "[" * (MAX_DEPTH - 1) + "]" * (MAX_DEPTH - 1) + "\n"
+    with pytest.raises(ModelSchemaError, match="missing required key"):
+        parse_model(ok, "m.yaml")
+
+
+def test_item4_large_text_refused_before_parsing(tmp_path: Path) -> None:
+    big = tmp_path / "big.yaml"
+    with open(big, "w") as f:
+        f.write(BASE)
+        f.truncate(MAX_FILE_BYTES + 1)
+    with pytest.raises(ModelReadError, match=re.escape(
+            f"{big}: cannot read the model file: expected at most {MAX_FILE_BYTES // 2 ** 20} MiB, "
+            "found a larger file")):
+        load_model(big)
+    with pytest.raises(ModelSyntaxError, match=re.escape("of at most 32 MiB")):
+        parse_model(BASE + " " * MAX_FILE_BYTES)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_item4_device_as_model_refused_without_hanging(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(ModelReadError, match=re.escape(
+            "/dev/zero: cannot read the model file: expected a regular file, found a device")):
+        load_model("/dev/zero")
+    assert check(["/dev/zero"]) == 2
+    assert "found a device" in capsys.readouterr().err
+
+
+def test_item4_huge_integer_text_is_a_located_error() -> None:
+    text = BASE.replace("horizon: 10, success_prob: 0.9}\n  s2", "horizon: " + "9" * 5000 +
+                        ", success_prob: 0.9}\n  s2")
+    with pytest.raises(ModelSchemaError, match=re.escape("m.yaml:9: subsystems.s1.horizon: cannot read "
+                                                         "the value '99999")):
+        parse_model(text, "m.yaml")
+
+
+def test_item4_unsafe_tags_refused() -> None:
+    text = BASE + "x: !!python/name:os.system ''\n"
+    with pytest.raises(ModelSyntaxError, match=re.escape("m.yaml:11: YAML syntax error")):
+        parse_model(text, "m.yaml")
+
+
+# -- item 6: names become paths -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("name", "why"), [
+    ("../../../x", "it holds solidus (U+002F)"),
+    ("a\\b", "it holds reverse solidus (U+005C)"),
+    ("..", "it starts with '.'"),
+    (".", "it starts with '.'"),
+    ("a\nb", "it holds a control character (U+000A)"),
+    ("a\x00b", "it holds a control character (U+0000)"),
+    ("", "it is empty"),
+    ("-rf", "it starts with '-'"),
+    ("x" * 101, "it has 101 characters"),
+])
+def test_item6_subsystem_names_that_are_no_names_refused(name: str, why: str) -> None:
+    text = BASE.replace("  s1:", f"  {json.dumps(name)}:")
+    with pytest.raises(ModelSchemaError, match=re.escape(f"expected a subsystem name ({NAME_RULE}), found ")
+                       + ".*" + re.escape(f": {why}")):
+        parse_model(text, "m.yaml")
+
+
+def test_item6_every_kind_of_name_is_checked_with_its_line() -> None:
+    cases = {
+        "condition name": (BASE.replace("  b: [b]", '  "../b": [b]').replace("exit: b", 'exit: "../b"')
+                           .replace("entry: b", 'entry: "../b"'), "m.yaml:6: conditions.../b"),
+        "model name": (BASE + 'name: "x/y"\n', "m.yaml:11: name"),
+        "coordinate name": ("version: 1\nstate: [x, \"y/z\"]\ninitial: [0, 0]\ntarget: g\n"
+                            "conditions: {g: [[0, 0]]}\nsubsystems: {s: {entry: g, exit: g, horizon: 1}}\n",
+                            "m.yaml:2: state[1]"),
+        "library name": (BASE + 'library: {"../lab": lab.yaml}\n', "m.yaml:11: library.../lab"),
+    }
+    for what, (text, where) in cases.items():
+        with pytest.raises(ModelSchemaError, match=re.escape(f"{where}: expected a {what} ({NAME_RULE})")):
+            parse_model(text, "m.yaml")
+
+
+def test_item6_the_names_the_project_uses_stay_valid() -> None:
+    examples = (MODELS.parent / "examples").glob("*.yaml")
+    for path in [*MODELS.glob("*.yaml"), *TRANSFER.glob("*.yaml"), *examples]:
+        if path.name in ("lab.yaml",) or path.parent.name == "continuous":
+            continue
+        load_model(path)
+    load_library(TRANSFER / "lab.yaml")
+    ok = BASE.replace("  s1:", '  "go-to b.2: x+":').replace("  s2:", "  größe:")
+    assert [s.name for s in parse_model(ok).subsystems] == ["go-to b.2: x+", "größe"]
+
+
+def test_item6_default_model_name_from_an_odd_file_name(tmp_path: Path) -> None:
+    path = tmp_path / "my model (2).yaml"
+    path.write_text(BASE)
+    assert load_model(path).name == "my model _2_"
+
+
+# -- item 7: numbers ----------------------------------------------------------------------------
+
+
+REGIONS = """\
+version: 1
+state: [x]
+initial: [0]
+target: goal
+conditions:
+  start: [[0]]
+  a: [[9007199254740993]]
+  b: {region: [{box: x, low: 9007199254740992, high: 9007199254740992}]}
+  goal: [[5]]
+subsystems:
+  c1: {entry: start, exit: a, horizon: 10, success_prob: 1}
+  c2: {entry: b, exit: goal, horizon: 10, success_prob: 1}
+"""
+EXACT_REGIONS = REGIONS.replace("9007199254740993", "9007199254740994")
+
+
+def test_item7_huge_integer_as_a_region_centre_is_a_located_error() -> None:
+    text = EXACT_REGIONS.replace("low: 9007199254740992", "low: " + "1" * 401)
+    with pytest.raises(ModelSchemaError, match=re.escape(
+            "m.yaml:8: conditions.b.region[0].low: expected a number (low of coordinate 'x') that a float "
+            "holds exactly")):
+        parse_model(text, "m.yaml")
+
+
+def test_item7_huge_rollout_counts_are_a_located_error() -> None:
+    text = BASE.replace("success_prob: 0.9}\n  s2", "rollouts: {successes: " + "1" * 401 + ", trials: "
+                        + "1" * 402 + "}}\n  s2")
+    with pytest.raises(ModelSchemaError, match=re.escape(
+            "m.yaml:9: subsystems.s1.rollouts.successes: expected a success count <= 2^53 - 1, found "
+            "111111111111... (401 digits)")):
+        parse_model(text, "m.yaml")
+
+
+@pytest.mark.parametrize("bad", [".inf", "-.inf", ".nan"])
+def test_item7_infinities_refused_where_they_make_no_sense(bad: str) -> None:
+    text = EXACT_REGIONS.replace("high: 9007199254740992", f"high: {bad}")
+    with pytest.raises(ModelSchemaError,
+                       match=re.escape("conditions.b.region[0].high: expected a finite number")):
+        parse_model(text, "m.yaml")
+    with pytest.raises(ModelSchemaError, match=re.escape("subsystems.s1.success_prob: expected a probability "
+                                                         "in [0, 1], found")):
+        parse_model(BASE.replace("success_prob: 0.9}\n  s2", f"success_prob: {bad}}}\n  s2"), "m.yaml")
+
+
+def test_item7_two_disjoint_sets_are_not_merged_by_float_rounding(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """{2^53 + 1} and the box [2^53, 2^53] are disjoint; in floats both are 2^53, and hlm-check
+    reported the route c1, c2 with probability 1. The state is refused, with its line."""
+    path = tmp_path / "m.yaml"
+    path.write_text(REGIONS)
+    assert check([str(path), "--threshold", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert (f"{path}:7: conditions.a[0][0]: expected a number (coordinate 'x') that a float holds exactly"
+            in err), err
+    # An integer a float holds exactly is fine, and decided exactly: {2^53 + 2} is not in the box.
+    path.write_text(EXACT_REGIONS)
+    assert check([str(path), "--threshold", "0.5", "--json"]) == 1
+    reach = json.loads(capsys.readouterr().out)["check"]
+    assert reach["max_probability"] == 0.0 and reach["holds"] is False
