@@ -7,8 +7,8 @@ Layout::
     state.json                the checkpoint (:class:`Checkpoint`), replaced atomically
     log.jsonl                 one record per line (:mod:`learning.records`)
     subsystems.yaml           the subsystem library of the policies in use (:mod:`learning.library`)
-    trainers/NAME.IIII.zip    each subsystem's trainer (Stable-Baselines3 zip) after iteration IIII
-    policies/NAME.IIII.npz    the table of each subsystem's policy in use
+    trainers/NAME.IIII.zip    each subsystem's trainer after iteration IIII (:mod:`learning.train`'s format)
+    policies/NAME.IIII.npz    the table of each subsystem's policy in use (or ``.zip``: a network)
 
 Every iteration is committed in one order (:meth:`RunFolder.commit`): its
 new zips and tables are already written under new names (``.tmp`` first,
@@ -28,15 +28,24 @@ saved without ``measured`` gets its estimate as the measured value (none
 with ``start_from_file``, whose estimates may be the model file's guesses).
 Any other format is a :class:`RunError` that says what to do.
 
+Files are data, never code: a policy table is read with ``allow_pickle=False``
+and checked (:func:`load_policy_table`), and every zip is opened through
+:func:`read_zip`, which bounds its members' number and size and refuses
+member names with path components, before anything is decoded.
+
 Nothing here imports torch, Stable-Baselines3 or Gymnasium: :func:`read_log`
 is cheap to import (the plots use it).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import shutil
+import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,8 +69,144 @@ READABLE_FORMATS = (1, 2)
 """The checkpoint formats this version resumes (1: the previous version's)."""
 
 
+MAX_ZIP_MEMBERS = 256
+"""The most members a zip this project reads may have (a trainer has about 50)."""
+MAX_ZIP_BYTES = 256 * 2**20
+"""The most bytes a zip this project reads may hold, uncompressed, over all its members."""
+MAX_TABLE_ENTRIES = 2**24
+"""The most action probabilities a policy table may hold (far more than any gridworld has)."""
+_MEMBER_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]{0,199}")
+
+
 class RunError(HLMError):
     """Raised when a run folder cannot be started or resumed (missing, foreign or corrupt)."""
+
+
+def read_zip(source: str | os.PathLike[str] | bytes, label: str, *, error: type[HLMError] = RunError,
+             max_members: int = MAX_ZIP_MEMBERS, max_bytes: int = MAX_ZIP_BYTES) -> dict[str, bytes]:
+    """The members of a zip file, checked before any is decompressed.
+
+    At most ``max_members`` members, ``max_bytes`` bytes uncompressed in all (as the zip declares
+    them; reading stops there, and a member longer or shorter than declared is refused), stored or
+    deflated, not encrypted, each named by a plain file name (letters, digits, ``_.-``; no path
+    component) that no other member repeats.
+
+    Args:
+        source: The file, or its bytes.
+        label: What the error messages call it (the file's path).
+        error: The exception raised.
+        max_members: The most members.
+        max_bytes: The most bytes, uncompressed, over all members.
+
+    Returns:
+        Each member's bytes, by name, in the zip's order.
+
+    Raises:
+        HLMError: ``error``, naming ``label`` and what is wrong.
+    """
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(source) if isinstance(source, bytes) else source)
+    except (OSError, zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        raise error(f"{label}: not a readable zip file ({exc})") from None
+    with archive:
+        infos = archive.infolist()
+        if len(infos) > max_members:
+            raise error(f"{label}: {len(infos)} members, more than the {max_members} allowed")
+        total = 0
+        seen: set[str] = set()
+        for info in infos:
+            name = info.filename
+            if not _MEMBER_NAME.fullmatch(name) or ".." in name:
+                raise error(f"{label}: member name {name!r} is not a plain file name (a path component "
+                            "or an odd character)")
+            if name in seen:
+                raise error(f"{label}: member {name!r} appears twice")
+            seen.add(name)
+            if info.flag_bits & 0x1:
+                raise error(f"{label}: member {name!r} is encrypted")
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise error(f"{label}: member {name!r} uses compression method {info.compress_type}; "
+                            "only stored or deflated members are read")
+            total += info.file_size
+            if total > max_bytes:
+                raise error(f"{label}: more than {max_bytes} bytes uncompressed (at member {name!r}); "
+                            "refusing to decompress it")
+        out: dict[str, bytes] = {}
+        for info in infos:
+            try:
+                with archive.open(info) as f:
+                    data = f.read(info.file_size + 1)
+            except (OSError, zipfile.BadZipFile, zlib.error, EOFError, RuntimeError, ValueError) as exc:
+                raise error(f"{label}: member {info.filename!r} is corrupt ({exc})") from None
+            if len(data) != info.file_size:
+                raise error(f"{label}: member {info.filename!r} holds {len(data)} bytes, not the "
+                            f"{info.file_size} it declares")
+            out[info.filename] = data
+    return out
+
+
+def read_npy(data: bytes, label: str, *, error: type[HLMError] = RunError) -> np.ndarray:
+    """An array from the bytes of a ``.npy`` file, never unpickled (``allow_pickle=False``).
+
+    Raises:
+        HLMError: ``error``, naming ``label``: not an array of numbers (an object array, say).
+    """
+    try:
+        array = np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError, TypeError) as exc:
+        raise error(f"{label}: not a plain numeric array ({exc})") from None
+    if not isinstance(array, np.ndarray) or array.dtype.kind not in "biuf":
+        raise error(f"{label}: an array of {getattr(array, 'dtype', type(array))}, not of numbers")
+    return array
+
+
+def load_policy_table(source: str | os.PathLike[str] | bytes, label: str | None = None, *,
+                      n_states: int | None = None, n_actions: int | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The action probabilities and modes of a policy table (``np.savez(probs=, modes=)``), checked.
+
+    The file must hold exactly ``probs`` (floats, shape (states, actions)) and ``modes`` (integers,
+    one per state, each an action). Probabilities must be finite, in [0, 1], each row summing to 1
+    within 1e-6; sizes are bounded by ``n_states`` and ``n_actions`` where given (the world's
+    counts: the shapes must then be exactly these) and by :data:`MAX_TABLE_ENTRIES`.
+
+    Args:
+        source: The ``.npz`` file, or its bytes.
+        label: Its name in messages (default: the path).
+        n_states: The number of rows the world needs, if known.
+        n_actions: The number of actions, if known.
+
+    Raises:
+        RunError: An unreadable or malformed table, naming the file and what is wrong.
+    """
+    where = label if label is not None else ("<bytes>" if isinstance(source, bytes) else str(source))
+    members = read_zip(source, where, max_members=2)
+    if set(members) != {"probs.npy", "modes.npy"}:
+        raise RunError(f"{where}: a policy table holds probs.npy and modes.npy, found "
+                       f"{', '.join(sorted(members)) or 'nothing'}")
+    probs = read_npy(members["probs.npy"], f"{where}: probs")
+    modes = read_npy(members["modes.npy"], f"{where}: modes")
+    problems = []
+    if probs.ndim != 2 or probs.dtype.kind != "f" or probs.shape[0] < 1 or probs.shape[1] < 1:
+        problems.append(f"probs must be a 2-D array of floats, found {probs.dtype} of shape {probs.shape}")
+    elif probs.size > MAX_TABLE_ENTRIES:
+        problems.append(f"probs has {probs.size} entries, more than {MAX_TABLE_ENTRIES}")
+    elif ((n_states is not None and probs.shape[0] != n_states)
+          or (n_actions is not None and probs.shape[1] != n_actions)):
+        problems.append(f"probs has shape {probs.shape}, the world needs ({n_states}, {n_actions})")
+    elif not np.all(np.isfinite(probs)) or np.any(probs < 0) or np.any(probs > 1):
+        problems.append("probabilities must be finite and in [0, 1]")
+    elif np.any(np.abs(probs.sum(axis=1) - 1.0) > 1e-6):
+        problems.append("each row of probs must sum to 1 (within 1e-6)")
+    if not problems:
+        if modes.dtype.kind not in "iu" or modes.shape != (probs.shape[0],):
+            problems.append(f"modes must be {probs.shape[0]} integers, found {modes.dtype} of shape "
+                            f"{modes.shape}")
+        elif np.any(modes < 0) or np.any(modes >= probs.shape[1]):
+            problems.append(f"modes must be actions in 0 .. {probs.shape[1] - 1}")
+    if problems:
+        raise RunError(f"{where}: malformed policy table: " + "; ".join(problems))
+    return probs.astype(np.float64), modes.astype(np.int64)
 
 
 class SavesTo(Protocol):
@@ -190,18 +335,14 @@ class RunFolder:
         os.replace(tmp, path)
         return rel
 
-    def load_policy(self, rel: str) -> tuple[np.ndarray, np.ndarray]:
-        """The action probabilities and modes of a saved policy table.
+    def load_policy(self, rel: str, *, n_states: int | None = None, n_actions: int | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The action probabilities and modes of a saved policy table (:func:`load_policy_table`).
 
         Raises:
-            RunError: The table cannot be read.
+            RunError: The table cannot be read, or is malformed.
         """
-        path = self.path / rel
-        try:
-            with np.load(path) as f:
-                return np.asarray(f["probs"]), np.asarray(f["modes"])
-        except (OSError, KeyError, ValueError) as exc:
-            raise RunError(f"{path}: unreadable policy table ({exc})") from None
+        return load_policy_table(self.path / rel, n_states=n_states, n_actions=n_actions)
 
     # -- checkpoint and log --------------------------------------------------------------------
 

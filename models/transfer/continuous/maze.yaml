@@ -17,7 +17,7 @@ subsystems:
         - {ball: [vx, vy], center: [0.0, 0.0], radius: 0.5}
     horizon: 300
     steps: 175616
-    policy: {file: maze.files/c1.0047.zip, sha256: 46f0a6f5a5c609f9f0d97d971a3be1c99e97a0746ea9da3a130a670dab4c2c7a}
+    policy: {file: maze.files/c1.0047.zip, sha256: 6a344d48317a14a6f037d6369e0dae977212edaf44cbdc4cf33e9a0dae40cc13}
     figures:
       estimator: rollouts
       actions: sampled
@@ -37,7 +37,7 @@ subsystems:
         - {ball: [vx, vy], center: [0.0, 0.0], radius: 0.5}
     horizon: 300
     steps: 250880
-    policy: {file: maze.files/c3.0046.zip, sha256: 199066b92ce0d2837226c1e07fb490da346a005d572ae657636723cacf3d4382}
+    policy: {file: maze.files/c3.0046.zip, sha256: 0e937dfa495cbc7881f4edd83a9b74f112b7aff9bfc067b048089aca896a43b8}
     figures:
       estimator: rollouts
       actions: sampled
@@ -59,7 +59,7 @@ subsystems:
         - {ball: [vx, vy], center: [0.0, 0.0], radius: 0.5}
     horizon: 300
     steps: 376320
-    policy: {file: maze.files/c8.0039.zip, sha256: 2b437f24a247f21c1b069c41539cac1b14460eb6d167b0940b5a5c223b06b2db}
+    policy: {file: maze.files/c8.0039.zip, sha256: 9edb10079e3b0ee090129ec9d7a0e55e916fc3d095456194a3186683ce8de5d3}
     figures:
       estimator: rollouts
       actions: sampled
@@ -81,7 +81,7 @@ subsystems:
         - {ball: [vx, vy], center: [0.0, 0.0], radius: 0.5}
     horizon: 300
     steps: 275968
-    policy: {file: maze.files/c10.0061.zip, sha256: 27e541369aa25a9c8a5ac622546218a7c85b0e838fbf44e661b9036bb57c9d4f}
+    policy: {file: maze.files/c10.0061.zip, sha256: f3c6b99a35170ad676a4f50c58a3eb9d8beeb4e65c741243bd5d2a66c83dc1bd}
     figures:
       estimator: rollouts
       actions: sampled
@@ -103,7 +103,7 @@ subsystems:
         - {ball: [vx, vy], center: [0.0, 0.0], radius: 0.5}
     horizon: 300
     steps: 351232
-    policy: {file: maze.files/c11.0058.zip, sha256: 43a67fb01426ae63d1eace858c4268b05483e33a339cbf67a92477cd5038de91}
+    policy: {file: maze.files/c11.0058.zip, sha256: fdaebb6d583a86ff8abbc3165bdb038266193c3e20d5016b67ceb235673e1b31}
     figures:
       estimator: rollouts
       actions: sampled
