@@ -4,10 +4,15 @@ Parallel ICRL (``ICRLConfig.workers`` = N > 1; :mod:`learning.icrl`) trains,
 in each iteration, up to N subsystems with the largest gaps at once, each as
 one Ray task running :func:`learning.jobs.run_job`; the driver then applies
 the outcomes in the order of the gaps, re-estimates, refines and re-plans
-once. A job carries its trainer's zip and returns the new trainer and
+once. A job carries its trainer's file and returns the new trainer and
 policy as bytes, through Ray's object store: nothing is read from a shared
-disk and no pickle of a file is ever loaded. The run folder stays the
-driver's. A task whose worker process dies is retried (``retries`` times,
+disk. What a worker returns is plain data (bytes of :mod:`learning.train`'s
+format, numbers, strings, lists: :func:`learning.jobs.run_job_plain`,
+:func:`learning.evaluation.evaluate_plain`), checked and decoded by the
+driver with the project's own loaders; no file is ever unpickled. Ray's
+transport itself pickles what it carries, which this project cannot change:
+the cluster's nodes must be trusted (as Ray's security notes say). The run
+folder stays the driver's. A task whose worker process dies is retried (``retries`` times,
 Ray's ``max_retries``), never dropped; if every try fails, ``ray.get``
 raises and the iteration is not committed, so ``--resume`` repeats it.
 
@@ -30,25 +35,163 @@ has each worker load torch and Stable-Baselines3 at once, while the driver
 works on that iteration. A local cluster listens on the loopback interface
 only, without the dashboard. Nothing here imports Ray until a pool is made:
 a run with one worker never imports it.
+
+Ray fails fast. Before ``ray.init`` the pool checks that Ray can work at all:
+for a local cluster, that the loopback interface carries a connection (it
+does not in a network namespace whose ``lo`` is down, where Ray would retry
+its services for minutes); for ``address`` ``HOST:PORT`` or
+``ray://HOST:PORT``, that something accepts a connection there. Then
+``ray.init`` itself gets :data:`CONNECT_TIMEOUT_S` seconds (the environment
+variable ``HLM_RAY_TIMEOUT`` or the ``timeout`` argument replace it). Any
+failure is one :class:`DistributedError` line (an ``HLMError``: the command
+lines exit with status 2). While Ray starts, what its C++ core writes to
+the standard error (its retries and time-outs) goes to a log file, which a
+failure's message names, not to the terminal.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import re
+import socket
+import sys
+import tempfile
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from hlm.errors import HLMError
-from learning.evaluation import Evaluation, evaluate
-from learning.jobs import TrainJob, TrainOutcome, run_job
+from learning.evaluation import Evaluation, evaluate_plain
+from learning.jobs import TrainJob, TrainOutcome, run_job_plain
 
 __all__ = ["DistributedError", "RayPool"]
 
 
+CONNECT_TIMEOUT_S = 60.0
+"""Seconds a pool gives Ray to start a local cluster or to reach ``address`` (``HLM_RAY_TIMEOUT``
+in the environment replaces it)."""
+TIMEOUT_VARIABLE = "HLM_RAY_TIMEOUT"
+"""The environment variable that replaces :data:`CONNECT_TIMEOUT_S`."""
+
+
 class DistributedError(HLMError):
-    """Ray is missing, or a cluster cannot be reached."""
+    """Ray is missing, or a cluster cannot be started or reached in time."""
+
+
+def connect_timeout() -> float:
+    """:data:`CONNECT_TIMEOUT_S`, or ``HLM_RAY_TIMEOUT``'s seconds where it is set.
+
+    Raises:
+        DistributedError: ``HLM_RAY_TIMEOUT`` is not a positive number.
+    """
+    text = os.environ.get(TIMEOUT_VARIABLE)
+    if text is None:
+        return CONNECT_TIMEOUT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 < value < 1e6:
+        raise DistributedError(f"{TIMEOUT_VARIABLE}={text!r}: expected a positive number of seconds")
+    return value
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """The host and port of ``HOST:PORT`` or ``ray://HOST:PORT`` (None for other forms, e.g. ``auto``)."""
+    match = re.fullmatch(r"(?:ray://)?\[?([^\[\]/]+?)\]?:(\d{1,5})", address.strip())
+    if match is None or not 0 < int(match.group(2)) < 65536:
+        return None
+    return match.group(1), int(match.group(2))
+
+
+def check_reachable(address: str | None, timeout: float) -> None:
+    """Fail at once where Ray cannot work (see the module docstring), instead of Ray's minutes of retries.
+
+    Args:
+        address: A cluster's address, or None for a local cluster (the loopback interface is checked).
+        timeout: The most seconds a check waits for a connection (at most 10 are used).
+
+    Raises:
+        DistributedError: The loopback interface carries no connection, or nothing accepts one at
+            the address.
+    """
+    wait = max(0.1, min(timeout, 10.0))
+    if address is None:
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as server:
+                server.bind(("127.0.0.1", 0))
+                server.listen(1)
+                with socket.create_connection(server.getsockname()[:2], timeout=wait):
+                    pass
+        except OSError as exc:
+            raise DistributedError(f"cannot start a local Ray cluster: the loopback interface (127.0.0.1) "
+                                   f"carries no connection ({exc}); bring it up (ip link set lo up)"
+                                   ) from None
+        return
+    target = _host_port(address)
+    if target is None:
+        return
+    try:
+        with socket.create_connection(target, timeout=wait):
+            pass
+    except OSError as exc:
+        raise DistributedError(f"cannot reach the Ray cluster at {address}: nothing accepts a connection "
+                               f"at {target[0]}:{target[1]} within {wait:g} s ({exc})") from None
+
+
+def _stderr_is_fd2() -> bool:
+    """Whether ``sys.stderr`` writes to descriptor 2 (not so under a test's capture)."""
+    try:
+        return sys.stderr.fileno() == 2
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def _within(seconds: float, what: str, start: Callable[[], None]) -> None:
+    """Run ``start`` (``ray.init``), at most ``seconds``, its standard error in a log file meanwhile.
+
+    Raises:
+        DistributedError: ``start`` raised, or did not return in time (it is left behind in a daemon
+            thread; Ray's processes end with this one).
+    """
+    fd, log = tempfile.mkstemp(prefix="hlm-ray-", suffix=".log")
+    outcome: dict[str, BaseException] = {}
+
+    def run() -> None:
+        try:
+            start()
+        except BaseException as exc:  # handed to the caller's thread
+            outcome["error"] = exc
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    os.dup2(fd, 2)
+    os.close(fd)
+    try:
+        thread = threading.Thread(target=run, name="ray-init", daemon=True)
+        thread.start()
+        thread.join(seconds)
+    finally:
+        sys.stderr.flush()
+        if thread.is_alive() and _stderr_is_fd2():
+            # Ray's thread goes on writing to descriptor 2: leave that on the log, and give Python's
+            # own standard error (the command's message) the terminal
+            sys.stderr = os.fdopen(os.dup(saved), "w", buffering=1, errors="backslashreplace")
+        else:
+            os.dup2(saved, 2)
+        os.close(saved)
+    if thread.is_alive():
+        raise DistributedError(f"{what}: Ray did not start within {seconds:g} s (set {TIMEOUT_VARIABLE} "
+                               f"to wait longer; Ray's messages are in {log})")
+    error = outcome.get("error")
+    if error is not None:
+        if isinstance(error, ConnectionError | RuntimeError | ValueError | TimeoutError):
+            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise DistributedError(f"{what}: {first} (Ray's messages are in {log})") from None
+        raise error
+    os.unlink(log)
 
 
 def _loaded() -> int:
@@ -64,16 +207,19 @@ class RayPool:
         address: A running cluster's address (``ray://...`` or ``HOST:PORT``) to connect to instead;
             None starts a local one on the loopback interface.
         retries: How often a task whose worker died is tried again.
+        timeout: Seconds Ray may take to start or connect (default :func:`connect_timeout`).
 
     Attributes:
         startup_seconds: Seconds ``ray.init`` took.
         owned: Whether this pool started Ray (and :meth:`close` stops it).
 
     Raises:
-        DistributedError: Ray is not installed, or the cluster cannot be reached.
+        DistributedError: Ray is not installed, or the cluster cannot be started or reached within
+            ``timeout`` seconds.
     """
 
-    def __init__(self, workers: int, address: str | None = None, retries: int = 3) -> None:
+    def __init__(self, workers: int, address: str | None = None, retries: int = 3,
+                 timeout: float | None = None) -> None:
         try:
             import ray
         except ImportError:
@@ -83,31 +229,38 @@ class RayPool:
         t0 = time.perf_counter()
         self.owned = not ray.is_initialized()
         if self.owned:
-            try:
+            seconds = connect_timeout() if timeout is None else float(timeout)
+            check_reachable(address, seconds)
+
+            def start() -> None:
                 if address is None:
                     ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
                              logging_level=logging.WARNING, _node_ip_address="127.0.0.1")
                 else:
                     ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
-            except (ConnectionError, RuntimeError, ValueError) as exc:
-                raise DistributedError(f"cannot start or reach a Ray cluster "
-                                       f"({address or 'local'}): {exc}") from None
+
+            _within(seconds, f"cannot start or reach a Ray cluster ({address or 'local'})", start)
         self.startup_seconds = time.perf_counter() - t0
-        self._train = ray.remote(num_cpus=1, max_retries=retries)(run_job)
-        self._eval = ray.remote(num_cpus=1, max_retries=retries)(evaluate)
+        self._train = ray.remote(num_cpus=1, max_retries=retries)(run_job_plain)
+        self._eval = ray.remote(num_cpus=1, max_retries=retries)(evaluate_plain)
         # A worker imports torch and Stable-Baselines3 with its first task (seconds); one task per
         # CPU makes them do it now, while the driver prepares the first iteration. Not awaited.
         self._warming = [ray.remote(num_cpus=1)(_loaded).remote() for _ in range(workers)]
 
     def train(self, jobs: Sequence[TrainJob]) -> list[TrainOutcome]:
-        """Run the jobs as tasks; their outcomes in the jobs' order."""
+        """Run the jobs as tasks; their outcomes in the jobs' order, checked
+        (:meth:`learning.jobs.TrainOutcome.from_plain`)."""
         refs = [self._train.remote(job) for job in jobs]
-        return list(self._ray.get(refs))
+        results = self._ray.get(refs)
+        return [TrainOutcome.from_plain(data, job) for data, job in zip(results, jobs, strict=True)]
 
     def evaluate(self, calls: Sequence[tuple[Any, ...]]) -> list[Evaluation]:
-        """Run :func:`learning.evaluation.evaluate` once per argument tuple; results in order."""
+        """Run :func:`learning.evaluation.evaluate` once per argument tuple; results in order, checked
+        (:meth:`learning.evaluation.Evaluation.from_plain`)."""
         refs = [self._eval.remote(*args) for args in calls]
-        return list(self._ray.get(refs))
+        results = self._ray.get(refs)
+        return [Evaluation.from_plain(data, f"the evaluation of {getattr(args[2], 'name', '?')!r} by a Ray "
+                                      "worker") for data, args in zip(results, calls, strict=True)]
 
     def close(self) -> None:
         """Stop Ray if this pool started it."""

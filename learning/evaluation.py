@@ -7,6 +7,7 @@ drawn from region conditions give pooled counts).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
@@ -38,6 +39,76 @@ class Evaluation:
     value: float
     entry_values: tuple[tuple[State, float], ...]
     counts: tuple[RolloutCounts, ...] = ()
+
+    def to_plain(self) -> dict[str, Any]:
+        """The evaluation as plain JSON-able data (what a Ray worker returns; :meth:`from_plain`)."""
+        return {"value": float(self.value),
+                "entry_values": [[_plain_state(x), float(v)] for x, v in self.entry_values],
+                "counts": [[int(c.successes), int(c.trials),
+                            None if c.state is None else _plain_state(c.state)] for c in self.counts]}
+
+    @classmethod
+    def from_plain(cls, data: Any, label: str = "an evaluation") -> Evaluation:
+        """An evaluation from :meth:`to_plain`'s data, every type and range checked.
+
+        Raises:
+            ParameterError: Data :meth:`to_plain` did not make, naming ``label``.
+        """
+        def bad(what: str) -> ParameterError:
+            return ParameterError(f"{label}: malformed evaluation ({what})")
+
+        if not (isinstance(data, dict) and set(data) == {"value", "entry_values", "counts"}):
+            raise bad("expected {value, entry_values, counts}")
+        value = data["value"]
+        if not (_is_number(value) and 0.0 <= value <= 1.0):
+            raise bad(f"value {value!r} is not in [0, 1]")
+        entries = data["entry_values"]
+        if not (isinstance(entries, list) and all(
+                isinstance(e, list) and len(e) == 2 and _is_state(e[0]) and _is_number(e[1])
+                and 0.0 <= e[1] <= 1.0 for e in entries)):
+            raise bad("entry_values must be [state, value in [0, 1]] pairs")
+        counts = data["counts"]
+        if not (isinstance(counts, list) and all(
+                isinstance(c, list) and len(c) == 3 and _is_count(c[0]) and _is_count(c[1]) and c[0] <= c[1]
+                and (c[2] is None or _is_state(c[2])) for c in counts)):
+            raise bad("counts must be [successes, trials, state or null] with 0 <= successes <= trials")
+        return cls(float(value), tuple((_state_of(x), float(v)) for x, v in entries),
+                   tuple(RolloutCounts(int(k), int(n), None if x is None else _state_of(x))
+                         for k, n, x in counts))
+
+
+def _plain_state(state: Any) -> Any:
+    """A state as plain data: tuples become lists, numpy numbers Python ones."""
+    if isinstance(state, tuple | list | np.ndarray):
+        return [_plain_state(v) for v in (state.tolist() if isinstance(state, np.ndarray) else state)]
+    return state.item() if isinstance(state, np.generic) else state
+
+
+def _state_of(data: Any) -> State:
+    """The state :func:`_plain_state` made (lists become tuples)."""
+    if isinstance(data, list):
+        return cast(State, tuple(_state_of(v) for v in data))
+    return cast(State, data)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**53
+
+
+def _is_state(value: Any, depth: int = 0) -> bool:
+    if isinstance(value, list):
+        return depth < 3 and len(value) <= 64 and all(_is_state(v, depth + 1) for v in value)
+    return isinstance(value, bool) or _is_number(value) or (isinstance(value, str) and len(value) <= 200)
+
+
+def evaluate_plain(world: EnvAdapter, policy: Policy, subsystem: SubsystemTask, estimator: Estimator,
+                   n_rollouts: int, seed: int, deterministic: bool = True) -> dict[str, Any]:
+    """:func:`evaluate`, its result as plain data (:meth:`Evaluation.to_plain`): what a Ray task returns."""
+    return evaluate(world, policy, subsystem, estimator, n_rollouts, seed, deterministic).to_plain()
 
 
 def evaluate(world: EnvAdapter, policy: Policy, subsystem: SubsystemTask, estimator: Estimator,

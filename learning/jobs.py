@@ -2,14 +2,17 @@
 
 A :class:`TrainJob` holds everything the training needs: the environment
 adapter, the settings, the subsystem's task, its trainer as the bytes of
-its Stable-Baselines3 zip (None: a fresh network), the steps to train and
-the seeds. :func:`run_job` builds the trainer, trains, freezes and evaluates
-the new policy and returns a :class:`TrainOutcome`: the trainer's and the
-policy's files as bytes, and the evaluation. It touches no run folder, so
-the same function runs in the ICRL process (Algorithm 1) or in a Ray worker
-on another machine (:mod:`learning.distributed`); files travel as bytes,
-never as pickles of objects read back from disk, and the driver writes them
-into the run folder. Given equal jobs it returns equal outcomes, wherever it
+its trainer file (:mod:`learning.train`'s format; None: a fresh network),
+the steps to train and the seeds. :func:`run_job` builds the trainer (the
+bytes read by the checked loader, :meth:`learning.train.SB3PPOTrainer.load`),
+trains, freezes and evaluates the new policy and returns a
+:class:`TrainOutcome`: the trainer's and the policy's files as bytes, and
+the evaluation. It touches no run folder, so the same function runs in the
+ICRL process (Algorithm 1) or in a Ray worker on another machine
+(:mod:`learning.distributed`). A worker returns plain data only
+(:func:`run_job_plain`: bytes, numbers, strings, lists), which the driver
+checks and decodes with the same loaders (:meth:`TrainOutcome.from_plain`)
+before it writes the files into the run folder. Given equal jobs it returns equal outcomes, wherever it
 runs: its randomness comes from the job's seeds, and torch uses one thread.
 """
 
@@ -22,16 +25,19 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from hlm.errors import ParameterError
 from learning.adapter import EnvAdapter
 from learning.config import ICRLConfig
 from learning.estimate import TabularPolicy
 from learning.evaluation import Evaluation, evaluate
 from learning.rollouts import Policy
+from learning.run_folder import load_policy_table
 from learning.tasks import SubsystemTask
-from learning.train import PolicySnapshot, SB3PPOTrainer
+from learning.train import PolicySnapshot, SB3PPOTrainer, check_file
 from learning.worlds import World
 
 FAULT_ONCE = "HLM_TEST_FAULT_ONCE"
@@ -137,6 +143,49 @@ class TrainOutcome:
     train_seconds: float
     evaluate_seconds: float
 
+    def to_plain(self) -> dict[str, Any]:
+        """The outcome as plain data (bytes, numbers, strings, lists): what a Ray worker returns."""
+        return {"name": self.name, "steps_done": int(self.steps_done), "trainer_zip": bytes(self.trainer_zip),
+                "policy_ext": self.policy_ext, "policy_file": bytes(self.policy_file),
+                "evaluation": self.evaluation.to_plain(), "train_seconds": float(self.train_seconds),
+                "evaluate_seconds": float(self.evaluate_seconds)}
+
+    @classmethod
+    def from_plain(cls, data: Any, job: TrainJob) -> TrainOutcome:
+        """The outcome of ``job`` from :meth:`to_plain`'s data, checked: its types, its name, and its
+        files read by the checked loaders (:func:`learning.train.check_file`,
+        :func:`learning.run_folder.load_policy_table`) before the driver writes them anywhere.
+
+        Raises:
+            ParameterError: Data :meth:`to_plain` did not make for this job (the message names the
+                job), or files the loaders refuse (their own errors, naming the file).
+        """
+        label = f"the outcome of job {job.name!r} (iteration {job.iteration})"
+        keys = {"name", "steps_done", "trainer_zip", "policy_ext", "policy_file", "evaluation",
+                "train_seconds", "evaluate_seconds"}
+        if not (isinstance(data, dict) and set(data) == keys):
+            raise ParameterError(f"{label}: expected the keys {sorted(keys)}")
+        if data["name"] != job.name:
+            raise ParameterError(f"{label}: names the subsystem {data['name']!r}")
+        steps = data["steps_done"]
+        if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps < 2**62:
+            raise ParameterError(f"{label}: steps_done {steps!r} is not an integer >= 0")
+        if not (isinstance(data["trainer_zip"], bytes) and isinstance(data["policy_file"], bytes)):
+            raise ParameterError(f"{label}: its files are not bytes")
+        if data["policy_ext"] not in (".zip", ".npz"):
+            raise ParameterError(f"{label}: policy file extension {data['policy_ext']!r} (.zip or .npz)")
+        for key in ("train_seconds", "evaluate_seconds"):
+            if isinstance(data[key], bool) or not isinstance(data[key], int | float) or not data[key] >= 0:
+                raise ParameterError(f"{label}: {key} {data[key]!r} is not a number >= 0")
+        check_file(data["trainer_zip"], f"{label}: trainer file")
+        if data["policy_ext"] == ".zip":
+            check_file(data["policy_file"], f"{label}: policy file")
+        else:
+            load_policy_table(data["policy_file"], f"{label}: policy table")
+        return cls(job.name, steps, data["trainer_zip"], data["policy_ext"], data["policy_file"],
+                   Evaluation.from_plain(data["evaluation"], f"{label}: evaluation"),
+                   float(data["train_seconds"]), float(data["evaluate_seconds"]))
+
 
 def _fault_once() -> None:
     marker = os.environ.get(FAULT_ONCE)
@@ -186,3 +235,8 @@ def run_job(job: TrainJob, progress: Callable[[int, int], None] | None = None) -
     ext, data = policy_bytes(policy, trainer, snapshot)
     return TrainOutcome(job.name, trainer.steps_done - start, _zip_bytes(trainer), ext, data, ev,
                         t1 - t0, time.perf_counter() - t1)
+
+
+def run_job_plain(job: TrainJob) -> dict[str, Any]:
+    """:func:`run_job`, its outcome as plain data (:meth:`TrainOutcome.to_plain`): what a Ray task returns."""
+    return run_job(job).to_plain()
