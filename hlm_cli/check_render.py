@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from typing import Any, TextIO
 
+from hlm.errors import HLMError
 from hlm.io import format_state
+from hlm.library import sha256_of
 from hlm_cli.check_report import CheckReport
 from verification.rounding import lower_fixed, lower_sig, upper_fixed
 
@@ -84,6 +86,33 @@ def _certificate_json(report: CheckReport) -> dict[str, Any] | None:
     }
 
 
+def _libraries_json(report: CheckReport) -> list[dict[str, Any]]:
+    """Per library the model takes subsystems from: its file, hash and the subsystems whose figures
+    are the library's own (this command measures nothing; it takes them as written)."""
+    by_library: dict[str, dict[str, Any]] = {}
+    for sub in report.hlm.model.subsystems:
+        origin = sub.origin
+        if origin is None:
+            continue
+        entry = by_library.setdefault(origin.library, {
+            "name": origin.library, "file": origin.file, "sha256": _sha256(origin.file), "subsystems": []})
+        entry["subsystems"].append(sub.name)
+    for entry in by_library.values():
+        names = ", ".join(entry["subsystems"])
+        entry["statement"] = (
+            f"figures of {names} from library {entry['name']} ({entry['file']}, sha256 "
+            f"{entry['sha256'] or 'unreadable'}): the library's own, not "
+            "measured by this command")
+    return list(by_library.values())
+
+
+def _sha256(file: str) -> str | None:
+    try:
+        return sha256_of(file)
+    except (OSError, HLMError):
+        return None
+
+
 def report_json(report: CheckReport) -> dict[str, Any]:
     """The report as one JSON-ready object (``hlm-check --json``)."""
     hlm, spec = report.hlm, report.hlm.model
@@ -94,6 +123,7 @@ def report_json(report: CheckReport) -> dict[str, Any]:
                 "initial": hlm.states[hlm.initial].label},
         "target": spec.target,
         "threshold": report.threshold,
+        "libraries": _libraries_json(report),
         "check": _check_json(report),
         "not_checked": list(report.missing),
         "synthesis": _synthesis_json(report),
@@ -112,7 +142,10 @@ def print_text(doc: dict[str, Any], out: TextIO) -> None:
     h = doc["hlm"]
     w = out.write
     w(f"model {doc['model']} ({doc['file']}): {h['subsystems']} subsystems, HLM of {h['states']} states "
-      f"({h['inner_states']} inner, goal, fail)\n\n")
+      f"({h['inner_states']} inner, goal, fail)\n")
+    for lib in doc["libraries"]:
+        w(lib["statement"] + "\n")
+    w("\n")
     check, synthesis, target = doc["check"], doc["synthesis"], doc["target"]
     if check is not None:
         rows = check["subsystems"]

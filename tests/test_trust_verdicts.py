@@ -9,6 +9,7 @@ anything unexpected exits 2 with one line (``--debug``: the traceback), never 1.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from dataclasses import replace
@@ -173,3 +174,28 @@ def test_item3_the_summary_names_every_threshold_it_checked(tmp_path: Path) -> N
     assert record.end_to_end is not None and not record.end_to_end.holds
     met = {**record.to_json(), "checks": [{**c, "holds": True} for c in record.to_json()["checks"]]}
     assert verdict_line(met).startswith("met: end-to-end bound ")
+
+
+def test_item2_hlm_check_says_the_figures_are_the_librarys_own(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Item 2: hlm-check on a model taking figures from a library names the library, its file and
+    hash, and says that it measured none of them, in text and in JSON."""
+    corridor = TRANSFER / "corridor.yaml"
+    digest = hashlib.sha256((TRANSFER / "lab.yaml").read_bytes()).hexdigest()
+    assert check([str(corridor), "--confidence", "0.95"]) == 0
+    text = capsys.readouterr().out
+    line = next(x for x in text.splitlines() if x.startswith("figures of "))
+    assert line.startswith("figures of c1, c3, c8, c10 from library lab (")
+    assert "lab.yaml" in line and digest in line
+    assert line.endswith("the library's own, not measured by this command")
+    assert check([str(corridor), "--confidence", "0.95", "--json"]) == 0
+    (lib,) = json.loads(capsys.readouterr().out)["libraries"]
+    assert lib["name"] == "lab" and lib["subsystems"] == ["c1", "c3", "c8", "c10"]
+    assert lib["sha256"] == digest and lib["statement"] == line
+    plain = tmp_path / "plain.yaml"
+    plain.write_text("version: 1\ninitial: [0]\ntarget: b\nconditions: {a: [[0]], b: [[1]]}\n"
+                     "subsystems:\n  s: {entry: a, exit: b, horizon: 3, success_prob: 0.5}\n")
+    assert check([str(plain), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["libraries"] == []
+    assert check([str(plain)]) == 0
+    assert "figures of" not in capsys.readouterr().out
