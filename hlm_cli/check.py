@@ -9,8 +9,10 @@ status from them and renders them at the end (:mod:`hlm_cli.check_render`).
 
 Exit status: 0 the specification holds (or no threshold was asked for; with
 --synthesize: a decomposition exists; with --confidence: the certified bound
-meets the threshold), 1 it does not, 2 bad input, usage, or Storm
-disagreeing with us.
+meets the threshold), 1 it does not, 2 bad input, usage, an unreadable file,
+out of memory, Storm disagreeing with us, or an internal error (any other
+exception: one line naming it; ``--debug`` adds the traceback), 130
+interrupted (:func:`hlm_cli.common.guarded`).
 """
 
 from __future__ import annotations
@@ -22,12 +24,20 @@ from collections.abc import Sequence
 from typing import TextIO
 
 from hlm.build import HighLevelModel, build_hlm
-from hlm.errors import HLMError, ModelValidationError, ParameterError, did_you_mean
+from hlm.errors import ParameterError, did_you_mean
 from hlm.io import load_model
 from hlm.model import State
 from hlm_cli.check_render import print_text, report_json
-from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, CheckReport, StormComparison
-from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
+from hlm_cli.check_report import AGREEMENT_TOL, CheckReport, StormComparison
+from hlm_cli.common import (
+    EXIT_STATUSES,
+    Parser,
+    UsageError,
+    add_debug_argument,
+    confidence_arg,
+    guarded,
+    probability_arg,
+)
 from verification.certify import Certificate, certify_hlm, successes_needed
 from verification.prism import to_prism
 from verification.reachability import ReachabilityResult, max_reach_graph
@@ -53,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "target with the required probability: builds the high-level model (HLM), "
                     "computes the maximum probability of reaching the target and an optimal "
                     "meta-policy, and compares it with the threshold.",
-        epilog="exit status: 0 holds, 1 does not hold, 2 bad input or usage")
+        epilog=f"exit status: {EXIT_STATUSES}; with --storm also 2 if Storm disagrees")
     p.add_argument("model", metavar="MODEL.yaml", help="model file (version 1, see README)")
     p.add_argument("--threshold", type=probability_arg, metavar="P",
                    help="required probability of reaching the target (overrides the file's)")
@@ -92,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storm", action="store_true",
                    help="recompute the result with Storm and fail (exit 2) if it differs by more "
                         f"than {AGREEMENT_TOL:g}")
+    add_debug_argument(p)
     return p
 
 
@@ -197,20 +208,15 @@ def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``hlm-check``; returns the exit status."""
-    try:
-        args = build_parser().parse_args(argv)
+    """Entry point of ``hlm-check``; returns the exit status (:func:`hlm_cli.common.guarded`)."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+
+    def body() -> int:
+        args = build_parser().parse_args(args_list)
         hlm = build_hlm(load_model(args.model))
         return _report(args, hlm, sys.stdout)
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    except ModelValidationError as exc:
-        for problem in exc.problems:
-            print(f"hlm-check: error: {problem}", file=sys.stderr)
-        return EXIT_ERROR
-    except HLMError as exc:
-        print(f"hlm-check: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+
+    return guarded("hlm-check", args_list, body, each_problem=True)
 
 
 if __name__ == "__main__":

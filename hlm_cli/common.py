@@ -1,11 +1,28 @@
-"""What both commands share: the usage error and the argument types."""
+"""What both commands share: the usage error, the argument types and the exit statuses.
+
+Exit statuses (both commands): 0 holds / met, 1 does not hold / not met (a verdict was reached),
+2 anything else that decided nothing: bad input or usage, a file that cannot be read or
+written, out of memory, and any unexpected error (an *internal error*: one line naming it, the
+traceback only with ``--debug``), 130 interrupted (Ctrl-C; the shell's 128 + SIGINT).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import traceback
+from collections.abc import Callable, Sequence
 from typing import NoReturn
 
-from hlm.errors import HLMError
+from hlm.errors import HLMError, ModelValidationError
+
+EXIT_INTERRUPTED = 130
+"""Interrupted (Ctrl-C): nothing was decided (128 + SIGINT, as shells report it)."""
+EXIT_STATUSES = ("0 holds, 1 does not hold, 2 bad input, usage, an unreadable file, out of memory or an "
+                 "internal error (one line; --debug shows its traceback), 130 interrupted")
+"""The exit statuses both commands share, as their --help epilogs state them."""
+ISSUES = "the project's issue tracker"
 
 
 class UsageError(HLMError):
@@ -36,3 +53,74 @@ def confidence_arg(text: str) -> float:
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"expected a confidence level in (0, 1), found {text}")
     return value
+
+
+def add_debug_argument(p: argparse.ArgumentParser) -> None:
+    """The ``--debug`` flag: an internal error prints its traceback."""
+    p.add_argument("--debug", action="store_true",
+                   help="on an internal error (exit 2), print the traceback as well")
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def guarded(prog: str, argv: Sequence[str], body: Callable[[], int], *,
+            interrupted: str = "interrupted; nothing was decided",
+            each_problem: bool = False) -> int:
+    """Run a command's ``body`` and turn every exception into an exit status and one message line.
+
+    Expected failures (:class:`~hlm.errors.HLMError`: bad input or usage; :class:`OSError`: a file
+    that cannot be read or written) print ``PROG: error: ...``; anything else prints
+    ``PROG: internal error: TYPE: MESSAGE (...)``, with the traceback before it when ``argv``
+    holds ``--debug``. All of these exit 2, never 1 (which means a verdict: "does not hold").
+
+    Args:
+        prog: The command's name, for messages.
+        argv: The command line (read for ``--debug`` only: it must work before parsing does).
+        body: The command; returns its exit status.
+        interrupted: What to say on Ctrl-C (exit :data:`EXIT_INTERRUPTED`).
+        each_problem: Print a :class:`~hlm.errors.ModelValidationError`'s problems one a line.
+    """
+    debug = "--debug" in argv
+    try:
+        return body()
+    except SystemExit as exc:  # --help, --version
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    except ModelValidationError as exc:
+        for problem in (exc.problems if each_problem else (str(exc),)):
+            print(f"{prog}: error: {problem}", file=sys.stderr)
+        return 2
+    except HLMError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # the reader of stdout went away (| head): say nothing more there
+        _silence_stdout()
+        return 2
+    except OSError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except MemoryError:
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: out of memory (MemoryError): the problem is too large for this machine's "
+              "memory", file=sys.stderr)
+        return 2
+    except Exception as exc:  # every other error is a bug: one line, exit 2
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(str(exc))} (please report it at "
+              f"{ISSUES}; --debug shows the traceback)", file=sys.stderr)
+        return 2
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so that the interpreter's last flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass

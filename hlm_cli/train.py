@@ -23,9 +23,13 @@ the known MDP, each subsystem's best snapshot); ``--paper`` selects the
 paper's (raw observations, 300-rollout estimates, the last policy, one
 environment per PPO update). Entry point: ``hlm_cli.train:main``.
 
-Exit status: 0 the threshold was met (with ``--confidence``: certified),
-1 it was not (infeasible, budget spent, or stopped by ``--max-iterations``:
-resume it), 2 bad input or usage.
+Exit status: 0 the threshold was met: every certificate the run requires meets
+the model's threshold T (``--threshold``; with ``--confidence off`` the
+prediction does), and an ``--end-to-end-threshold`` is met as well, never
+instead; 1 it was not (infeasible, budget spent, or stopped by
+``--max-iterations``: resume it); 2 bad input, usage, an unreadable file, out
+of memory or an internal error (one line; ``--debug`` adds the traceback);
+130 interrupted (nothing decided; ``--resume`` continues).
 """
 
 from __future__ import annotations
@@ -37,8 +41,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from hlm.errors import HLMError
-from hlm_cli.common import Parser, UsageError, confidence_arg, probability_arg
+from hlm_cli.common import (
+    Parser,
+    UsageError,
+    add_debug_argument,
+    confidence_arg,
+    guarded,
+    probability_arg,
+)
 from learning.config import OBSERVATIONS, PAPER_PPO, PAPER_SETTINGS, ICRLConfig
 from verification.rounding import lower_fixed, upper_fixed
 
@@ -58,6 +68,13 @@ PAPER_COMPOSITE_STEPS = PAPER_SETTINGS["composite_max_steps"]
 OFF = "off"
 """The value of ``--plateau``, ``--restart`` and ``--confidence`` that turns the setting off."""
 T = TypeVar("T")
+TRAIN_EXIT = ("exit status: 0 met (every certificate the run requires meets the threshold T; with "
+              "--confidence off: the prediction does; an --end-to-end-threshold is checked as well, "
+              "never instead), 1 not met (infeasible, budget spent, or stopped by --max-iterations: "
+              "resume it), 2 bad input, usage, an unreadable file, out of memory or an internal error "
+              "(one line; --debug shows its traceback), 130 interrupted (nothing decided; continue with "
+              "--resume)")
+"""The exit statuses of ``hlm-train`` (and of its plot and export forms: 0 done, 2, 130)."""
 
 
 def _positive(text: str) -> int:
@@ -239,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "2022): synthesize subtask specifications, train the subsystem with the largest "
                     "gap, re-estimate, re-plan, measure the composed system; until the task "
                     "threshold is met. 'hlm-train plot RUN' draws a run.",
-        epilog="exit status: 0 met (certified with --confidence), 1 not met, 2 bad input or usage")
+        epilog=TRAIN_EXIT)
     p.add_argument("model", metavar="MODEL.yaml", help="model file (its success figures are ignored)")
     p.add_argument("--env", default="labyrinth", metavar="ENV|MAP",
                    help="environment: labyrinth (default), small, a map file of your own gridworld "
@@ -264,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "run's or library's from its stored policy, trainer and figures; train only "
                         "what the task still needs (subsystems taken with {from: LIB} are reused "
                         "anyway)")
+    add_debug_argument(p)
     add_config_arguments(p)
     return p
 
@@ -286,6 +304,7 @@ def build_export_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-trainers", action="store_true",
                    help="copy the policies only, not the trainers (smaller; a reused subsystem that "
                         "must train further then starts from a fresh network)")
+    add_debug_argument(p)
     return p
 
 
@@ -302,6 +321,7 @@ def build_plot_parser() -> argparse.ArgumentParser:
                         "(default 20; 0: no maze picture)")
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="the seed of those rollouts (default: the run's seed)")
+    add_debug_argument(p)
     return p
 
 
@@ -532,24 +552,19 @@ def _export(argv: Sequence[str]) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The ``hlm-train`` command; returns the exit status."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        if argv and argv[0] == "plot":
-            return _plot(argv[1:])
-        if argv and argv[0] == "export":
-            return _export(argv[1:])
-        return _train(argv)
-    except HLMError as exc:
-        print(f"hlm-train: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
-    except OSError as exc:
-        print(f"hlm-train: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
-    except KeyboardInterrupt:
-        print("hlm-train: interrupted; continue with --resume (the iteration in progress is lost)",
-              file=sys.stderr)
-        return EXIT_NOT_MET
+    """The ``hlm-train`` command; returns the exit status (:func:`hlm_cli.common.guarded`)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+
+    def body() -> int:
+        if args and args[0] == "plot":
+            return _plot(args[1:])
+        if args and args[0] == "export":
+            return _export(args[1:])
+        return _train(args)
+
+    return guarded("hlm-train", args, body,
+                   interrupted="interrupted: nothing was decided; continue with --resume (the iteration "
+                               "in progress is lost)")
 
 
 if __name__ == "__main__":

@@ -199,3 +199,103 @@ def test_item2_hlm_check_says_the_figures_are_the_librarys_own(
     assert json.loads(capsys.readouterr().out)["libraries"] == []
     assert check([str(plain)]) == 0
     assert "figures of" not in capsys.readouterr().out
+
+
+# -- point 5: exit status 2 for anything unexpected ----------------------------------------------
+
+CORRIDOR = str(TRANSFER / "corridor.yaml")
+
+
+def _raise(exc: BaseException) -> Any:
+    def fail(*args: Any, **kwargs: Any) -> Any:
+        raise exc
+    return fail
+
+
+@pytest.mark.parametrize("exc", [ZeroDivisionError("division by zero"), RecursionError("too deep"),
+                                 OverflowError("math range error"), KeyError("p"),
+                                 AssertionError("a\nb")])
+def test_point5_hlm_check_internal_errors_exit_2_in_one_line(
+        exc: BaseException, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """Point 5: any unexpected exception: exit 2 (never 1, "does not hold"), one line on stderr
+    naming it, no traceback; with --debug, the traceback too."""
+    import hlm_cli.check as cli
+
+    monkeypatch.setattr(cli, "max_reach_graph", _raise(exc))
+    assert check([CORRIDOR, "--threshold", "0.99"]) == 2
+    out, err = capsys.readouterr()
+    name = type(exc).__name__
+    assert err.startswith(f"hlm-check: internal error: {name}: ") and err.count("\n") == 1
+    assert err.rstrip().endswith("(please report it at the project's issue tracker; --debug shows the "
+                                 "traceback)")
+    assert "Traceback" not in err and out == ""
+    assert check([CORRIDOR, "--threshold", "0.99", "--debug"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback (most recent call last):") and f"{name}" in err
+    assert err.splitlines()[-1].startswith(f"hlm-check: internal error: {name}: ")
+
+
+def test_point5_hlm_check_memory_and_interrupts(monkeypatch: pytest.MonkeyPatch,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """Point 5: out of memory exits 2 with its own line; Ctrl-C exits 130 (nothing decided)."""
+    import hlm_cli.check as cli
+
+    monkeypatch.setattr(cli, "max_reach_graph", _raise(MemoryError()))
+    assert check([CORRIDOR]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hlm-check: error: out of memory (MemoryError)") and err.count("\n") == 1
+    monkeypatch.setattr(cli, "max_reach_graph", _raise(KeyboardInterrupt()))
+    assert check([CORRIDOR]) == 130
+    assert capsys.readouterr().err == "hlm-check: interrupted; nothing was decided\n"
+
+
+def test_point5_hlm_train_internal_errors_and_interrupts(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """Point 5: hlm-train: an unexpected exception exits 2 in one line (--debug: the traceback), in
+    the training form and in plot and export; Ctrl-C exits 130, never 1 (not met)."""
+    import learning.plots
+
+    base = [CORRIDOR, "--env", "labyrinth", "--out", str(tmp_path / "run"), *FAST]
+    monkeypatch.setattr(ICRLRun, "start", _raise(ValueError("bad\nthing")))
+    assert train(base) == 2
+    err = capsys.readouterr().err
+    assert err == ("hlm-train: internal error: ValueError: bad thing (please report it at the project's "
+                   "issue tracker; --debug shows the traceback)\n")
+    assert train([*base, "--debug"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last):" in err and err.splitlines()[-1].startswith(
+        "hlm-train: internal error: ValueError: bad thing")
+    monkeypatch.setattr(ICRLRun, "start", _raise(KeyboardInterrupt()))
+    assert train(base) == 130
+    assert "interrupted: nothing was decided; continue with --resume" in capsys.readouterr().err
+    monkeypatch.setattr(learning.plots, "plot_run", _raise(IndexError("list index out of range")))
+    assert train(["plot", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.startswith("hlm-train: internal error: IndexError: list index")
+    monkeypatch.setattr(ICRLRun, "resume", _raise(TypeError("nope")))
+    assert train(["export", str(tmp_path), "--out", str(tmp_path / "lib.yaml")]) == 2
+    assert capsys.readouterr().err.startswith("hlm-train: internal error: TypeError: nope")
+
+
+def test_point5_expected_errors_keep_their_messages(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """Point 5: bad input is still 'error:' (exit 2), not an internal error."""
+    assert check([str(tmp_path / "missing.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hlm-check: error: ") and "internal" not in err
+    assert check(["--no-such-flag"]) == 2
+    assert capsys.readouterr().err.startswith("hlm-check: error: ")
+    assert train([str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hlm-train: error: ") and "internal" not in err
+
+
+@pytest.mark.parametrize("command, argv", [(check, ["--help"]), (train, ["--help"]),
+                                           (train, ["plot", "--help"]), (train, ["export", "--help"])])
+def test_point5_help_states_the_exit_statuses(command: Any, argv: list[str],
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert command(argv) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    if argv == ["--help"]:
+        assert "exit status: 0 " in text and "1 " in text and "130 interrupted" in text
+        assert "internal error (one line; --debug shows its traceback)" in text
+    assert "--debug" in text
