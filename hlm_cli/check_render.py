@@ -11,7 +11,7 @@ from typing import Any, TextIO
 
 from hlm.errors import HLMError
 from hlm.io import format_state
-from hlm.library import sha256_of
+from hlm.library import load_library, sha256_of
 from hlm_cli.check_report import CheckReport
 from verification.rounding import lower_fixed, lower_sig, upper_fixed
 
@@ -87,22 +87,29 @@ def _certificate_json(report: CheckReport) -> dict[str, Any] | None:
 
 
 def _libraries_json(report: CheckReport) -> list[dict[str, Any]]:
-    """Per library the model takes subsystems from: its file, hash and the subsystems whose figures
-    are the library's own (this command measures nothing; it takes them as written)."""
+    """Per library the model takes subsystems from: its file, the file's SHA-256, the library's
+    digest over its content (where the library records one) and the subsystems whose figures are
+    the library's own (this command measures nothing; it takes them as written)."""
     by_library: dict[str, dict[str, Any]] = {}
     for sub in report.hlm.model.subsystems:
         origin = sub.origin
         if origin is None:
             continue
-        entry = by_library.setdefault(origin.library, {
-            "name": origin.library, "file": origin.file, "sha256": _sha256(origin.file), "subsystems": []})
+        entry = by_library.get(origin.library)
+        if entry is None:
+            digest, sealed = _digest(origin.file)
+            entry = by_library[origin.library] = {
+                "name": origin.library, "file": origin.file, "sha256": _sha256(origin.file),
+                "digest": digest, "sealed": sealed, "subsystems": []}
         entry["subsystems"].append(sub.name)
     for entry in by_library.values():
         names = ", ".join(entry["subsystems"])
+        seal = "" if entry["digest"] is None else f", digest {entry['digest']}"
+        if entry["sealed"] is False:
+            seal += ", unsealed: written without a digest, so edits of its figures go unnoticed"
         entry["statement"] = (
             f"figures of {names} from library {entry['name']} ({entry['file']}, sha256 "
-            f"{entry['sha256'] or 'unreadable'}): the library's own, not "
-            "measured by this command")
+            f"{entry['sha256'] or 'unreadable'}{seal}): the library's own, not measured by this command")
     return list(by_library.values())
 
 
@@ -111,6 +118,18 @@ def _sha256(file: str) -> str | None:
         return sha256_of(file)
     except (OSError, HLMError):
         return None
+
+
+def _digest(file: str) -> tuple[str | None, bool | None]:
+    """The library's digest over its content and whether the file recorded it (None, None where
+    this version of :mod:`hlm.library` keeps no digest)."""
+    try:
+        library = load_library(file)
+    except (OSError, HLMError):
+        return None, None
+    digest = getattr(library, "digest", None)
+    sealed = getattr(library, "sealed", None)
+    return (digest if isinstance(digest, str) else None), (sealed if isinstance(sealed, bool) else None)
 
 
 def report_json(report: CheckReport) -> dict[str, Any]:

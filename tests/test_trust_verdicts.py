@@ -192,6 +192,9 @@ def test_item2_hlm_check_says_the_figures_are_the_librarys_own(
     (lib,) = json.loads(capsys.readouterr().out)["libraries"]
     assert lib["name"] == "lab" and lib["subsystems"] == ["c1", "c3", "c8", "c10"]
     assert lib["sha256"] == digest and lib["statement"] == line
+    content_digest = getattr(load_library(TRANSFER / "lab.yaml"), "digest", None)
+    if content_digest is not None:  # hlm.library's digest over the library's figures
+        assert lib["digest"] == content_digest and f"digest {content_digest}" in line
     plain = tmp_path / "plain.yaml"
     plain.write_text("version: 1\ninitial: [0]\ntarget: b\nconditions: {a: [[0]], b: [[1]]}\n"
                      "subsystems:\n  s: {entry: a, exit: b, horizon: 3, success_prob: 0.5}\n")
