@@ -18,7 +18,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from hlm.io import load_model
@@ -26,6 +25,7 @@ from hlm.library import load_library
 from learning.distributed import RayPool
 from learning.estimate import TabularPolicy
 from learning.evaluation import evaluate
+from learning.run_folder import load_policy_table
 from learning.tasks import subsystem_tasks
 from learning.train import SB3PPOTrainer
 from learning.worlds import World, get_world
@@ -51,8 +51,8 @@ def main() -> None:
     task = {s.name: s for s in subsystem_tasks(load_model(ROOT / "models/labyrinth.yaml"))}["c8"]
     ref = load_library(ROOT / "models/transfer/lab.yaml").subsystems["c8"].policy
     assert ref is not None
-    with np.load(ref.path) as f:
-        table = TabularPolicy(grid.live_states, np.asarray(f["probs"]), np.asarray(f["modes"]))
+    probs, modes = load_policy_table(ref.path, n_states=len(grid.live_states))
+    table = TabularPolicy(grid.live_states, probs, modes)
     exact = median_time(lambda: evaluate(grid, table, task, "exact", 300, 1, True))
     rollouts = median_time(lambda: evaluate(grid, table, task, "rollouts", 300, 1, True))
     maze = get_world("point-maze")

@@ -45,17 +45,23 @@ FAULT_ONCE = "HLM_TEST_FAULT_ONCE"
 
 
 def make_trainer(world: EnvAdapter, config: ICRLConfig, task: SubsystemTask, seed: int,
-                 zip_path: str | Path | None) -> SB3PPOTrainer:
-    """A subsystem's trainer: loaded from its zip, or a fresh network seeded with ``seed``."""
+                 zip_path: str | Path | bytes | None, label: str | None = None) -> SB3PPOTrainer:
+    """A subsystem's trainer: loaded from its file (a path or the bytes; the checked loader,
+    :meth:`learning.train.SB3PPOTrainer.load`, ``label`` naming it in errors), or a fresh network
+    seeded with ``seed``.
+
+    Raises:
+        TrainerFileError: A file that is not a trainer file of this project (see the loader).
+    """
     if not isinstance(world, World):
         if zip_path is not None:
-            return SB3PPOTrainer.load(zip_path, adapter=world, task=task)
+            return SB3PPOTrainer.load(zip_path, adapter=world, task=task, label=label)
         return SB3PPOTrainer.for_adapter(world, task, replace(config.ppo, seed=seed))
     grid = world
     obs = config.ppo.observation
     factory = lambda: grid.make_env(obs)  # noqa: E731
     if zip_path is not None:
-        return SB3PPOTrainer.load(zip_path, env_factory=factory, observe=grid.observer(obs))
+        return SB3PPOTrainer.load(zip_path, env_factory=factory, observe=grid.observer(obs), label=label)
     return SB3PPOTrainer(task, replace(config.ppo, seed=seed), env_factory=factory,
                          observe=grid.observer(obs))
 
@@ -103,6 +109,7 @@ class TrainJob:
         train_seed: The seed training starts from.
         eval_seed: The seed of the evaluation.
         tensorboard: A folder for Stable-Baselines3's TensorBoard log, or None.
+        trainer_file: Where the driver read ``trainer_zip`` (for error messages), if known.
     """
 
     name: str
@@ -117,6 +124,7 @@ class TrainJob:
     train_seed: int
     eval_seed: int
     tensorboard: str | None = None
+    trainer_file: str | None = None
 
 
 @dataclass(frozen=True)
@@ -204,12 +212,9 @@ def run_job(job: TrainJob, progress: Callable[[int, int], None] | None = None) -
     """
     _fault_once()
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        zip_path = None
-        if job.trainer_zip is not None:
-            zip_path = Path(tmp) / "trainer.zip"
-            zip_path.write_bytes(job.trainer_zip)
-        trainer = make_trainer(job.world, job.config, job.task, job.init_seed, zip_path)
+    label = job.trainer_file or (f"the trainer file of {job.name!r} sent with its job "
+                                 f"(iteration {job.iteration})")
+    trainer = make_trainer(job.world, job.config, job.task, job.init_seed, job.trainer_zip, label)
     if job.tensorboard is not None:
         trainer.model.tensorboard_log = job.tensorboard
         trainer.tb_log_name = job.name

@@ -438,23 +438,25 @@ class SB3PPOTrainer:
         path.write_bytes(_file_bytes(self._meta(), net))
 
     @classmethod
-    def load(cls, path: str | Path, *, env_factory: EnvFactory | None = None,
+    def load(cls, path: str | Path | bytes, *, env_factory: EnvFactory | None = None,
              observe: Observer | None = None, adapter: EnvAdapter | None = None,
-             task: SubsystemTask | None = None) -> SB3PPOTrainer:
-        """A trainer from a zip written by :meth:`save`; training continues from there.
+             task: SubsystemTask | None = None, label: str | None = None) -> SB3PPOTrainer:
+        """A trainer from a zip written by :meth:`save` (the file, or its bytes); training continues
+        from there.
 
         ``steps_done``, the parameters, the optimizer state and the normalisation's statistics are
         restored; the random streams are not, so continued training is not identical to an
         uninterrupted run. The environment (``env_factory`` and ``observe``, or ``adapter`` with the
         ``task``, whose conditions the zip does not hold) must be passed again; its spaces must be
-        the recorded ones. Nothing in the file is unpickled or run.
+        the recorded ones. Nothing in the file is unpickled or run. ``label`` names the file in
+        error messages (default: the path; bytes: ``<bytes>``).
 
         Raises:
             TrainerFileError: A file :meth:`save` did not write (a Stable-Baselines3 zip, say), or a
                 malformed one; the message names the file and says why.
         """
         torch.set_num_threads(1)
-        label = str(path)
+        label = label if label is not None else "<bytes>" if isinstance(path, bytes) else str(path)
         meta, tensors = _read_file(path, label)
         config = meta["config"]
         subsystem = task if task is not None else meta["subsystem"]
