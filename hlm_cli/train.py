@@ -278,9 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "the ICRL figures per iteration (DIR/icrl) for TensorBoard")
     p.add_argument("--reuse", default=None, metavar="RUN|LIB",
                    help="start every subsystem equal by value (entry, exit, horizon) to one of this "
-                        "run's or library's from its stored policy, trainer and figures; train only "
-                        "what the task still needs (subsystems taken with {from: LIB} are reused "
-                        "anyway)")
+                        "run's or library's from its stored policy and trainer, the policy measured "
+                        "by this run (the library's figures certify nothing here); train only what "
+                        "the task still needs (subsystems taken with {from: LIB} are reused anyway)")
     add_debug_argument(p)
     add_config_arguments(p)
     return p

@@ -195,7 +195,8 @@ class ICRLRun:
 
         Subsystems the model takes from a library (``{from: LIB}``), and with ``reuse`` those equal
         by value to one of its subsystems (:func:`learning.library.reuse_sources`), start from the
-        stored policy, trainer and figures; the others from untrained networks. A model that
+        stored policy and trainer, and the policy is measured as the run measures its own (the
+        library's figures are kept for comparison only); the others from untrained networks. A model that
         names libraries is kept in the run folder written out by value, so that the run needs
         nothing outside it.
 
