@@ -56,7 +56,7 @@ from hlm.fields import (
     rollouts_data,
     state_data,
 )
-from hlm.library import Library, describe_environment, load_library, subsystem_of
+from hlm.library import Library, describe_environment, load_library, sha256_field, subsystem_of
 from hlm.model import Condition, Model, Origin, Subsystem
 
 __all__ = ["FORMAT_VERSION", "dump_model", "format_state", "load_model", "model_data", "parse_model"]
@@ -68,6 +68,7 @@ _TOP_KEYS = {"version": True, "name": False, "state": False, "initial": True, "t
 _SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "success_prob": False,
                    "rollouts": False, "max_success_prob": False, "exact_values": False}
 _FROM_KEYS = {"from": True, "name": False}
+_LIBRARY_KEYS = {"file": True, "sha256": True}
 
 
 def _subsystem(doc: Doc, name: str, value: Any, path: str, coords: tuple[str, ...] | None) -> Subsystem:
@@ -90,7 +91,11 @@ def _subsystem(doc: Doc, name: str, value: Any, path: str, coords: tuple[str, ..
 
 
 def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) -> dict[str, Library]:
-    """The ``library:`` mapping: a name per library file (paths relative to the model file)."""
+    """The ``library:`` mapping: a name per library file (paths relative to the model file).
+
+    A library is ``NAME: FILE``, or ``NAME: {file: FILE, sha256: DIGEST}`` to pin its content
+    digest (:func:`hlm.library.library_digest`): another content is refused.
+    """
     if not isinstance(value, dict) or not value:
         raise doc.error("expected a mapping of library names to library files (lab: runs/lab/"
                         f"subsystems.yaml), found {describe(value)}", "library")
@@ -99,8 +104,17 @@ def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) 
     out: dict[str, Library] = {}
     for name, path in value.items():
         where = f"library.{name}"
-        rel = name_field(doc, path, where)
+        pin = None
+        if isinstance(path, dict):
+            check_keys(doc, path, where, _LIBRARY_KEYS, f"library '{name}' (file and its digest)")
+            rel = name_field(doc, path["file"], f"{where}.file")
+            pin = sha256_field(doc, path["sha256"], f"{where}.sha256")
+        else:
+            rel = name_field(doc, path, where)
         lib = load_library(folder / rel)
+        if pin is not None and lib.digest != pin:
+            raise doc.error(f"library '{name}' ({lib.file}) has content SHA-256 {lib.digest}, this model "
+                            f"pins {pin}: the library changed since the model was written", f"{where}.sha256")
         if lib.coordinates != coords and any(
                 c.region is not None for s in lib.subsystems.values() for c in (*s.entry, s.exit)):
             raise doc.error(f"library '{name}' has region conditions over state: "
@@ -153,7 +167,7 @@ def _from_library(doc: Doc, name: str, value: dict[str, Any], path: str, librari
                     policy=None if sub.policy is None else sub.policy.path,
                     trainer=None if sub.trainer is None else sub.trainer.path,
                     training=dict(sub.training), estimate_rollouts=fig.estimate_rollouts,
-                    cap_reason=fig.cap_reason)
+                    cap_reason=fig.cap_reason, library_sha256=library.digest, library_sealed=library.sealed)
     return Subsystem(
         name=name, entry=tuple(_adopt(conditions, c, lib_name) for c in sub.entry),
         exit=_adopt(conditions, sub.exit, lib_name), horizon=sub.horizon, success_prob=fig.estimate,

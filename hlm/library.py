@@ -35,21 +35,37 @@ one. ``hlm-train export RUN --rollouts N`` measures fresh ``rollouts``.
 
 Every file a library names carries its SHA-256; :func:`load_library`
 checks the files of the subsystems asked for and refuses a missing or
-changed one. A model file names libraries under ``library:`` and takes
-subsystems with ``{from: NAME}`` (:mod:`hlm.io`).
+changed one. Those files are relative paths to regular files inside the
+library file's folder (symbolic links resolved; absolute paths, ``..``,
+devices, FIFOs and directories refused), read with a size cap.
+
+The library carries its own digest (``digest:``, written by
+:func:`dump_library`): the SHA-256 of its canonical content
+(:func:`library_digest`: everything :func:`library_data` holds, the
+environment, conditions, horizons, steps, file references with their hashes,
+training settings and figures, numbers as written), so an edited figure is
+detected as surely as an edited policy file. A library without the line
+(written before digests) is still read, with :attr:`Library.sealed` False:
+edits of it go unnoticed, which the caller states. A model file names
+libraries under ``library:`` (``lab: FILE``, or ``lab: {file: FILE, sha256:
+DIGEST}`` to pin the content) and takes subsystems with ``{from: NAME}``
+(:mod:`hlm.io`).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import re
+import stat
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from hlm.errors import ModelFileError, UnknownNameError, did_you_mean
+from hlm.errors import ModelFileError, ModelReadError, UnknownNameError, did_you_mean
 from hlm.fields import (
     Doc,
     check_keys,
@@ -69,15 +85,21 @@ from hlm.fields import (
     read_file_text,
     rollouts,
     rollouts_data,
+    shown_text,
 )
 from hlm.model import Condition, RolloutCounts, State
+from hlm.numbers import Exact
 
 LIBRARY_FORMAT = 1
 """The library format this version reads and writes."""
 LIBRARY_FILE = "subsystems.yaml"
 """A run folder's library."""
 
-_TOP_KEYS = {"library": True, "environment": True, "state": False, "subsystems": True}
+MAX_POLICY_BYTES = 1 << 30
+"""Largest policy or trainer file a library may name (1 GiB); hashing reads at most this much."""
+
+_TOP_KEYS = {"library": True, "digest": False, "environment": True, "state": False, "subsystems": True}
+_HEX64 = re.compile(r"[0-9a-f]{64}\Z")
 _SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "steps": True, "policy": False,
                    "trainer": False, "training": False, "figures": True}
 _FILE_KEYS = {"file": True, "sha256": True}
@@ -178,6 +200,8 @@ class Library:
         coordinates: The state's coordinate names, for regions; else None.
         subsystems: Its subsystems by name, in file order.
         lines: Line of each dotted path, for messages.
+        sealed: Whether the file recorded its digest (and it matched); False for a library
+            written before digests, whose edits go unnoticed.
     """
 
     file: str
@@ -185,9 +209,15 @@ class Library:
     coordinates: tuple[str, ...] | None
     subsystems: Mapping[str, LibrarySubsystem]
     lines: Mapping[str, int] = field(default_factory=dict, compare=False, repr=False)
+    sealed: bool = field(default=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "subsystems", MappingProxyType(dict(self.subsystems)))
+
+    @property
+    def digest(self) -> str:
+        """The SHA-256 of the library's canonical content (:func:`library_digest`), hex."""
+        return library_digest(self)
 
     def error(self, problem: str, path: str) -> ModelFileError:
         """A located error in this library file."""
@@ -207,22 +237,47 @@ class Library:
                 where = f"subsystems.{name}.{key}.file"
                 try:
                     digest = sha256_of(ref.path)
-                except OSError as exc:
-                    raise self.error(f"cannot read {key} file {ref.path}: {exc.strerror or exc}",
-                                     where) from None
+                except (OSError, ModelReadError) as exc:
+                    reason = exc.problem if isinstance(exc, ModelReadError) else exc.strerror or str(exc)
+                    raise self.error(f"cannot read {key} file {ref.path}: {reason}", where) from None
                 if digest != ref.sha256:
                     raise self.error(
-                        f"{key} file {ref.path} has SHA-256 {digest[:12]}..., the library recorded "
-                        f"{ref.sha256[:12]}...: the file changed after the library was written; "
+                        f"{key} file {ref.path} does not have the SHA-256 the library recorded "
+                        f"({ref.sha256[:12]}...): the file changed after the library was written; "
                         "refusing to use it", f"subsystems.{name}.{key}.sha256")
 
 
-def sha256_of(path: str | os.PathLike[str]) -> str:
-    """The SHA-256 of a file's bytes, hex."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
+def sha256_of(path: str | os.PathLike[str], limit: int = MAX_POLICY_BYTES) -> str:
+    """The SHA-256 of a regular file's bytes, hex, reading at most ``limit`` bytes.
+
+    Raises:
+        OSError: It cannot be opened or read.
+        ModelReadError: It is no regular file (a directory, a device, a FIFO) or larger than ``limit``.
+    """
+    file = os.fspath(path)
+    fd = os.open(file, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ModelReadError("expected a regular file, found "
+                                 + ("a directory" if stat.S_ISDIR(info.st_mode) else
+                                    "a FIFO" if stat.S_ISFIFO(info.st_mode) else "a device or socket"),
+                                 file=file)
+        if info.st_size > limit:
+            raise ModelReadError(f"expected at most {limit // 2 ** 20} MiB, found {info.st_size} bytes",
+                                 file=file)
+        h = hashlib.sha256()
+        size = 0
+        while True:
+            block = os.read(fd, 1 << 20)
+            if not block:
+                break
+            size += len(block)
+            if size > limit:
+                raise ModelReadError(f"expected at most {limit // 2 ** 20} MiB, found more", file=file)
             h.update(block)
+    finally:
+        os.close(fd)
     return h.hexdigest()
 
 
@@ -231,13 +286,42 @@ def describe_environment(environment: Mapping[str, Any], width: int | None = Non
     return ", ".join(f"{k} {str(v)[:width]}" for k, v in environment.items())
 
 
+def sha256_field(doc: Doc, value: Any, path: str) -> str:
+    """A SHA-256 field: 64 lowercase hex digits."""
+    digest = name_field(doc, value, path)
+    if not _HEX64.match(digest):
+        raise doc.error(f"expected a SHA-256 (64 lowercase hex digits), found {shown_text(digest)}", path)
+    return digest
+
+
 def _file_ref(doc: Doc, value: Any, path: str, folder: Path) -> FileRef:
+    """A policy or trainer file: a relative path to a file inside the library file's folder."""
     check_keys(doc, value, path, _FILE_KEYS, "a file reference")
-    file = name_field(doc, value["file"], f"{path}.file")
-    digest = name_field(doc, value["sha256"], f"{path}.sha256")
-    if len(digest) != 64 or any(ch not in "0123456789abcdef" for ch in digest):
-        raise doc.error(f"expected a SHA-256 (64 hex digits), found '{digest}'", f"{path}.sha256")
-    return FileRef(file, digest, os.fspath(folder / file))
+    where = f"{path}.file"
+    file = name_field(doc, value["file"], where)
+    digest = sha256_field(doc, value["sha256"], f"{path}.sha256")
+    rule = ("expected a relative path to a file inside the library's folder (such as "
+            "policies/c1.0006.npz)")
+    parts = file.replace("\\", "/").split("/")
+    if (os.path.isabs(file) or file.startswith(("/", "\\")) or "\\" in file or ".." in parts
+            or (len(file) > 1 and file[1] == ":") or not file.isprintable()):
+        raise doc.error(f"{rule}, found {shown_text(file)}", where)
+    target = folder / file
+    try:
+        base = folder.resolve(strict=False)
+        real = target.resolve(strict=False)
+    except (OSError, RuntimeError) as exc:  # a symbolic-link loop
+        raise doc.error(f"cannot resolve {shown_text(file)}: {exc}", where) from None
+    if not real.is_relative_to(base) or real == base:
+        raise doc.error(f"{rule}, found {shown_text(file)}, which leads to {shown_text(os.fspath(real))} "
+                        "outside it", where)
+    try:
+        mode = os.stat(real).st_mode
+    except OSError:
+        mode = None  # a missing file: check_files says so when the subsystem is used
+    if mode is not None and not stat.S_ISREG(mode):
+        raise doc.error(f"{rule}, found {shown_text(file)}, which is no regular file", where)
+    return FileRef(file, digest, os.fspath(target))
 
 
 def _single(doc: Doc, value: Any, path: str, coords: tuple[str, ...] | None, what: str
@@ -318,7 +402,16 @@ def parse_library(text: str, file: str = "<string>") -> Library:
                      if "trainer" in value else None),
             figures=_figures(doc, value["figures"], f"{path}.figures", coords),
             training=dict(training))
-    return Library(file, dict(raw["environment"]), coords, subsystems, doc.lines)
+    library = Library(file, dict(raw["environment"]), coords, subsystems, doc.lines)
+    if "digest" not in raw:
+        return library
+    recorded = sha256_field(doc, raw["digest"], "digest")
+    actual = library.digest
+    if recorded != actual:
+        raise doc.error(f"the library's content has SHA-256 {actual}, its digest records {recorded}: the "
+                        "library was edited after it was written (its figures, conditions or file "
+                        "references); refusing it", "digest")
+    return replace(library, sealed=True)
 
 
 def load_library(path: str | os.PathLike[str]) -> Library:
@@ -377,6 +470,56 @@ def library_data(library: Library) -> dict[str, Any]:
     return out
 
 
+def _canonical(value: Any) -> str:
+    """Canonical JSON-like text of YAML data: numbers as written, keys in order, types kept apart."""
+    if value is None or isinstance(value, bool):
+        return json.dumps(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return value.decimal() if isinstance(value, Exact) else repr(float(value))
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_canonical(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ",".join(f"{json.dumps(str(k), ensure_ascii=False)}:{_canonical(v)}"
+                              for k, v in value.items()) + "}"
+    return json.dumps(f"{type(value).__name__}:{value}", ensure_ascii=False)
+
+
+def library_digest(library: Library) -> str:
+    """The SHA-256 of the library's canonical content, hex: what ``digest:`` records.
+
+    It covers everything :func:`library_data` holds (the format, environment,
+    coordinates, and per subsystem its conditions, horizon, steps, file references
+    with their hashes, training settings and figures) in file order, numbers as
+    written (``0.9`` and ``0.90`` are one number, ``1`` and ``1.0`` two). Comments
+    and layout are not content.
+    """
+    return hashlib.sha256(_canonical(library_data(library)).encode("utf-8")).hexdigest()
+
+
 def dump_library(library: Library, header: str = "") -> str:
-    """The library as YAML text (``header`` lines become comments at the top)."""
-    return dump_yaml(library_data(library), header)
+    """The library as YAML text with its digest (``header`` lines become comments at the top)."""
+    data = library_data(library)
+    out = {"library": data.pop("library"), "digest": library_digest(library), **data}
+    return dump_yaml(out, header)
+
+
+def stamp_library_file(path: str | os.PathLike[str]) -> str:
+    """Write (or replace) the ``digest:`` line of a library file in place, keeping its layout; the digest.
+
+    For libraries written before digests, and for bundled ones whose files were converted.
+
+    Raises:
+        ModelFileError: The file is no valid library (a wrong digest line is replaced).
+    """
+    file = os.fspath(path)
+    text = read_file_text(file, "subsystem library")
+    lines = [line for line in text.splitlines(keepends=True) if not line.startswith("digest:")]
+    digest = parse_library("".join(lines), file).digest
+    at = next(i for i, line in enumerate(lines) if line.startswith("library:"))
+    lines.insert(at + 1, f"digest: {digest}\n")
+    Path(file).write_text("".join(lines), encoding="utf-8")
+    return digest

@@ -187,6 +187,9 @@ class Origin:
         estimate_rollouts: The counts behind the library's estimate. They chose the policy,
             so they give an estimate, never a bound (certificates do not use them).
         cap_reason: Why the library capped the subsystem (``n_max``, ``plateau``, ...), or None.
+        library_sha256: The library's content digest (:func:`hlm.library.library_digest`), or None.
+        library_sealed: Whether the library file recorded that digest (False: written before
+            digests, so edits of its figures would go unnoticed).
     """
 
     library: str
@@ -200,6 +203,8 @@ class Origin:
     training: Mapping[str, object] = field(default_factory=dict)
     estimate_rollouts: tuple[RolloutCounts, ...] = ()
     cap_reason: str | None = None
+    library_sha256: str | None = None
+    library_sealed: bool = False
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ import yaml
 from hlm.build import build_hlm
 from hlm.errors import HLMError, ModelValidationError
 from hlm.io import dump_model, load_model, parse_model
-from hlm.library import LIBRARY_FILE, library_data, load_library, parse_library
+from hlm.library import LIBRARY_FILE, library_data, load_library, parse_library, stamp_library_file
 from hlm_cli.check import main as check
 from hlm_cli.train import main as train
 from learning.run_folder import read_log
@@ -156,6 +156,7 @@ def test_libraries_of_two_environments_are_refused_together(tmp_path: Path,
     other = text.replace("slip: 0.1", "slip: 0.2")
     assert other != text
     (folder / "other.yaml").write_text(other)
+    stamp_library_file(folder / "other.yaml")  # an honest library of another environment
     (folder / "two.yaml").write_text(
         "version: 1\nlibrary: {lab: lab.yaml, other: other.yaml}\ninitial: [1, 1, 0]\n"
         "target: right_door\nconditions: {}\nsubsystems:\n  c1: {from: lab}\n  c3: {from: other}\n")
@@ -283,11 +284,13 @@ def test_reuse_on_another_environment_is_refused(small_run: Path, tmp_path: Path
     folder = copy_library(tmp_path)
     lib = folder / "lab.yaml"
     lib.write_text(lib.read_text().replace("slip: 0.1", "slip: 0.2"))
+    stamp_library_file(lib)  # an honest library of another environment (an edit is refused otherwise)
     assert train([str(folder / "corridor.yaml"), "--env", "labyrinth", "--out", str(tmp_path / "x"),
                   "--quiet"]) == 2
     assert "its libraries were trained on another environment" in capsys.readouterr().err
     other = tmp_path / "other.yaml"
     other.write_text((small_run / LIBRARY_FILE).read_text().replace("slip: 0.1", "slip: 0.2"))
+    stamp_library_file(other)
     assert train([SMALL, "--env", "small", "--out", str(tmp_path / "y"), "--quiet",
                   "--reuse", str(other)]) == 2
     assert "trained on another environment" in capsys.readouterr().err

@@ -10,20 +10,21 @@ import json
 import os
 import re
 import shutil
-import sys
 import time
-from fractions import Fraction
 from pathlib import Path
 
 import pytest
-import yaml
 
-from hlm import build_hlm
 from hlm.errors import ModelReadError, ModelSchemaError, ModelSyntaxError
 from hlm.fields import MAX_DEPTH, MAX_FILE_BYTES, NAME_RULE
-from hlm.io import dump_model, load_model, parse_model
-from hlm.library import load_library
-from hlm.numbers import Exact, exact_of, parse_decimal
+from hlm.io import load_model, parse_model
+from hlm.library import (
+    dump_library,
+    library_digest,
+    load_library,
+    parse_library,
+    sha256_of,
+)
 from hlm_cli.check import main as check
 from tests.conftest import MODELS
 
@@ -243,3 +244,133 @@ def test_item7_two_disjoint_sets_are_not_merged_by_float_rounding(
     assert check([str(path), "--threshold", "0.5", "--json"]) == 1
     reach = json.loads(capsys.readouterr().out)["check"]
     assert reach["max_probability"] == 0.0 and reach["holds"] is False
+
+
+# -- item 5: library paths stay inside the library's folder -------------------------------------
+
+
+def library_copy(tmp_path: Path) -> Path:
+    shutil.copytree(TRANSFER, tmp_path / "transfer")
+    return tmp_path / "transfer"
+
+
+def edit_policy_file(folder: Path, new: str) -> None:
+    """Point c1's policy at ``new`` and drop the digest line (a library written before digests)."""
+    lib = folder / "lab.yaml"
+    text = lib.read_text().replace("file: lab.files/c1.0022.npz", f"file: {json.dumps(new)}")
+    lib.write_text("".join(line for line in text.splitlines(keepends=True) if not line.startswith("digest:")))
+
+
+@pytest.mark.parametrize("bad", ["/etc/passwd", "../outside.npz", "lab.files/../../outside.npz",
+                                 "lab.files\\c1.0022.npz", "C:/x.npz"])
+def test_item5_library_files_outside_the_folder_refused(tmp_path: Path, bad: str) -> None:
+    folder = library_copy(tmp_path)
+    (tmp_path / "outside.npz").write_bytes(b"secret")
+    edit_policy_file(folder, bad)
+    with pytest.raises(ModelSchemaError, match=re.escape(
+            "subsystems.c1.policy.file: expected a relative path to a file inside the library's folder")):
+        load_library(folder / "lab.yaml")
+
+
+def test_item5_symlink_out_of_the_folder_refused_and_no_digest_of_it_printed(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    secret = tmp_path / "secret.txt"
+    secret.write_bytes(b"not for the library")
+    (folder / "lab.files" / "link.npz").symlink_to(secret)
+    edit_policy_file(folder, "lab.files/link.npz")
+    with pytest.raises(ModelSchemaError, match=re.escape("outside it")) as info:
+        load_library(folder / "lab.yaml")
+    assert sha256_of(secret)[:12] not in str(info.value)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_item5_device_and_fifo_files_refused_without_hanging(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    (folder / "lab.files" / "zero.npz").symlink_to("/dev/zero")
+    edit_policy_file(folder, "lab.files/zero.npz")
+    with pytest.raises(ModelSchemaError, match=re.escape("outside it")):
+        load_library(folder / "lab.yaml")
+    folder2 = library_copy(tmp_path / "b")
+    os.mkfifo(folder2 / "lab.files" / "fifo.npz")
+    edit_policy_file(folder2, "lab.files/fifo.npz")
+    with pytest.raises(ModelSchemaError, match=re.escape("which is no regular file")):
+        load_library(folder2 / "lab.yaml")
+    with pytest.raises(ModelReadError, match=re.escape("expected a regular file, found a FIFO")):
+        sha256_of(folder2 / "lab.files" / "fifo.npz")
+    with pytest.raises(ModelReadError, match=re.escape("expected a regular file, found a device")):
+        sha256_of("/dev/zero")
+
+
+def test_item5_changed_file_message_prints_no_digest_of_the_file(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    policy = folder / "lab.files" / "c1.0022.npz"
+    policy.write_bytes(policy.read_bytes() + b"x")
+    lib = load_library(folder / "lab.yaml")
+    with pytest.raises(ModelSchemaError, match=re.escape(
+            "subsystems.c1.policy.sha256: policy file ")) as info:
+        lib.check_files(["c1"])
+    message = str(info.value)
+    assert "does not have the SHA-256 the library recorded (1dee429a5e37...)" in message
+    assert sha256_of(policy)[:12] not in message
+
+
+# -- point 2: the library's digest covers its figures -------------------------------------------
+
+
+def test_digest_an_edited_figure_is_detected(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    lib = folder / "lab.yaml"
+    assert load_library(lib).sealed
+    lib.write_text(lib.read_text().replace("value: 0.9641003395503327", "value: 0.9941003395503327", 1))
+    with pytest.raises(ModelSchemaError, match=re.escape(
+            f"{lib}:3: digest: the library's content has SHA-256 ")):
+        load_library(lib)
+    assert check([str(folder / "corridor.yaml")]) == 2
+
+
+def test_digest_ignores_comments_and_layout_but_not_number_types(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    lib = folder / "lab.yaml"
+    text = lib.read_text()
+    lib.write_text("# a comment\n" + text.replace("horizon: 100", "horizon:   100  # same"))
+    assert load_library(lib).sealed
+    lib.write_text(text.replace("horizon: 100", "horizon: 100.0", 1))
+    with pytest.raises(ModelSchemaError):
+        load_library(lib)
+
+
+def test_digest_dump_writes_it_and_parse_reads_it_back(tmp_path: Path) -> None:
+    lib = load_library(TRANSFER / "lab.yaml")
+    text = dump_library(lib, "header")
+    assert f"\ndigest: {lib.digest}\n" in text
+    again = parse_library(text, str(TRANSFER / "lab.yaml"))
+    assert again.sealed and again.digest == lib.digest
+    assert library_digest(again) == lib.digest
+
+
+def test_digest_a_library_without_one_loads_unsealed(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    lib = folder / "lab.yaml"
+    lib.write_text("".join(line for line in lib.read_text().splitlines(keepends=True)
+                           if not line.startswith("digest:")))
+    loaded = load_library(lib)
+    assert not loaded.sealed
+    model = load_model(folder / "corridor.yaml")
+    origins = [s.origin for s in model.subsystems if s.origin is not None]
+    assert origins and all(o.library_sha256 == loaded.digest and not o.library_sealed for o in origins)
+
+
+def test_digest_a_model_may_pin_its_library(tmp_path: Path) -> None:
+    folder = library_copy(tmp_path)
+    digest = load_library(folder / "lab.yaml").digest
+    task = folder / "corridor.yaml"
+    text = task.read_text()
+    assert "  lab: lab.yaml" in text
+    task.write_text(text.replace("  lab: lab.yaml", f"  lab: {{file: lab.yaml, sha256: {digest}}}"))
+    model = load_model(task)
+    assert all(s.origin.library_sealed for s in model.subsystems if s.origin is not None)
+    task.write_text(text.replace("  lab: lab.yaml", f"  lab: {{file: lab.yaml, sha256: '{'0' * 64}'}}"))
+    with pytest.raises(ModelSchemaError, match=re.escape(
+            f"library.lab.sha256: library 'lab' ({folder / 'lab.yaml'}) has content SHA-256 {digest}, this "
+            f"model pins {'0' * 64}: the library changed since the model was written")):
+        load_model(task)

@@ -1,5 +1,6 @@
 # Subsystem library exported by hlm-train export (format: hlm/library.py); its files are in lab.files/.
 library: 1
+digest: 68b10500eb2ffee910ee1057a876d9503ca4464df66a566fcecbb38ebf559cec
 environment: {kind: gridworld, map_sha256: b1bc95c120d9a23ab9ea6847291d2377e47375f7b1dca237a9267a250954d055, slip: 0.1}
 subsystems:
   c0:

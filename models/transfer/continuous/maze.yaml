@@ -1,5 +1,6 @@
 # Subsystem library exported by hlm-train export (format: hlm/library.py); its files are in maze.files/.
 library: 1
+digest: dd9dce034410a5a90e40a7af119a0d23e75073dae61caa0747461b5ab26ba278
 environment: {kind: point-maze, map_sha256: b1bc95c120d9a23ab9ea6847291d2377e47375f7b1dca237a9267a250954d055, gymnasium_robotics: 1.4.2,
   mujoco: 4.1.0}
 state: [x, y, vx, vy]
