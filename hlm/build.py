@@ -47,6 +47,7 @@ import operator
 from collections.abc import Callable, Container, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import InitVar, dataclass, field
+from fractions import Fraction
 from itertools import chain, pairwise
 from operator import attrgetter, itemgetter
 from types import MappingProxyType
@@ -65,6 +66,7 @@ from hlm.errors import (
 )
 from hlm.io import format_state
 from hlm.model import Condition, Model, State, Subsystem, as_point
+from hlm.numbers import Exact, exact_of
 from hlm.regions import Relation
 
 StateKind = Literal["inner", "goal", "fail"]
@@ -307,6 +309,39 @@ class HighLevelModel:
                 f"{self.model.source}: no success_prob or rollouts for {', '.join(missing)}; "
                 "give one for every subsystem")
         return self.params({n: float(v) for n, v in values.items() if v is not None})
+
+    def exact_params(self, values: ParamValues) -> tuple[Fraction, ...]:
+        """The success probabilities as exact rationals, in subsystem order, numbers as written.
+
+        A value given as an :class:`hlm.numbers.Exact`, a Fraction or text is taken as it
+        denotes (``0.9`` is 9/10). A plain float equal to the float of the subsystem's figure
+        in the model file (its success_prob, least exact value or rollout rate) is that
+        figure as written: the command line and :meth:`estimates` pass the file's numbers
+        as floats. Any other float is its binary value.
+
+        Raises:
+            ParameterError: As :meth:`params`.
+        """
+        p = self.params(values)
+        given: list[object]
+        if isinstance(values, Mapping):
+            given = [values[n] for n in self.subsystems]
+        elif isinstance(values, np.ndarray):
+            given = [None] * len(self.subsystems)
+        else:
+            given = list(values)
+        out: list[Fraction] = []
+        for c, name in enumerate(self.subsystems):
+            raw = given[c]
+            if isinstance(raw, Exact | Fraction | str):
+                out.append(exact_of(raw))
+                continue
+            written = self.model.subsystem(name).estimate if name in self.model.subsystem_index else None
+            if isinstance(written, Exact) and float(written) == float(p[c]):
+                out.append(written.exact)
+            else:
+                out.append(Fraction(float(p[c])))
+        return tuple(out)
 
     def route(self, policy: Sequence[int | None], start: int | None = None) -> tuple[int, ...]:
         """Subsystems a deterministic meta-policy runs from ``start`` until it stops.

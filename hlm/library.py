@@ -88,7 +88,7 @@ from hlm.fields import (
     shown_text,
 )
 from hlm.model import Condition, RolloutCounts, State
-from hlm.numbers import Exact
+from hlm.numbers import Exact, exact_ratio
 
 LIBRARY_FORMAT = 1
 """The library format this version reads and writes."""
@@ -158,8 +158,8 @@ class Figures:
         if self.rollouts:
             per_state = [r for r in self.rollouts if r.state is not None]
             if per_state:
-                return min(r.success_rate for r in per_state)
-            return sum(r.successes for r in self.rollouts) / max(1, sum(r.trials for r in self.rollouts))
+                return min((exact_ratio(r.successes, r.trials) for r in per_state), key=float)
+            return exact_ratio(sum(r.successes for r in self.rollouts), sum(r.trials for r in self.rollouts))
         return self.value
 
 

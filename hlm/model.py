@@ -27,6 +27,7 @@ from typing import cast
 import numpy as np
 
 from hlm.errors import UndecidableRelationError
+from hlm.numbers import exact_ratio
 from hlm.regions import Region, Relation
 
 Scalar = int | float | str | bool
@@ -239,14 +240,14 @@ class Subsystem:
     @property
     def estimate(self) -> float | None:
         """The success probability to use: success_prob, else the least exact value, else the
-        pooled rollout rate."""
+        pooled rollout rate (an :class:`hlm.numbers.Exact` of successes/trials)."""
         if self.success_prob is not None:
             return self.success_prob
         if self.exact_values:
             return min(v for _, v in self.exact_values)
         trials = sum(r.trials for r in self.rollouts)
         if trials:
-            return sum(r.successes for r in self.rollouts) / trials
+            return exact_ratio(sum(r.successes for r in self.rollouts), trials)
         return None
 
 

@@ -129,3 +129,14 @@ def exact_ratio(numerator: int, denominator: int) -> float:
         return 0.0
     q = Fraction(numerator, denominator)
     return Exact(float(q), q)
+
+
+def as_float(x: float | int | Fraction | str) -> float:
+    """A number as a float that keeps what was written: an :class:`Exact` stays one, a Fraction
+    or text becomes one, any other number a plain float."""
+    if isinstance(x, Exact):
+        return x
+    if isinstance(x, Fraction | str):
+        q = exact_of(x)
+        return Exact(float(q), q)
+    return float(x)

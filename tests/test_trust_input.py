@@ -6,18 +6,21 @@ library, a wrong verdict) and then shows the located error or the right answer.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
 import shutil
 import time
+from fractions import Fraction
 from pathlib import Path
 
 import pytest
 
+from hlm import build_hlm
 from hlm.errors import ModelReadError, ModelSchemaError, ModelSyntaxError
 from hlm.fields import MAX_DEPTH, MAX_FILE_BYTES, NAME_RULE
-from hlm.io import load_model, parse_model
+from hlm.io import dump_model, load_model, parse_model
 from hlm.library import (
     dump_library,
     library_digest,
@@ -25,8 +28,14 @@ from hlm.library import (
     parse_library,
     sha256_of,
 )
+from hlm.numbers import Exact, exact_of, parse_decimal
 from hlm_cli.check import main as check
-from tests.conftest import MODELS
+from tests.conftest import MODELS, requires_storm
+from verification.decide import product_at_least
+from verification.prism import to_prism
+from verification.reachability import max_reach_graph
+from verification.storm import check_prism
+from verification.synthesis import SynthesisProblem
 
 TRANSFER = MODELS / "transfer"
 
@@ -374,3 +383,91 @@ def test_digest_a_model_may_pin_its_library(tmp_path: Path) -> None:
             f"library.lab.sha256: library 'lab' ({folder / 'lab.yaml'}) has content SHA-256 {digest}, this "
             f"model pins {'0' * 64}: the library changed since the model was written")):
         load_model(task)
+
+
+# -- item 8: decimals as written ----------------------------------------------------------------
+
+
+DECIMALS = BASE + "threshold: 0.81\n"
+
+
+def test_item8_decimals_keep_their_rational() -> None:
+    spec = parse_model(DECIMALS)
+    assert isinstance(spec.threshold, Exact) and spec.threshold.exact == Fraction(81, 100)
+    assert exact_of(spec.subsystem("s1").success_prob or 0.0) == Fraction(9, 10)
+    # The floats' own product is below the float 0.81: deciding on floats said "does not hold".
+    assert Fraction(0.9) * Fraction(0.9) < Fraction(0.81)
+    assert exact_of(parse_decimal("0.81")) == Fraction(81, 100) and exact_of(0.81) == Fraction(0.81)
+    assert parse_model(dump_model(spec)) == spec  # written back as written
+
+
+def test_item8_point_nine_squared_meets_point_eight_one_as_hlm_check_decides(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    spec = parse_model(DECIMALS)
+    hlm = build_hlm(spec)
+    assert spec.threshold is not None
+    assert max_reach_graph(hlm, hlm.estimates()).meets(spec.threshold)
+    values = {s.name: float(s.success_prob or 0.0) for s in spec.subsystems}  # as hlm-check passes them
+    assert max_reach_graph(hlm, values).meets(spec.threshold)
+    assert max_reach_graph(hlm, values).meets("0.81") and not max_reach_graph(hlm, values).meets("0.8101")
+    # A computed float keeps its binary value: the float 0.81 is above 81/100.
+    assert not max_reach_graph(hlm, values).meets(0.81)
+    path = tmp_path / "m.yaml"
+    path.write_text(DECIMALS)
+    assert check([str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["check"]["holds"] is True
+
+
+def test_item8_certificates_and_synthesis_use_the_threshold_as_written() -> None:
+    spec = parse_model(DECIMALS)
+    assert spec.threshold is not None
+    assert product_at_least([spec.subsystem("s1").success_prob or 0.0] * 2, spec.threshold)
+    assert not product_at_least([0.9, 0.9], 0.81)  # both binary: the product is below the float 0.81
+    problem = SynthesisProblem.from_model(build_hlm(spec), spec.threshold)
+    assert exact_of(problem.threshold) == Fraction(81, 100)
+
+
+def test_item8_rollout_rates_are_exact() -> None:
+    text = BASE.replace("success_prob: 0.9}\n  s2", "rollouts: {successes: 9, trials: 10}}\n  s2")
+    spec = parse_model(text + "threshold: 0.81\n")
+    assert exact_of(spec.subsystem("s1").estimate or 0.0) == Fraction(9, 10)
+    hlm = build_hlm(spec)
+    assert spec.threshold is not None and max_reach_graph(hlm, hlm.estimates()).meets(spec.threshold)
+
+
+@requires_storm
+def test_item8_storm_exact_mode_agrees(tmp_path: Path) -> None:
+    spec = parse_model(DECIMALS)
+    hlm = build_hlm(spec)
+    export = to_prism(hlm, hlm.estimates(), threshold=spec.threshold)
+    model_path, _ = export.write(tmp_path / "m.prism")
+    storm = check_prism(model_path, exact=True)
+    assert storm.holds is True and abs(storm.value - 0.81) < 1e-15  # Storm: 81/100 >= 81/100
+    assert spec.threshold is not None and max_reach_graph(hlm, hlm.estimates()).meets(spec.threshold)
+
+
+# -- item 9: PRISM export -----------------------------------------------------------------------
+
+
+def test_item9_newline_in_the_model_name_is_refused_before_export() -> None:
+    with pytest.raises(ModelSchemaError, match=re.escape("m.yaml:11: name: expected a model name")):
+        parse_model(BASE + 'name: "x\\nmdp\\nmodule evil"\n', "m.yaml")
+
+
+@requires_storm
+def test_item9_every_text_in_the_export_is_escaped_and_storm_reads_it(tmp_path: Path) -> None:
+    odd = '"a\\nendmodule\\u2028x"'
+    text = BASE.replace("  a: [a]", f"  a: [{odd}]").replace("initial: a", f"initial: {odd}")
+    spec = parse_model(text, "m.yaml")
+    # Names that bypass the parser (a model built in code) are escaped too.
+    spec = dataclasses.replace(spec, name="x\nmodule evil", source="dir\r\nfile.yaml")
+    hlm = build_hlm(spec)
+    export = to_prism(hlm, hlm.estimates(), threshold=0.5)
+    comments = [line for line in export.model.splitlines() if line.startswith("//")]
+    assert "x\\nmodule evil" in export.model and "\\u2028" in export.model
+    assert all(line.isprintable() for line in export.model.splitlines())
+    assert all(line.isprintable() for line in export.properties.splitlines())
+    assert len(comments) == len([line for line in export.model.splitlines() if "//" in line])
+    path, _ = export.write(tmp_path / "m.prism")
+    storm = check_prism(path)
+    assert abs(storm.value - 0.81) < 1e-12

@@ -14,6 +14,13 @@ factors in [0, 1] is within m ulps of the exact one, far less than
 :data:`NEAR` for any route shorter than 10^6 subsystems) and otherwise asks
 for the exact value. Callers pass the exact value lazily, so the rational
 arithmetic runs only at the threshold's edge.
+
+Numbers the user wrote are taken as written: a threshold or factor read from
+a file or the command line is an :class:`hlm.numbers.Exact` (or text, or a
+Fraction), and 0.81 is then 81/100, not the binary float above it, so
+0.9 x 0.9 >= 0.81 holds, as in Storm's and PRISM's exact modes. Numbers the
+toolkit computed (bounds, iterates) are plain floats and keep their binary
+value (:func:`hlm.numbers.exact_of`).
 """
 
 from __future__ import annotations
@@ -21,36 +28,44 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from fractions import Fraction
 
+from hlm.numbers import exact_of
+
+Number = float | Fraction | str
+"""A threshold or factor: a float (an :class:`hlm.numbers.Exact` for a number as written), a
+Fraction or decimal text."""
+
 NEAR = 1e-9
 """Values closer than this to the threshold are decided in exact rational arithmetic."""
 
 
-def exact_product(factors: Iterable[float]) -> Fraction:
-    """The exact product of floats (each float is an exact rational)."""
+def exact_product(factors: Iterable[Number]) -> Fraction:
+    """The exact product of numbers (a plain float is its binary value, an Exact its decimal)."""
     out = Fraction(1)
     for f in factors:
-        out *= Fraction(float(f))
+        out *= exact_of(f)
     return out
 
 
-def at_least(value: float, threshold: float, exact: Callable[[], Fraction]) -> bool:
+def at_least(value: float, threshold: Number, exact: Callable[[], Fraction]) -> bool:
     """Whether the quantity whose float value is ``value`` is >= ``threshold``, decided exactly.
 
     Args:
         value: The quantity as computed in floating point.
-        threshold: The threshold T (a float, so an exact rational).
+        threshold: The threshold T: a float (an :class:`hlm.numbers.Exact` is taken as
+            written), a Fraction or decimal text.
         exact: Returns the quantity's exact value; called only when
             ``|value - T| <= NEAR``.
     """
-    if abs(value - threshold) > NEAR:
-        return value >= threshold
-    return exact() >= Fraction(float(threshold))
+    t = exact_of(threshold)
+    if abs(value - float(t)) > NEAR:
+        return value >= float(t)
+    return exact() >= t
 
 
-def product_at_least(factors: Iterable[float], threshold: float) -> bool:
+def product_at_least(factors: Iterable[Number], threshold: Number) -> bool:
     """Whether the exact product of ``factors`` is >= ``threshold``."""
-    fs = [float(f) for f in factors]
+    fs = list(factors)
     value = 1.0
     for f in fs:
-        value *= f
+        value *= float(exact_of(f)) if isinstance(f, str) else float(f)
     return at_least(value, threshold, lambda: exact_product(fs))

@@ -12,7 +12,10 @@ sets make up the class (:attr:`hlm.build.HLMState.conditions`). PRISM and
 Storm read it; the properties file beside it asks ``Pmax=? [ F "goal" ]``
 and, given a threshold, ``Pmax>=T [ F "goal" ]``.
 
-Subsystem names that are not PRISM identifiers (or are keywords) get an
+Every text written into the files is safe there: names and paths in comments
+pass :func:`comment_text` (one line, control characters escaped; model names
+also follow :data:`hlm.fields.NAME_RULE`), labels and keywords are fixed, and
+subsystem names that are not PRISM identifiers (or are keywords) get an
 identifier; every such renaming is written as a comment
 (``// subsystem "c-1" = c_1``) and returned, and :func:`read_identifiers`
 reads it back, so the mapping is reversible.
@@ -131,6 +134,29 @@ def read_identifiers(model_text: str) -> dict[str, str]:
     return out
 
 
+def comment_text(text: str) -> str:
+    """Text safe inside a PRISM ``//`` comment: one line, every non-printable character escaped.
+
+    A newline (or any control or separator character) in a name or path would end
+    the comment and leave the rest as PRISM code; it is written ``\\n`` or ``\\uXXXX``.
+    """
+    if text.isprintable():
+        return text
+    out = []
+    for ch in text:
+        if ch.isprintable():
+            out.append(ch)
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\r":
+            out.append("\\r")
+        elif ch == "\t":
+            out.append("\\t")
+        else:
+            out.append(f"\\u{ord(ch):04x}" if ord(ch) < 0x10000 else f"\\U{ord(ch):08x}")
+    return "".join(out)
+
+
 def _fmt_prob(x: float) -> str:
     return repr(float(x))
 
@@ -152,7 +178,7 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
     v = STATE_VARIABLE
     spec = hlm.model
     lines = [
-        f"// hlm-toolkit: high-level model of '{spec.name}' ({spec.source})",
+        f"// hlm-toolkit: high-level model of '{comment_text(spec.name)}' ({comment_text(spec.source)})",
         f"// {hlm.n_states} HLM states, {len(hlm.subsystems)} subsystems; "
         f"{v} numbers the HLM states:",
     ]
@@ -167,7 +193,7 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
                 regions += f", ... ({len(st.conditions) - max_listed_states} more)"
             shown = "; ".join(filter(None, [shown, f"conditions {regions}"]))
         line = f"//   {v}={st.index}: {st.label}" + (f"  {shown}" if shown else "")
-        lines.append(line.replace("\r", "\\r").replace("\n", "\\n"))
+        lines.append(comment_text(line))
     renamed = [(n, i) for n, i in ids.items() if n != i]
     if renamed:
         lines.append("// subsystem names mapped to PRISM identifiers:")
@@ -190,7 +216,7 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
               "endmodule", "",
               f'label "goal" = {v}={hlm.goal};',
               f'label "fail" = {v}={fail};', ""]
-    props = [f"// properties of the HLM of '{spec.name}'", 'Pmax=? [ F "goal" ];']
+    props = [f"// properties of the HLM of '{comment_text(spec.name)}'", 'Pmax=? [ F "goal" ];']
     if threshold is not None:
         props.append(f'Pmax>={_fmt_prob(threshold)} [ F "goal" ];')
     return PrismExport(model="\n".join(lines), properties="\n".join(props) + "\n",

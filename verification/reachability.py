@@ -32,7 +32,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from hlm.build import HighLevelModel, ParamValues
 from hlm.errors import ParameterError, did_you_mean
-from verification.decide import at_least
+from hlm.numbers import exact_of
+from verification.decide import Number, at_least
 from verification.mdp import SparseMDP, max_reach_interval_iteration
 
 Method = Literal["graph", "graph-python", "value-iteration"]
@@ -53,6 +54,8 @@ class ReachabilityResult:
         lower: Certified lower bounds (equal to ``values`` for graph methods).
         upper: Certified upper bounds (equal to ``values`` for graph methods).
         iterations: Value-iteration sweeps (0 for graph methods).
+        given: The success probabilities as the caller gave them (numbers as written,
+            for exact verdicts), or None: ``params``.
     """
 
     hlm: HighLevelModel = field(repr=False)
@@ -63,6 +66,7 @@ class ReachabilityResult:
     lower: np.ndarray = field(repr=False)
     upper: np.ndarray = field(repr=False)
     iterations: int = 0
+    given: ParamValues | None = field(default=None, repr=False, compare=False)
 
     @property
     def value(self) -> float:
@@ -79,17 +83,21 @@ class ReachabilityResult:
         """Subsystems the meta-policy runs from the initial state, in order."""
         return tuple(self.hlm.subsystems[c] for c in self.hlm.route(self.policy))
 
-    def meets(self, threshold: float) -> bool:
+    def meets(self, threshold: Number) -> bool:
         """Whether the maximum probability from the initial state is >= ``threshold``, decided exactly.
 
         Within :data:`verification.decide.NEAR` of the threshold the maximum is
         recomputed in rational arithmetic (:func:`exact_max_value`), so a float
-        product that rounds up to T does not pass for one that reaches it.
-        For value iteration the certified lower bound must meet T.
+        product that rounds up to T does not pass for one that reaches it. The
+        success probabilities and T are taken as written where they were read
+        (:meth:`hlm.build.HighLevelModel.exact_params`, :func:`hlm.numbers.exact_of`):
+        0.9 x 0.9 meets 0.81. For value iteration the certified lower bound (a
+        computed float, its binary value) must meet T.
         """
         if self.method == "value-iteration":
-            return float(self.lower[self.hlm.initial]) >= threshold
-        return at_least(self.value, threshold, lambda: exact_max_value(self.hlm, self.params))
+            return Fraction(float(self.lower[self.hlm.initial])) >= exact_of(threshold)
+        given = self.params if self.given is None else self.given
+        return at_least(self.value, threshold, lambda: exact_max_value(self.hlm, given))
 
     @property
     def policy_names(self) -> dict[str, str]:
@@ -127,10 +135,10 @@ def _edges(hlm: HighLevelModel, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _result(hlm: HighLevelModel, p: np.ndarray, values: np.ndarray, policy: list[int | None],
-            method: str) -> ReachabilityResult:
+            method: str, given: ParamValues) -> ReachabilityResult:
     values.setflags(write=False)
     return ReachabilityResult(hlm=hlm, params=p, values=values, policy=tuple(policy),
-                              method=method, lower=values, upper=values)
+                              method=method, lower=values, upper=values, given=given)
 
 
 def max_reach_graph(hlm: HighLevelModel, params: ParamValues) -> ReachabilityResult:
@@ -168,7 +176,7 @@ def max_reach_graph(hlm: HighLevelModel, params: ParamValues) -> ReachabilityRes
     policy: list[int | None] = [None] * n
     for s_, c_ in zip(reached.tolist(), tree_sub[reached].tolist(), strict=True):
         policy[s_] = c_
-    return _result(hlm, p, values, policy, "graph")
+    return _result(hlm, p, values, policy, "graph", params)
 
 
 def needed_value(hlm: HighLevelModel, params: ParamValues, name: str, threshold: float,
@@ -235,7 +243,7 @@ def max_reach_graph_python(hlm: HighLevelModel, params: ParamValues) -> Reachabi
                 values[s] = cand
                 policy[s] = c
                 heapq.heappush(heap, (-cand, s))
-    return _result(hlm, p, values, policy, "graph-python")
+    return _result(hlm, p, values, policy, "graph-python", params)
 
 
 def policy_value(hlm: HighLevelModel, policy: Sequence[int | None], params: ParamValues) -> float:
@@ -256,7 +264,8 @@ def exact_max_value(hlm: HighLevelModel, params: ParamValues, start: int | None 
     """The exact maximum probability of reaching the goal from ``start`` (default: the initial state).
 
     Max-product Dijkstra as :func:`max_reach_graph_python`, in rational
-    arithmetic (every float p_c is an exact rational): the value is the
+    arithmetic (each p_c as written, :meth:`hlm.build.HighLevelModel.exact_params`;
+    a computed float is its binary value): the value is the
     largest exact product of p_c along a path to the goal. Used to decide
     verdicts at the threshold's edge (:meth:`ReachabilityResult.meets`).
     Complexity: O((S + C) log S) comparisons of rationals whose size grows
@@ -265,9 +274,10 @@ def exact_max_value(hlm: HighLevelModel, params: ParamValues, start: int | None 
     p = hlm.params(params)
     target = hlm.initial if start is None else start
     src, dst, sub = _edges(hlm, p)
+    q_exact = hlm.exact_params(params)
     incoming: list[list[tuple[int, Fraction]]] = [[] for _ in range(hlm.n_states)]
     for s, t, c in zip(src.tolist(), dst.tolist(), sub.tolist(), strict=True):
-        incoming[t].append((s, Fraction(float(p[c]))))
+        incoming[t].append((s, q_exact[c]))
     best: dict[int, Fraction] = {hlm.goal: Fraction(1)}
     done: set[int] = set()
     heap: list[tuple[Fraction, int]] = [(Fraction(-1), hlm.goal)]

@@ -41,6 +41,7 @@ import numpy as np
 
 from hlm.build import HighLevelModel
 from hlm.errors import MissingDependencyError, ParameterError, did_you_mean
+from hlm.numbers import as_float
 from verification.decide import product_at_least
 from verification.reachability import ReachabilityResult, max_reach_graph
 
@@ -109,14 +110,14 @@ class SynthesisProblem:
         capped = np.array([cap_values[n] is not None for n in order])
         upper = np.array([1.0 if cap_values[n] is None else cap_values[n] for n in order],
                          dtype=np.float64)
-        return cls(hlm=hlm, threshold=float(threshold), lower=lower, upper=upper, capped=capped,
+        return cls(hlm=hlm, threshold=as_float(threshold), lower=lower, upper=upper, capped=capped,
                    estimated=estimated)
 
     @classmethod
     def unrefined(cls, hlm: HighLevelModel, threshold: float) -> SynthesisProblem:
         """Equations (1)-(5): no estimates, no caps (0 <= p_c <= 1)."""
         n = len(hlm.subsystems)
-        return cls(hlm=hlm, threshold=float(threshold), lower=np.zeros(n), upper=np.ones(n),
+        return cls(hlm=hlm, threshold=as_float(threshold), lower=np.zeros(n), upper=np.ones(n),
                    capped=np.zeros(n, dtype=bool), estimated=np.zeros(n, dtype=bool))
 
     def objective(self, spec: np.ndarray) -> float:
