@@ -124,7 +124,7 @@ def _complete(hlm: HighLevelModel, values: dict[str, float | None]) -> dict[str,
             f"{hlm.model.source}: no success_prob, exact_values or rollouts for {', '.join(missing)}; "
             "give them in the file or with --instantiate NAME=P (or ask what they must reach with "
             "--synthesize)")
-    return {k: float(v) for k, v in values.items() if v is not None}
+    return {k: v for k, v in values.items() if v is not None}  # as written: exact verdicts use the decimals
 
 
 def _storm(hlm: HighLevelModel, values: dict[str, float], threshold: float | None,

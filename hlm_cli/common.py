@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from typing import NoReturn
 
 from hlm.errors import HLMError, ModelValidationError
+from hlm.numbers import parse_decimal
 
 EXIT_INTERRUPTED = 130
 """Interrupted (Ctrl-C): nothing was decided (128 + SIGINT, as shells report it)."""
@@ -37,9 +38,9 @@ class Parser(argparse.ArgumentParser):
 
 
 def probability_arg(text: str) -> float:
-    """argparse type: a probability in [0, 1]."""
+    """argparse type: a probability in [0, 1], as written (an :class:`hlm.numbers.Exact`: 0.81 is 81/100)."""
     try:
-        value = float(text)
+        value = parse_decimal(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], found '{text}'") from None
     if not 0.0 <= value <= 1.0:

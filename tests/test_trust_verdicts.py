@@ -302,3 +302,25 @@ def test_point5_help_states_the_exit_statuses(command: Any, argv: list[str],
         assert "exit status: 0 " in text and "1 " in text and "130 interrupted" in text
         assert "internal error (one line; --debug shows its traceback)" in text
     assert "--debug" in text
+
+
+_TWO_NINES = """version: 1
+initial: 0
+target: c
+conditions: {a: [0], b: [1], c: [2]}
+subsystems:
+  s1: {entry: a, exit: b, horizon: 1, success_prob: 0.9}
+  s2: {entry: b, exit: c, horizon: 1, success_prob: 0.9}
+"""
+
+
+@pytest.mark.parametrize("extra", [[], ["--instantiate", "s1=0.9"], ["--json"]])
+def test_item8_command_line_decimals_are_decided_as_written(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str]) -> None:
+    """Item 8 from the command line: --threshold 0.81 (and --instantiate 0.9) are 81/100 and 9/10,
+    so 0.9 x 0.9 meets 0.81 as Storm and PRISM in exact mode say; 0.81 + 1 ulp does not."""
+    model = tmp_path / "two.yaml"
+    model.write_text(_TWO_NINES)
+    assert check([str(model), "--threshold", "0.81", *extra]) == 0
+    capsys.readouterr()
+    assert check([str(model), "--threshold", "0.8100000000000001", *extra]) == 1
