@@ -313,35 +313,34 @@ class HighLevelModel:
     def exact_params(self, values: ParamValues) -> tuple[Fraction, ...]:
         """The success probabilities as exact rationals, in subsystem order, numbers as written.
 
-        A value given as an :class:`hlm.numbers.Exact`, a Fraction or text is taken as it
-        denotes (``0.9`` is 9/10). A plain float equal to the float of the subsystem's figure
-        in the model file (its success_prob, least exact value or rollout rate) is that
-        figure as written: the command line and :meth:`estimates` pass the file's numbers
-        as floats. Any other float is its binary value.
+        A value given as an :class:`hlm.numbers.Exact` (the model file's figures, see
+        :meth:`written_estimates`; a number parsed from the command line), a Fraction or text
+        is taken as it denotes (``0.9`` is 9/10). Any other float (an array, a computed
+        bound or specification) is its binary value.
 
         Raises:
             ParameterError: As :meth:`params`.
         """
         p = self.params(values)
-        given: list[object]
         if isinstance(values, Mapping):
-            given = [values[n] for n in self.subsystems]
+            given: list[object] = [values[n] for n in self.subsystems]
         elif isinstance(values, np.ndarray):
             given = [None] * len(self.subsystems)
         else:
             given = list(values)
-        out: list[Fraction] = []
-        for c, name in enumerate(self.subsystems):
-            raw = given[c]
-            if isinstance(raw, Exact | Fraction | str):
-                out.append(exact_of(raw))
-                continue
-            written = self.model.subsystem(name).estimate if name in self.model.subsystem_index else None
-            if isinstance(written, Exact) and float(written) == float(p[c]):
-                out.append(written.exact)
-            else:
-                out.append(Fraction(float(p[c])))
-        return tuple(out)
+        return tuple(exact_of(raw) if isinstance(raw, Exact | Fraction | str) else Fraction(float(p[c]))
+                     for c, raw in enumerate(given))
+
+    def written_estimates(self) -> dict[str, float]:
+        """The model file's success estimates by subsystem, as read (:class:`hlm.numbers.Exact`
+        where the file wrote a decimal or counts): pass these, not :meth:`estimates`' array, where
+        a verdict must take the file's numbers as written.
+
+        Raises:
+            ParameterError: Some subsystem has no estimate; all of them are named.
+        """
+        self.estimates()  # raises, naming the subsystems without one
+        return {s.name: s.estimate for s in self.model.subsystems if s.estimate is not None}
 
     def route(self, policy: Sequence[int | None], start: int | None = None) -> tuple[int, ...]:
         """Subsystems a deterministic meta-policy runs from ``start`` until it stops.

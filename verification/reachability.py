@@ -344,11 +344,12 @@ def max_reach_probability(hlm: HighLevelModel, params: ParamValues | None = None
 
     Args:
         hlm: The HLM.
-        params: Success probabilities; default: the model file's estimates.
+        params: Success probabilities; default: the model file's estimates as written
+            (:meth:`hlm.build.HighLevelModel.written_estimates`).
         method: ``graph`` (exact, default), ``graph-python`` (reference) or
             ``value-iteration`` (sound bounds).
     """
-    values = hlm.estimates() if params is None else params
+    values = hlm.written_estimates() if params is None else params
     if method == "graph":
         return max_reach_graph(hlm, values)
     if method == "graph-python":
