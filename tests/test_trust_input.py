@@ -417,8 +417,6 @@ def test_item8_point_nine_squared_meets_point_eight_one_through_the_verification
     assert max_reach_graph(hlm, {"s1": "0.9", "s2": Fraction(9, 10)}).meets(parse_decimal("0.81"))
 
 
-@pytest.mark.xfail(reason="needs hlm_cli/check.py: probability_arg to return hlm.numbers.parse_decimal(text) "
-                          "and _complete to keep the values (no float()); see /tmp/notes_H2.md")
 def test_item8_hlm_check_says_point_nine_squared_meets_point_eight_one(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "m.yaml"
