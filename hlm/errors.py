@@ -10,6 +10,17 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
+MAX_MESSAGE = 600
+"""Longest message part kept whole: a value found in a hostile file may be megabytes long."""
+
+
+def shorten(text: str, limit: int = MAX_MESSAGE) -> str:
+    """``text``, or its start and end with the number of characters cut between them."""
+    if len(text) <= limit:
+        return text
+    head, tail = text[: limit * 2 // 3], text[-(limit // 3):]
+    return f"{head}...({len(text) - len(head) - len(tail)} characters cut)...{tail}"
+
 
 class HLMError(Exception):
     """Base class of every error hlm-toolkit raises on purpose."""
@@ -27,11 +38,11 @@ class ModelFileError(HLMError):
 
     def __init__(self, problem: str, *, file: str = "<string>", path: str = "",
                  line: int | None = None) -> None:
-        self.file = file
-        self.path = path
+        self.file = shorten(file)
+        self.path = shorten(path)
         self.line = line
-        self.problem = problem
-        super().__init__(self.location() + problem)
+        self.problem = shorten(problem)
+        super().__init__(self.location() + self.problem)
 
     def location(self) -> str:
         """The ``file:line: path: `` prefix of the message."""

@@ -11,6 +11,7 @@ bad input. :func:`state_data`, :func:`condition_data` and
 
 from __future__ import annotations
 
+import importlib
 import math
 import os
 import stat
@@ -25,10 +26,13 @@ from hlm.model import Condition, RolloutCounts, Scalar, State
 from hlm.numbers import Exact, from_text
 from hlm.regions import Ball, Box, Constraint, Region
 
-MAX_FILE_BYTES = 32 * 1024 * 1024
-"""Largest model or library file read (32 MiB); a larger file (or text) is refused before parsing."""
+MAX_FILE_BYTES = 8 * 1024 * 1024
+"""Largest model or library file read (8 MiB); a larger file (or text) is refused before parsing."""
 MAX_DEPTH = 64
 """Deepest nesting of lists and mappings a document may have; deeper documents are refused."""
+MAX_NODES = 200_000
+"""Most YAML nodes (scalars, lists, mappings) a document may have: about 50,000 listed states of
+three coordinates, parsed in about 4 s here; a larger document is refused as it is read."""
 MAX_INTEGER = 2 ** 53
 """Counts (rollouts, steps, horizons) must lie below this: every integer up to it is a float exactly."""
 MAX_NAME_LENGTH = 100
@@ -437,21 +441,45 @@ def format_state(state: State) -> str:
 
 
 
-class _Loader(yaml.SafeLoader):
-    """The safe loader, refusing anchors, aliases and nesting deeper than :data:`MAX_DEPTH`.
+if yaml.__with_libyaml__:
+    _CParser: Any = importlib.import_module("yaml._yaml").CParser
+
+    class _Events(_CParser):  # type: ignore[misc]
+        """YAML events from libyaml's parser (about ten times faster than PyYAML's)."""
+
+        def __init__(self, text: str) -> None:
+            _CParser.__init__(self, text)
+else:  # pragma: no cover - a PyYAML built without libyaml
+    class _Events(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser):  # type: ignore[no-redef]
+        """YAML events from PyYAML's own parser."""
+
+        def __init__(self, text: str) -> None:
+            yaml.reader.Reader.__init__(self, text)
+            yaml.scanner.Scanner.__init__(self)
+            yaml.parser.Parser.__init__(self)
+
+
+class _Loader(yaml.composer.Composer, _Events, yaml.constructor.SafeConstructor, yaml.resolver.Resolver):
+    """The safe loader, refusing anchors, aliases, nesting deeper than :data:`MAX_DEPTH` and
+    documents of more than :data:`MAX_NODES` nodes.
 
     Aliases let a few hundred bytes stand for billions of nodes (or for a node inside
-    itself); no model or library needs them. The composer recurses per level, so the
-    depth is bounded before it recurses further. Decimals become :class:`hlm.numbers.Exact`.
+    itself); no model or library needs them. PyYAML's composer (Python, over libyaml's
+    events where PyYAML has libyaml) recurses per level, so the depth is bounded before it
+    recurses further. Decimals become :class:`hlm.numbers.Exact`.
     """
 
     def __init__(self, text: str, file: str) -> None:
-        super().__init__(text)
+        _Events.__init__(self, text)
+        yaml.constructor.SafeConstructor.__init__(self)
+        yaml.resolver.Resolver.__init__(self)
+        yaml.composer.Composer.__init__(self)
         self.file = file
         self.depth = 0
+        self.nodes = 0
 
     def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
-        event = self.peek_event()  # type: ignore[no-untyped-call]
+        event = self.peek_event()
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
             kind = "alias" if isinstance(event, yaml.AliasEvent) else "anchor"
             sign = "*" if kind == "alias" else "&"
@@ -459,6 +487,10 @@ class _Loader(yaml.SafeLoader):
                 f"expected plain YAML without anchors and aliases (&name, *name), found the {kind} "
                 f"{sign}{str(getattr(event, 'anchor', ''))[:40]}; write the value out",
                 file=self.file, line=event.start_mark.line + 1)
+        self.nodes += 1
+        if self.nodes > MAX_NODES:
+            raise ModelSyntaxError(f"expected at most {MAX_NODES} YAML nodes (values, lists and mappings), "
+                                   "found more", file=self.file, line=event.start_mark.line + 1)
         self.depth += 1
         try:
             if self.depth > MAX_DEPTH:
@@ -506,8 +538,9 @@ def read_document(text: str, file: str, what: str, as_mapping: str) -> tuple[Doc
         raise ModelSyntaxError(f"expected {what} of at most {MAX_FILE_BYTES // 2 ** 20} MiB, found "
                                f"{len(text)} characters", file=file)
     doc = Doc(file)
-    loader = _Loader(text, file)
+    loader = None
     try:
+        loader = _Loader(text, file)
         node = loader.get_single_node()
         if node is None:
             raise ModelSchemaError(f"the file is empty; expected {what}", file=file)
@@ -517,10 +550,16 @@ def read_document(text: str, file: str, what: str, as_mapping: str) -> tuple[Doc
         problem = " ".join(str(x) for x in (exc.context, exc.problem) if x)
         raise ModelSyntaxError(f"YAML syntax error: {problem}", file=file,
                                line=mark.line + 1 if mark else None) from None
+    except yaml.reader.ReaderError as exc:  # a character YAML does not allow (NUL, most control codes)
+        line = text.count("\n", 0, max(0, exc.position)) + 1
+        code = ord(exc.character) if isinstance(exc.character, str) else int(exc.character)
+        raise ModelSyntaxError(f"YAML syntax error: the character U+{code:04X} is not allowed in YAML "
+                               "text", file=file, line=line) from None
     except yaml.YAMLError as exc:
         raise ModelSyntaxError(f"YAML error: {exc}", file=file) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     if not isinstance(raw, dict):
         raise doc.error(f"expected {as_mapping}, found {describe(raw)}", "")
     return doc, raw

@@ -15,7 +15,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
-from hlm.errors import HLMError, ModelValidationError
+from hlm.errors import MAX_MESSAGE, HLMError, ModelValidationError, shorten
 from hlm.numbers import parse_decimal
 
 EXIT_INTERRUPTED = 130
@@ -62,8 +62,12 @@ def add_debug_argument(p: argparse.ArgumentParser) -> None:
                    help="on an internal error (exit 2), print the traceback as well")
 
 
+MAX_PROBLEMS = 50
+"""Problems of one model printed at most (the rest are counted)."""
+
+
 def _one_line(text: str) -> str:
-    return " ".join(text.split())
+    return shorten(" ".join(text.split()))
 
 
 def guarded(prog: str, argv: Sequence[str], body: Callable[[], int], *,
@@ -89,17 +93,20 @@ def guarded(prog: str, argv: Sequence[str], body: Callable[[], int], *,
     except SystemExit as exc:  # --help, --version
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     except ModelValidationError as exc:
-        for problem in (exc.problems if each_problem else (str(exc),)):
-            print(f"{prog}: error: {problem}", file=sys.stderr)
+        problems = [str(p) for p in exc.problems] if each_problem else [str(exc)]
+        for problem in problems[:MAX_PROBLEMS]:
+            print(f"{prog}: error: {shorten(problem)}", file=sys.stderr)
+        if len(problems) > MAX_PROBLEMS:
+            print(f"{prog}: error: ... and {len(problems) - MAX_PROBLEMS} more problems", file=sys.stderr)
         return 2
     except HLMError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {shorten(str(exc), 4 * MAX_MESSAGE)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader of stdout went away (| head): say nothing more there
         _silence_stdout()
         return 2
     except OSError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {shorten(str(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: {interrupted}", file=sys.stderr)

@@ -16,10 +16,11 @@ from fractions import Fraction
 from pathlib import Path
 
 import pytest
+import yaml
 
 from hlm import build_hlm
 from hlm.errors import ModelReadError, ModelSchemaError, ModelSyntaxError
-from hlm.fields import MAX_DEPTH, MAX_FILE_BYTES, NAME_RULE
+from hlm.fields import MAX_DEPTH, MAX_FILE_BYTES, MAX_NODES, NAME_RULE
 from hlm.io import dump_model, load_model, parse_model
 from hlm.library import (
     dump_library,
@@ -87,12 +88,17 @@ def test_item4_alias_without_anchor_in_a_value_refused() -> None:
         parse_model(text, "m.yaml")
 
 
-def test_item4_deep_nesting_refused_without_recursion_error() -> None:
-    depth = 100_000
+@pytest.mark.parametrize(("depth", "message"), [
+    (MAX_DEPTH + 1, f"m.yaml:2: expected lists and mappings nested at most {MAX_DEPTH} deep, found deeper "
+                    "nesting"),
+    # libyaml's parser stops at its own limit first (PyYAML without libyaml reaches ours)
+    (100_000, "m.yaml:2: " + ("YAML syntax error: while increasing flow level exceeded maximum nesting depth"
+                              if yaml.__with_libyaml__ else
+                              f"expected lists and mappings nested at most {MAX_DEPTH} deep"))])
+def test_item4_deep_nesting_refused_without_recursion_error(depth: int, message: str) -> None:
     text = "version: 1\ninitial: " + "[" * depth + "]" * depth + "\n"
     start = time.perf_counter()
-    with pytest.raises(ModelSyntaxError, match=re.escape(
-            f"m.yaml:2: expected lists and mappings nested at most {MAX_DEPTH} deep, found deeper nesting")):
+    with pytest.raises(ModelSyntaxError, match=re.escape(message)):
         parse_model(text, "m.yaml")
     assert time.perf_counter() - start < 10.0
     # As deep as allowed still loads (and then fails on its content, not on its depth).
@@ -110,7 +116,7 @@ def test_item4_large_text_refused_before_parsing(tmp_path: Path) -> None:
             f"{big}: cannot read the model file: expected at most {MAX_FILE_BYTES // 2 ** 20} MiB, "
             "found a larger file")):
         load_model(big)
-    with pytest.raises(ModelSyntaxError, match=re.escape("of at most 32 MiB")):
+    with pytest.raises(ModelSyntaxError, match=re.escape(f"of at most {MAX_FILE_BYTES // 2 ** 20} MiB")):
         parse_model(BASE + " " * MAX_FILE_BYTES)
 
 
@@ -479,3 +485,24 @@ def test_item9_every_text_in_the_export_is_escaped_and_storm_reads_it(tmp_path: 
     path, _ = export.write(tmp_path / "m.prism")
     storm = check_prism(path)
     assert abs(storm.value - 0.81) < 1e-12
+
+
+def test_item4_node_budget_bounds_parsing_time() -> None:
+    """Item 4: a document of more than MAX_NODES nodes is refused as it is read, in bounded time
+    (found by bench/fuzz.py: 10,000 repeated list items took 10 s in PyYAML's pure-Python parser)."""
+    n = MAX_NODES // 4 + 1
+    states = ", ".join(f"[{i}, {i}, 0]" for i in range(n))
+    text = BASE.replace("conditions:\n", "conditions:\n  big: [" + states + "]\n", 1)
+    start = time.perf_counter()
+    with pytest.raises(ModelSyntaxError, match=re.escape(f"expected at most {MAX_NODES} YAML nodes")):
+        parse_model(text, "m.yaml")
+    assert time.perf_counter() - start < 10.0
+
+
+@pytest.mark.parametrize("char", ["\x00", "\x13", "\ufffe"])
+def test_item4_characters_yaml_refuses_are_located_errors(char: str) -> None:
+    """Item 4 (found by bench/fuzz.py): a NUL or control character is a located syntax error, not a
+    ReaderError traceback."""
+    with pytest.raises(ModelSyntaxError, match=re.escape(
+            f"m.yaml:2: YAML syntax error: the character U+{ord(char):04X} is not allowed")):
+        parse_model("version: 1\nname: a" + char + "b\n", "m.yaml")
