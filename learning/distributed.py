@@ -42,9 +42,12 @@ does not in a network namespace whose ``lo`` is down, where Ray would retry
 its services for minutes); for ``address`` ``HOST:PORT`` or
 ``ray://HOST:PORT``, that something accepts a connection there. Then
 ``ray.init`` itself gets :data:`CONNECT_TIMEOUT_S` seconds (the environment
-variable ``HLM_RAY_TIMEOUT`` or the ``timeout`` argument replace it). Any
-failure is one :class:`DistributedError` line (an ``HLMError``: the command
-lines exit with status 2). While Ray starts, what its C++ core writes to
+variable ``HLM_RAY_TIMEOUT`` or the ``timeout`` argument replace it). A
+failed check or a connection error is one :class:`DistributedError` line (an
+``HLMError``: the command lines exit with status 2). A ``ray.init`` still
+waiting after the time-out cannot be interrupted (it waits in C++; Ray
+itself would end the process a minute later), so the process then writes
+one ``PROG: error: ...`` line and exits with status 2. While Ray starts, what its C++ core writes to
 the standard error (its retries and time-outs) goes to a log file, which a
 failure's message names, not to the terminal.
 """
@@ -141,56 +144,50 @@ def check_reachable(address: str | None, timeout: float) -> None:
                                f"at {target[0]}:{target[1]} within {wait:g} s ({exc})") from None
 
 
-def _stderr_is_fd2() -> bool:
-    """Whether ``sys.stderr`` writes to descriptor 2 (not so under a test's capture)."""
-    try:
-        return sys.stderr.fileno() == 2
-    except (AttributeError, OSError, ValueError):
-        return False
+EXIT_STATUS = 2
+"""The exit status of a process whose Ray did not start in time (the command lines' for an HLMError)."""
 
 
 def _within(seconds: float, what: str, start: Callable[[], None]) -> None:
-    """Run ``start`` (``ray.init``), at most ``seconds``, its standard error in a log file meanwhile.
+    """Run ``start`` (``ray.init``) with at most ``seconds``, its standard error in a log file meanwhile.
+
+    ``ray.init`` must run in the main thread (in another one its connections fail), and while it
+    waits for its services it stays in C++, where neither an exception nor a signal handler reaches
+    it; Ray itself ends the process after a minute of failing to reach them. So a watchdog thread
+    ends the process sooner: after ``seconds`` it writes one line, ``PROG: error: ...``, to the
+    standard error and exits with :data:`EXIT_STATUS` (Ray's processes end with it).
 
     Raises:
-        DistributedError: ``start`` raised, or did not return in time (it is left behind in a daemon
-            thread; Ray's processes end with this one).
+        DistributedError: ``start`` raised a connection error.
     """
     fd, log = tempfile.mkstemp(prefix="hlm-ray-", suffix=".log")
-    outcome: dict[str, BaseException] = {}
-
-    def run() -> None:
-        try:
-            start()
-        except BaseException as exc:  # handed to the caller's thread
-            outcome["error"] = exc
-
     sys.stderr.flush()
     saved = os.dup(2)
     os.dup2(fd, 2)
     os.close(fd)
+    done = threading.Event()
+
+    def watchdog() -> None:
+        if done.wait(seconds):
+            return
+        prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] not in ("", "-c") else "python"
+        message = (f"{prog}: error: {what}: Ray did not start within {seconds:g} s (set {TIMEOUT_VARIABLE} "
+                   f"to wait longer; Ray's messages are in {log})\n")
+        os.write(saved, message.encode("utf-8", "backslashreplace"))
+        os._exit(EXIT_STATUS)
+
+    threading.Thread(target=watchdog, name="ray-init-watchdog", daemon=True).start()
     try:
-        thread = threading.Thread(target=run, name="ray-init", daemon=True)
-        thread.start()
-        thread.join(seconds)
+        start()
+    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
+        text = str(exc).strip()
+        first = text.splitlines()[0] if text else type(exc).__name__
+        raise DistributedError(f"{what}: {first} (Ray's messages are in {log})") from None
     finally:
+        done.set()
         sys.stderr.flush()
-        if thread.is_alive() and _stderr_is_fd2():
-            # Ray's thread goes on writing to descriptor 2: leave that on the log, and give Python's
-            # own standard error (the command's message) the terminal
-            sys.stderr = os.fdopen(os.dup(saved), "w", buffering=1, errors="backslashreplace")
-        else:
-            os.dup2(saved, 2)
+        os.dup2(saved, 2)
         os.close(saved)
-    if thread.is_alive():
-        raise DistributedError(f"{what}: Ray did not start within {seconds:g} s (set {TIMEOUT_VARIABLE} "
-                               f"to wait longer; Ray's messages are in {log})")
-    error = outcome.get("error")
-    if error is not None:
-        if isinstance(error, ConnectionError | RuntimeError | ValueError | TimeoutError):
-            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-            raise DistributedError(f"{what}: {first} (Ray's messages are in {log})") from None
-        raise error
     os.unlink(log)
 
 

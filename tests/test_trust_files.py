@@ -623,7 +623,8 @@ except d.DistributedError as exc:
 def test_item_11_without_loopback_the_pool_and_the_command_fail_fast(tmp_path: Path) -> None:
     """In a network namespace whose lo is down (Ray retried its services there for minutes): the
     loopback check fails at once; without it, ray.init is cut off after the timeout, its time-outs in a
-    log file, not on the terminal; hlm-train --workers 2 exits 2 with one line."""
+    log file, not on the terminal, and the process exits 2 with one line (Ray waits in C++, where
+    nothing interrupts it); hlm-train --workers 2 exits 2 with one line."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(
         ["unshare", "-n", sys.executable, "-c", SCRIPT, "precheck"],
@@ -635,6 +636,7 @@ def test_item_11_without_loopback_the_pool_and_the_command_fail_fast(tmp_path: P
     )
     assert "DistributedError after" in out.stdout, out.stdout + out.stderr[-2000:]
     assert "the loopback interface (127.0.0.1) carries no connection" in out.stdout
+    t0 = time.perf_counter()
     out = subprocess.run(
         ["unshare", "-n", sys.executable, "-c", SCRIPT, "no-precheck"],
         capture_output=True,
@@ -643,10 +645,17 @@ def test_item_11_without_loopback_the_pool_and_the_command_fail_fast(tmp_path: P
         env=env,
         timeout=120,
     )
-    assert "Ray did not start within 3 s" in out.stdout, out.stdout + out.stderr[-2000:]
-    seconds = float(out.stdout.split("after ")[1].split(" s")[0])
-    assert seconds < 30
-    assert "GCS" not in out.stderr, out.stderr[-2000:]
+    assert time.perf_counter() - t0 < 40  # Ray alone: minutes of GCS time-outs
+    assert out.returncode == 2, out.stdout + out.stderr[-2000:]
+    (line,) = out.stderr.strip().splitlines()  # Ray's time-outs went to the log, not here
+    assert re.fullmatch(
+        r"python: error: cannot start or reach a Ray cluster \(local\): Ray did not start within 3 s "
+        r"\(set HLM_RAY_TIMEOUT to wait longer; Ray's messages are in (\S+)\)",
+        line,
+    ), line
+    log = Path(line.rsplit(" in ", 1)[1].rstrip(")"))
+    assert re.match(r"\[\d{4}-\d\d-\d\d [\d:,]+ [WIE] ", log.read_text())  # Ray's own lines, off the terminal
+    log.unlink()
     run = subprocess.run(
         [
             "unshare",
