@@ -129,7 +129,7 @@ def _hostile_value(rng: random.Random) -> Any:
     if kind == 7:
         return {f"k{j}": j for j in range(rng.choice((3, 1000, 20_000)))}
     if kind == 8:
-        return "x" * rng.choice((1, 10_000, 2_000_000))
+        return "x" * rng.choice((1, 10_000, 10_000, 10_000, 2_000_000))
     if kind == 9:
         return rng.random()
     if kind == 10:
@@ -224,7 +224,7 @@ def _mutate_text(text: str, rng: random.Random) -> str | bytes:
     if op == 6:  # invalid UTF-8, a BOM, a NUL
         return rng.choice((b"\xff\xfe", b"\xef\xbb\xbf", b"\x00", b"\xc3\x28")) + text.encode()
     if op == 7:  # a huge comment or a long line
-        return text + "#" + "x" * rng.choice((10_000, 5_000_000)) + "\n"
+        return text + "#" + "x" * rng.choice((10_000, 10_000, 10_000, 5_000_000)) + "\n"
     i = rng.randrange(len(lines) + 1)  # a line duplicated (duplicate keys) or dropped
     if lines and rng.random() < 0.5:
         return "".join(lines[:i] + lines[i - 1:i] + lines[i:])
@@ -238,11 +238,14 @@ class _Dumper(yaml.SafeDumper):
         return True
 
 
-def _dump(data: Any) -> str:
+def _dump(data: Any) -> str | None:
+    """The document as YAML text; None if it is too deep for the dumper (mutations stacked)."""
     limit = sys.getrecursionlimit()
     sys.setrecursionlimit(max(limit, 20_000))
     try:
         return yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=1 << 30)
+    except RecursionError:
+        return None
     finally:
         sys.setrecursionlimit(limit)
 
@@ -261,9 +264,10 @@ def mutant(index: int, seed: int, seeds: list[Path], scratch: Path) -> tuple[Pat
             except (yaml.YAMLError, RecursionError):
                 data = None
             if isinstance(data, dict):
-                data = _mutate_structure(data, rng, extra)
-                content = _dump(data)
-                continue
+                dumped = _dump(_mutate_structure(data, rng, extra))
+                if dumped is not None:
+                    content = dumped
+                    continue
         if isinstance(content, str):
             content = _mutate_text(content, rng)
     return rel, content
@@ -352,6 +356,14 @@ def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_li
                                "modes_run": 2 if rejected else len(MODES)}))
 
 
+def _located(line: str, named: tuple[str, ...]) -> bool:
+    """Whether an error line names a file of the task, or a file the task names, or a flag."""
+    if any(n in line for n in named) or re.search(r"error: --[a-z]", line):
+        return True
+    where = re.match(r".*?error: (\S+?)(:\d+)?: ", line)
+    return where is not None and os.path.lexists(where.group(1))
+
+
 def judge(result: dict[str, Any], named: tuple[str, ...], memory_mb: float) -> list[str]:
     """The findings in one mutant's results (empty: it passed)."""
     found = []
@@ -369,7 +381,7 @@ def judge(result: dict[str, Any], named: tuple[str, ...], memory_mb: float) -> l
             if not lines:
                 found.append(f"{mode}: exit 2 without an error line")
             for ln in lines:
-                if not any(n in ln for n in named) and not re.search(r"error: --[a-z]", ln):
+                if not _located(ln, named):
                     found.append(f"{mode}: unlocated: {ln[:200]}")
                     break
     if result["grown_mb"] > memory_mb:

@@ -26,8 +26,9 @@ from hlm.model import Condition, RolloutCounts, Scalar, State
 from hlm.numbers import Exact, from_text
 from hlm.regions import Ball, Box, Constraint, Region
 
-MAX_FILE_BYTES = 8 * 1024 * 1024
-"""Largest model or library file read (8 MiB); a larger file (or text) is refused before parsing."""
+MAX_FILE_BYTES = 4 * 1024 * 1024
+"""Largest model or library file read (4 MiB, far above any bundled one's 25 kB, and above a
+:data:`MAX_NODES` document's size); a larger file (or text) is refused before parsing."""
 MAX_DEPTH = 64
 """Deepest nesting of lists and mappings a document may have; deeper documents are refused."""
 MAX_NODES = 200_000
