@@ -231,7 +231,7 @@ def _mutate_text(text: str, rng: random.Random) -> str | bytes:
     return "".join(lines[:i] + lines[i + 1:])
 
 
-class _Dumper(yaml.SafeDumper):
+class _Dumper(yaml.CSafeDumper):
     """Writes repeated objects out in full (an alias is a text mutation of its own)."""
 
     def ignore_aliases(self, data: Any) -> bool:
@@ -260,7 +260,7 @@ def mutant(index: int, seed: int, seeds: list[Path], scratch: Path) -> tuple[Pat
     for _ in range(rng.choice((1, 1, 2, 3))):
         if rng.random() < 0.65 and isinstance(content, str):
             try:
-                data = yaml.safe_load(content)
+                data = yaml.load(content, Loader=yaml.CSafeLoader)
             except (yaml.YAMLError, RecursionError):
                 data = None
             if isinstance(data, dict):
