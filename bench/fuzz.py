@@ -138,10 +138,11 @@ def _hostile_value(rng: random.Random) -> Any:
 
 
 def _nodes(data: Any) -> list[tuple[tuple[Any, ...], Any]]:
-    """(path, node) of the nodes of a document, the first 50 items of each list, 30 levels deep."""
+    """(path, node) of the first 5,000 nodes of a document, the first 50 items of each list, 30 levels
+    deep (a document of aliases that a previous mutation wrote may stand for billions)."""
     out: list[tuple[tuple[Any, ...], Any]] = []
     stack: list[tuple[tuple[Any, ...], Any]] = [((), data)]
-    while stack:
+    while stack and len(out) < 5_000:
         path, node = stack.pop()
         out.append((path, node))
         if len(path) >= 30:
@@ -231,6 +232,25 @@ def _mutate_text(text: str, rng: random.Random) -> str | bytes:
     return "".join(lines[:i] + lines[i + 1:])
 
 
+MAX_MUTANT_NODES = 400_000
+"""Mutants keep at most this many nodes (twice the loader's budget), so that making them stays cheap."""
+
+
+def _small(data: Any) -> bool:
+    """Whether a document has at most :data:`MAX_MUTANT_NODES` nodes (repeated objects counted each time)."""
+    count, stack = 0, [data]
+    while stack:
+        node = stack.pop()
+        count += 1
+        if count > MAX_MUTANT_NODES:
+            return False
+        if isinstance(node, dict):
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return True
+
+
 class _Dumper(yaml.CSafeDumper):
     """Writes repeated objects out in full (an alias is a text mutation of its own)."""
 
@@ -264,7 +284,8 @@ def mutant(index: int, seed: int, seeds: list[Path], scratch: Path) -> tuple[Pat
             except (yaml.YAMLError, RecursionError):
                 data = None
             if isinstance(data, dict):
-                dumped = _dump(_mutate_structure(data, rng, extra))
+                data = _mutate_structure(data, rng, extra)
+                dumped = _dump(data) if _small(data) else None
                 if dumped is not None:
                     content = dumped
                     continue
@@ -460,6 +481,8 @@ def worker(args: argparse.Namespace) -> None:
         import pyomo.environ  # noqa: F401
     seeds = seed_files()
     scratch = _scratch()
+    cap = 8 << 30  # the worker itself (making mutants) never takes the machine's memory
+    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     try:
         with open(args.results, "w") as f:
             for i in range(args.start + args.worker, args.start + args.mutants, args.jobs):
