@@ -450,6 +450,7 @@ def run_one(index: int, args: argparse.Namespace, seeds: list[Path], scratch: Pa
     seconds = time.perf_counter() - t0
     file.write_bytes(original)
     findings: list[str]
+    grown_mb = None
     if timed_out:
         findings = [f"time: a run over {args.time_limit} s"]
         runs: list[dict[str, Any]] = []
@@ -457,12 +458,13 @@ def run_one(index: int, args: argparse.Namespace, seeds: list[Path], scratch: Pa
         findings, runs = ["child died without a result"], []
     else:
         result = json.loads(out.read_text())
-        runs = result["runs"]
+        runs, grown_mb = result["runs"], round(result["grown_mb"], 1)
         findings = judge(result, named, args.memory_mb)
     statuses = [r["status"] for r in runs]
     return {"index": index, "seed_file": str(rel), "library": task is not None, "seconds": round(seconds, 3),
             "findings": findings, "rejected": bool(runs) and runs[0]["status"] == 2,
-            "statuses": statuses, "mode_seconds": [r.get("seconds", 0.0) for r in runs]}
+            "statuses": statuses, "mode_seconds": [r.get("seconds", 0.0) for r in runs],
+            "grown_mb": grown_mb}
 
 
 def _scratch() -> Path:
@@ -507,6 +509,7 @@ def summarize(lines: list[dict[str, Any]], wall: float) -> dict[str, Any]:
             "slowest_s": max((r["seconds"] for r in lines), default=0.0),
             "over_time_limit": sum(any(f.startswith("time") for f in r["findings"]) for r in lines),
             "over_memory_limit": sum(any(f.startswith("memory") for f in r["findings"]) for r in lines),
+            "most_memory_growth_mb": max((r.get("grown_mb") or 0.0 for r in lines), default=0.0),
             "first_failures": [{k: r[k] for k in ("index", "seed_file", "findings")} for r in failing[:20]],
             "wall_s": round(wall, 1)}
 
