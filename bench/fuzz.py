@@ -244,10 +244,10 @@ def _small(data: Any) -> bool:
         count += 1
         if count > MAX_MUTANT_NODES:
             return False
-        if isinstance(node, dict):
-            stack.extend(node.values())
-        elif isinstance(node, list):
-            stack.extend(node)
+        items = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        if count + len(stack) + len(items) > MAX_MUTANT_NODES:
+            return False
+        stack.extend(items)
     return True
 
 
