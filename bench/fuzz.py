@@ -562,6 +562,7 @@ def main(argv: list[str] | None = None) -> int:
                  for ln in Path(f"{tmp}/{k}.jsonl").read_text().splitlines()]
     lines.sort(key=lambda r: r["index"])
     summary = summarize(lines, time.perf_counter() - t0)
+    summary["workers_failed"] = [k for k, code in enumerate(codes) if code]  # their mutants are missing
     if args.out:
         Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in lines))
         Path(args.out).with_suffix(".summary.json").write_text(json.dumps(summary, indent=1) + "\n")
