@@ -21,7 +21,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import TextIO
+from typing import Any, TextIO
 
 from hlm.build import HighLevelModel, build_hlm
 from hlm.errors import ParameterError, did_you_mean
@@ -37,12 +37,16 @@ from hlm_cli.common import (
     confidence_arg,
     guarded,
     probability_arg,
+    seconds_arg,
 )
 from verification.certify import Certificate, certify_hlm, successes_needed
 from verification.prism import to_prism
 from verification.reachability import ReachabilityResult, max_reach_graph
 from verification.storm import check_hlm
 from verification.synthesis import SynthesisProblem, SynthesisResult, synthesize
+
+SYNTHESIS_TIME_LIMIT_S = 60.0
+"""--synthesize's default search time; the bound a hostile model file can make a solver run."""
 
 
 def _overrides(text: str) -> dict[str, float]:
@@ -82,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", choices=("exact", "minlp"), default="exact",
                    help="--synthesize's solver: exact (structural, default) or minlp (McCormick "
                         "branch-and-bound with HiGHS)")
+    p.add_argument("--time-limit", type=seconds_arg, default=SYNTHESIS_TIME_LIMIT_S, metavar="S",
+                   help="seconds --synthesize's solver may search (default "
+                        f"{SYNTHESIS_TIME_LIMIT_S:g}); past them it prints the best specification "
+                        "found, verified to meet the threshold, as 'not proven optimal' with its "
+                        "gap to the solver's lower bound")
     p.add_argument("--seed-minlp", action="store_true",
                    help="start --solver minlp from the exact solver's solution (faster; the answer is "
                         "then not independent of the exact solver, and the output says so)")
@@ -140,7 +149,9 @@ def _synthesis(args: argparse.Namespace, hlm: HighLevelModel, threshold: float
     problem = SynthesisProblem.from_model(hlm, threshold, estimates=args.instantiate)
     if args.seed_minlp and args.solver != "minlp":
         raise UsageError("--seed-minlp applies to --solver minlp only")
-    options = {"seed_incumbent": True} if args.seed_minlp else {}
+    options: dict[str, Any] = {"time_limit": args.time_limit}
+    if args.seed_minlp:
+        options["seed_incumbent"] = True
     return problem, synthesize(hlm, threshold, solver=args.solver, problem=problem, **options)
 
 

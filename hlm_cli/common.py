@@ -56,6 +56,17 @@ def confidence_arg(text: str) -> float:
     return value
 
 
+def seconds_arg(text: str) -> float:
+    """argparse type: a positive, finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, found '{text}'") from None
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive, finite number of seconds, found {text}")
+    return value
+
+
 def add_debug_argument(p: argparse.ArgumentParser) -> None:
     """The ``--debug`` flag: an internal error prints its traceback."""
     p.add_argument("--debug", action="store_true",

@@ -23,7 +23,6 @@ from verification.exact_synthesis import solve_exact
 from verification.external_solvers import (
     ExternalResult,
     ExternalSolver,
-    _rows,
     bound_violation,
     is_available,
     solve_external,
@@ -31,6 +30,7 @@ from verification.external_solvers import (
 )
 from verification.reachability import max_reach_graph
 from verification.synthesis import SynthesisProblem, SynthesisResult, synthesis_model
+from verification.synthesis_problem import program_rows
 
 requires_gurobi = pytest.mark.skipif(not is_available("gurobi"),
                                      reason="needs gurobipy: pip install gurobipy")
@@ -180,7 +180,7 @@ def test_rows_are_the_pyomo_model(problem: SynthesisProblem, data: st.DataObject
     import pyomo.environ as pyo
 
     model = synthesis_model(problem)
-    rows = _rows(problem)
+    rows = program_rows(problem)
     unit = st.floats(0.0, 1.0, allow_nan=False)
     p = np.array([data.draw(unit) for _ in range(rows.n_sub)])
     x = np.array([data.draw(unit) for _ in rows.choice_subsystem])

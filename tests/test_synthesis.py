@@ -278,3 +278,42 @@ def test_minlp_is_independent_unless_seeded(capsys: pytest.CaptureFixture[str]) 
     assert main([model, "--threshold", "0.95", "--synthesize", "--solver", "minlp", "--seed-minlp"]) == 0
     assert "(minlp (seeded by exact) solver," in capsys.readouterr().out
     assert main([model, "--threshold", "0.95", "--synthesize", "--seed-minlp"]) == 2
+
+
+@requires_synthesis
+@pytest.mark.parametrize("name", ["labyrinth_1e6_steps.yaml", "continuous_labyrinth.yaml"])
+def test_bilinear_form_built_directly_is_the_pyomo_programs(name: str) -> None:
+    """mccormick.bilinear_form (no Pyomo) states the program read_bilinear reads from synthesis_model."""
+    from verification.mccormick import BilinearForm, bilinear_form, read_bilinear
+
+    hlm = load_hlm(str(MODELS / name))
+    problem = SynthesisProblem.from_model(hlm, 0.95)
+    direct, p_cols = bilinear_form(problem)
+    model = synthesis_model(problem)
+    read = read_bilinear(model)
+    # The direct form's column of each Pyomo variable, by name.
+    names = {v: i for i, v in enumerate(direct.variables)}
+    to_direct = np.array([names[v.name] for v in read.variables])
+    assert sorted(to_direct.tolist()) == list(range(direct.n_vars))
+    assert [names[model.P[c].name] for c in range(len(hlm.subsystems))] == p_cols.tolist()
+    np.testing.assert_array_equal(direct.lower[to_direct], read.lower)
+    np.testing.assert_array_equal(direct.upper[to_direct], read.upper)
+    pairs_read = {tuple(sorted(to_direct[list(pq)].tolist())) for pq in read.pairs}
+    pairs_direct = {tuple(sorted(pq.tolist())) for pq in direct.pairs}
+    assert pairs_read == pairs_direct and len(pairs_direct) == len(direct.pairs)
+
+    def rows(f: BilinearForm, cols: np.ndarray) -> set[tuple[object, ...]]:
+        """Each row as (bounds, {variable or product: coefficient}) in the direct form's columns."""
+        key: list[tuple[object, ...]]
+        key = [("v", int(c)) for c in cols] + [
+            ("w", *sorted(cols[list(pq)].tolist())) for pq in f.pairs]
+        out: set[tuple[object, ...]] = set()
+        for r in range(f.matrix.shape[0]):
+            row = f.matrix.getrow(r)
+            terms = frozenset((key[j], float(a)) for j, a in zip(row.indices, row.data, strict=True))
+            out.add((float(f.row_lower[r]), float(f.row_upper[r]), terms))
+        return out
+
+    assert rows(read, to_direct) == rows(direct, np.arange(direct.n_vars))
+    np.testing.assert_array_equal(direct.cost[:direct.n_vars][to_direct], read.cost[:read.n_vars])
+    assert direct.offset == pytest.approx(read.offset, abs=1e-12)

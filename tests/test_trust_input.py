@@ -506,3 +506,23 @@ def test_item4_characters_yaml_refuses_are_located_errors(char: str) -> None:
     with pytest.raises(ModelSyntaxError, match=re.escape(
             f"m.yaml:2: YAML syntax error: the character U+{ord(char):04X} is not allowed")):
         parse_model("version: 1\nname: a" + char + "b\n", "m.yaml")
+
+
+def test_item4_synthesis_stops_at_its_stated_time_limit(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """A valid model whose branch-and-bound needs seconds (the continuous labyrinth without c4:
+    a route of five subsystems) stops at --time-limit with the best specification it verified."""
+    text = (MODELS / "continuous_labyrinth.yaml").read_text()
+    line = "  c4: {entry: start_south_door, exit: lava_lower_door, horizon: 600}\n"
+    assert line in text
+    model = tmp_path / "no_c4.yaml"
+    model.write_text(text.replace(line, ""))
+    t0 = time.perf_counter()
+    code = check([str(model), "--synthesize", "--solver", "minlp", "--time-limit", "0.5", "--json"])
+    seconds = time.perf_counter() - t0
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert doc["synthesis"]["status"] == "limit"
+    assert doc["synthesis"]["gap"] > 0 and doc["synthesis"]["objective"] > doc["synthesis"]["bound"]
+    assert seconds < 0.5 + 3.0  # the limit plus loading and one node's work
+    assert check([str(model), "--synthesize", "--time-limit", "-1"]) == 2

@@ -43,6 +43,7 @@ import numpy as np
 
 from hlm.errors import MissingDependencyError
 from verification.synthesis import SynthesisProblem
+from verification.synthesis_problem import ProgramRows, program_rows
 
 ExternalStatus = Literal["optimal", "infeasible", "limit", "error"]
 ExternalSolver = Literal["gurobi", "scip"]
@@ -118,36 +119,6 @@ def _import(solver: ExternalSolver) -> Any:
         raise MissingDependencyError(_MODULES[solver], "compare") from None
 
 
-@dataclass(frozen=True)
-class _Rows:
-    """The rows of :func:`verification.synthesis.synthesis_model`, solver-neutral.
-
-    ``flow`` holds, per inner HLM state in state order, (choices out, choices
-    in, right-hand side); ``task`` the choices into the goal. A choice k in a
-    bilinear term multiplies P[choice_subsystem[k]] and X[k].
-    """
-
-    n_sub: int
-    choice_subsystem: list[int]
-    flow: list[tuple[list[int], list[int], float]]
-    task: list[int]
-
-
-def _rows(problem: SynthesisProblem) -> _Rows:
-    hlm = problem.hlm
-    cs = hlm.choice_state.tolist()
-    cc = hlm.choice_subsystem.tolist()
-    into: dict[int, list[int]] = {}
-    out_of: dict[int, list[int]] = {}
-    for k, (s, c) in enumerate(zip(cs, cc, strict=True)):
-        out_of.setdefault(s, []).append(k)
-        into.setdefault(hlm.succ[c], []).append(k)
-    flow = [(out_of.get(s.index, []), into.get(s.index, []), 1.0 if s.index == hlm.initial else 0.0)
-            for s in hlm.states if s.kind == "inner"]
-    return _Rows(n_sub=len(hlm.subsystems), choice_subsystem=cc, flow=flow,
-                 task=into.get(hlm.goal, []))
-
-
 def solve_gurobi(problem: SynthesisProblem, *, time_limit: float | None = 60.0,
                  rel_gap: float = 1e-6, seed: int = 0, threads: int | None = None) -> ExternalResult:
     """The decomposition problem by Gurobi's nonconvex MIQCP solver (``NonConvex=2``).
@@ -167,7 +138,7 @@ def solve_gurobi(problem: SynthesisProblem, *, time_limit: float | None = 60.0,
     """
     gp = _import("gurobi")
     t0 = time.perf_counter()
-    rows = _rows(problem)
+    rows = program_rows(problem)
     env = gp.Env(empty=True)
     env.setParam("OutputFlag", 0)
     try:
@@ -189,7 +160,7 @@ def solve_gurobi(problem: SynthesisProblem, *, time_limit: float | None = 60.0,
         env.dispose()
 
 
-def _gurobi_solve(gp: Any, model: Any, problem: SynthesisProblem, rows: _Rows, t0: float, *,
+def _gurobi_solve(gp: Any, model: Any, problem: SynthesisProblem, rows: ProgramRows, t0: float, *,
                   time_limit: float | None, rel_gap: float, seed: int, threads: int | None
                   ) -> ExternalResult:
     grb = gp.GRB
@@ -266,7 +237,7 @@ def solve_scip(problem: SynthesisProblem, *, time_limit: float | None = 60.0,
     """
     scip = _import("scip")
     t0 = time.perf_counter()
-    rows = _rows(problem)
+    rows = program_rows(problem)
     model = scip.Model("decomposition")
     model.hideOutput()
     lower, upper = problem.lower.tolist(), problem.upper.tolist()

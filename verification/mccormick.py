@@ -19,7 +19,8 @@ splitting at that value. Because the branched variables' boxes shrink to
 points, the envelopes become exact and the lower bound converges.
 
 :func:`solve_branch_and_bound` applies it to the decomposition problem
-(:func:`verification.synthesis.synthesis_model`), branching on the p boxes,
+(:func:`bilinear_form`: the rows of :func:`verification.synthesis.synthesis_model`
+built as arrays), branching on the p boxes,
 seeds the incumbent with the structural exact solver (or not), and turns
 every node's LP solution into a feasible specification through the path its
 p prefers. It stops at a relative gap <= 1e-6 and otherwise reports the
@@ -44,7 +45,7 @@ from verification.synthesis_problem import (
     SynthesisResult,
     infeasible_result,
     path_specification,
-    synthesis_model,
+    program_rows,
     trivial_result,
     verify_spec,
 )
@@ -153,6 +154,63 @@ def read_bilinear(model: Any) -> BilinearForm:
         pairs=pairs, matrix=matrix,
         row_lower=np.array([r[2] for r in rows]), row_upper=np.array([r[3] for r in rows]),
         cost=cost, offset=float(orepn.constant), column=columns)
+
+
+def bilinear_form(problem: SynthesisProblem) -> tuple[BilinearForm, np.ndarray]:
+    """The decomposition program's bilinear form, built from its rows without Pyomo.
+
+    The same program as ``read_bilinear(synthesis_model(problem))`` (a test
+    compares the two): columns ``P[0..C-1]`` then ``X[0..K-1]``, one product
+    column per choice that enters an inner state or the goal, in the order the
+    rows first use them. Building it directly spares the import of Pyomo
+    (about 3 s here, most of a small problem's time).
+
+    Returns:
+        The form and the columns of ``P``.
+    """
+    rows = program_rows(problem)
+    n_sub, cc = rows.n_sub, rows.choice_subsystem
+    n = n_sub + len(cc)
+    pair_col: dict[int, int] = {}  # choice -> product column (offset by n)
+    r_idx: list[int] = []
+    c_idx: list[int] = []
+    vals: list[float] = []
+    row_lower: list[float] = []
+    row_upper: list[float] = []
+
+    def product(r: int, k: int, a: float) -> None:
+        j = pair_col.setdefault(k, len(pair_col))
+        r_idx.append(r)
+        c_idx.append(n + j)
+        vals.append(a)
+
+    for r, (out, into, rhs) in enumerate(rows.flow):
+        for k in out:
+            r_idx.append(r)
+            c_idx.append(n_sub + k)
+            vals.append(1.0)
+        for k in into:
+            product(r, k, -1.0)
+        row_lower.append(rhs)
+        row_upper.append(rhs)
+    for k in rows.task:
+        product(len(rows.flow), k, 1.0)
+    row_lower.append(float(problem.threshold))
+    row_upper.append(np.inf)
+    n_cols = n + len(pair_col)
+    pairs = np.array([(cc[k], n_sub + k) for k in sorted(pair_col, key=pair_col.__getitem__)],
+                     dtype=np.int64).reshape(-1, 2)
+    cost = np.zeros(n_cols)
+    cost[:n_sub] = 1.0
+    form = BilinearForm(
+        variables=tuple([f"P[{c}]" for c in range(n_sub)] + [f"X[{k}]" for k in range(len(cc))]),
+        lower=np.concatenate([np.asarray(problem.lower, dtype=float), np.zeros(len(cc))]),
+        upper=np.concatenate([np.asarray(problem.upper, dtype=float), np.ones(len(cc))]),
+        pairs=pairs,
+        matrix=sp.csr_matrix((vals, (r_idx, c_idx)), shape=(len(row_lower), n_cols)),
+        row_lower=np.array(row_lower), row_upper=np.array(row_upper), cost=cost,
+        offset=-float(np.sum(np.asarray(problem.lower, dtype=float))))
+    return form, np.arange(n_sub)
 
 
 def _product_bounds(lo_u: np.ndarray, hi_u: np.ndarray, lo_v: np.ndarray, hi_v: np.ndarray
@@ -314,9 +372,7 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
     if trivial is not None:
         return trivial
     hlm = problem.hlm
-    model = synthesis_model(problem)
-    form = read_bilinear(model)
-    p_cols = np.array([form.column_of(model.P[c]) for c in range(len(hlm.subsystems))])
+    form, p_cols = bilinear_form(problem)
     lp = _LP(form)
     tighten = Propagator(form)
 

@@ -295,31 +295,58 @@ def synthesis_model(problem: SynthesisProblem) -> Any:
     except ImportError:
         raise MissingDependencyError("pyomo", "synthesis") from None
     hlm = problem.hlm
-    cs = hlm.choice_state.tolist()
-    cc = hlm.choice_subsystem.tolist()
-    succ = hlm.succ
+    rows = program_rows(problem)
+    cc = rows.choice_subsystem
+    inner = [s.index for s in hlm.states if s.kind == "inner"]
     m = pyo.ConcreteModel(name=f"decomposition of {hlm.model.name}")
-    m.C = pyo.RangeSet(0, len(hlm.subsystems) - 1)
-    m.K = pyo.RangeSet(0, len(cs) - 1)
-    m.S = pyo.Set(initialize=[s.index for s in hlm.states if s.kind == "inner"])
+    m.C = pyo.RangeSet(0, rows.n_sub - 1)
+    m.K = pyo.RangeSet(0, len(cc) - 1)
+    m.S = pyo.Set(initialize=inner)
     m.P = pyo.Var(m.C, bounds=lambda _, c: (float(problem.lower[c]), float(problem.upper[c])))
     m.X = pyo.Var(m.K, bounds=(0.0, 1.0))
+    flows = dict(zip(inner, rows.flow, strict=True))
+
+    def flow(model: Any, s: int) -> Any:
+        out, into, rhs = flows[s]
+        return (sum(model.X[k] for k in out) - sum(model.P[cc[k]] * model.X[k] for k in into)
+                == rhs)
+
+    m.flow = pyo.Constraint(m.S, rule=flow)
+    m.task = pyo.Constraint(expr=sum(m.P[cc[k]] * m.X[k] for k in rows.task) >= problem.threshold)
+    m.spec_size = pyo.Objective(expr=sum(m.P[c] - float(problem.lower[c]) for c in m.C),
+                                sense=pyo.minimize)
+    return m
+
+
+@dataclass(frozen=True)
+class ProgramRows:
+    """The rows of the decomposition program, solver-neutral (:func:`program_rows`).
+
+    ``flow`` holds, per inner HLM state in state order, (choices out, choices
+    in, right-hand side); ``task`` the choices into the goal. A choice k in a
+    bilinear term multiplies P[choice_subsystem[k]] and X[k].
+    """
+
+    n_sub: int
+    choice_subsystem: list[int]
+    flow: list[tuple[list[int], list[int], float]]
+    task: list[int]
+
+
+def program_rows(problem: SynthesisProblem) -> ProgramRows:
+    """The flow and task rows of equations (1)-(5) for every solver that builds its own model."""
+    hlm = problem.hlm
+    cs = hlm.choice_state.tolist()
+    cc = hlm.choice_subsystem.tolist()
     into: dict[int, list[int]] = {}
     out_of: dict[int, list[int]] = {}
     for k, (s, c) in enumerate(zip(cs, cc, strict=True)):
         out_of.setdefault(s, []).append(k)
-        into.setdefault(succ[c], []).append(k)
-
-    def flow(model: Any, s: int) -> Any:
-        inflow = sum(model.P[cc[k]] * model.X[k] for k in into.get(s, []))
-        return sum(model.X[k] for k in out_of.get(s, [])) - inflow == (1.0 if s == hlm.initial else 0.0)
-
-    m.flow = pyo.Constraint(m.S, rule=flow)
-    m.task = pyo.Constraint(expr=sum(m.P[cc[k]] * m.X[k] for k in into.get(hlm.goal, []))
-                            >= problem.threshold)
-    m.spec_size = pyo.Objective(expr=sum(m.P[c] - float(problem.lower[c]) for c in m.C),
-                                sense=pyo.minimize)
-    return m
+        into.setdefault(hlm.succ[c], []).append(k)
+    flow = [(out_of.get(s.index, []), into.get(s.index, []), 1.0 if s.index == hlm.initial else 0.0)
+            for s in hlm.states if s.kind == "inner"]
+    return ProgramRows(n_sub=len(hlm.subsystems), choice_subsystem=cc, flow=flow,
+                       task=into.get(hlm.goal, []))
 
 
 def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
