@@ -18,20 +18,25 @@ repeatable and any mutant can be rebuilt alone (``--show I``):
 Each mutant runs in a child forked from a process that has already imported
 the toolkit (so a child costs milliseconds, not an interpreter start), with
 its address space capped at its size at the fork plus ``--memory-mb`` and
-killed after ``--time-limit`` seconds per run. A model mutant is run
+killed after ``--time-limit`` seconds of CPU per run (user and system time of
+all its threads: a figure that does not depend on what else the machine runs),
+or after :data:`WALL_FACTOR` times as many seconds of wall time (a run that
+blocks without computing, on a FIFO say). A model mutant is run
 through ``build_hlm(load_model(...))`` and through ``hlm-check`` in every
 mode of :data:`MODES`; a library mutant through ``load_library`` as well,
 and the model is the bundled task that takes subsystems from it. Where
 ``build_hlm(load_model(...))`` refuses the file (exit 2), ``hlm-check`` runs
 in two modes only (plain and ``--json``): every mode loads and builds the
 model the same way before any code of its own runs, so the others would
-repeat the same rejection. A run is a failure if it:
+repeat the same rejection. The synthesis modes run with ``--time-limit 5``
+(:data:`SYNTHESIS_LIMIT`). A run is a failure if it:
 
 - prints a traceback or an internal error, or exits with a status other than 0, 1, 2;
 - exits 2 with an error line that names neither a file of the task (the
   mutated file, or the model or a library it names) nor the flag it is about;
-- takes longer than the time limit, or grows its resident memory by more
-  than the memory limit (a ``MemoryError`` at the address-space cap counts).
+- takes more CPU time than the time limit (or blocks past the wall-time
+  backstop), or grows its resident memory by more than the memory limit
+  (a ``MemoryError`` at the address-space cap counts).
 
 Usage: ``python bench/fuzz.py --mutants 20000 --jobs 2`` prints the counts;
 ``--show I`` prints mutant I's text and what each mode printed.
@@ -63,6 +68,13 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(ROOT))
 
+WALL_FACTOR = 6
+"""The wall-time backstop of a run, in multiples of ``--time-limit``."""
+SYNTHESIS_LIMIT = "5"
+"""``--time-limit`` of the synthesis modes: half the run limit, so that a run past 10 s means the
+solver did not keep to its stated limit (the default, 60 s, would let a valid model whose
+branch-and-bound is slow pass 10 s: mutant 18394, a route of five subsystems, needs 6 s)."""
+
 MODES: tuple[tuple[str, ...], ...] = (
     (),
     ("--json",),
@@ -70,12 +82,12 @@ MODES: tuple[tuple[str, ...], ...] = (
     ("--instantiate",),
     ("--export-prism", "{scratch}/out.prism"),
     ("--export-prism", "{scratch}/out.prism", "--instantiate"),
-    ("--synthesize",),
-    ("--synthesize", "--solver", "minlp"),
+    ("--synthesize", "--time-limit", SYNTHESIS_LIMIT),
+    ("--synthesize", "--solver", "minlp", "--time-limit", SYNTHESIS_LIMIT),
     ("--confidence", "0.95"),
     ("--confidence", "0.9", "--bound", "hoeffding"),
     ("--confidence", "0.9", "--bound", "anytime", "--accept-pooled"),
-    ("--synthesize", "--confidence", "0.95", "--json"),
+    ("--synthesize", "--confidence", "0.95", "--json", "--time-limit", SYNTHESIS_LIMIT),
     ("--storm",),
 )
 """The ``hlm-check`` modes every mutant runs through (``{scratch}`` is the child's scratch folder)."""
@@ -318,6 +330,18 @@ def _status_kb(field: str) -> int:
     return 0
 
 
+def _cpu() -> float:
+    """CPU seconds (user and system, every thread) this process has used."""
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    return use.ru_utime + use.ru_stime
+
+
+def _timers(time_limit: float) -> None:
+    """End this process (SIGPROF's or SIGALRM's default action) past the run's CPU or wall limit."""
+    signal.setitimer(signal.ITIMER_PROF, time_limit)
+    signal.setitimer(signal.ITIMER_REAL, time_limit * WALL_FACTOR)
+
+
 def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_limit: float,
            out: Path) -> None:
     """Run in a forked child: every loader and mode on ``file``; write the results to ``out``."""
@@ -336,7 +360,7 @@ def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_li
     if task is not None:
         loaders.append(("load_library", lambda: load_library(file)))
     for name, load in loaders:
-        signal.setitimer(signal.ITIMER_REAL, time_limit)  # SIGALRM's default action ends the child
+        _timers(time_limit)
         err = io.StringIO()
         status: int | str = 0
         try:
@@ -350,8 +374,8 @@ def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_li
     rejected = runs[0]["status"] == 2
     for mode in MODES[:2] if rejected else MODES:
         argv = [str(target), *(a.format(scratch=scratch) for a in mode)]
-        signal.setitimer(signal.ITIMER_REAL, time_limit)
-        t_mode = time.perf_counter()
+        _timers(time_limit)
+        t_mode, cpu_mode = time.perf_counter(), _cpu()
         with tempfile.TemporaryFile("w+") as o, tempfile.TemporaryFile("w+") as e:
             sys.stdout.flush()
             sys.stderr.flush()
@@ -371,7 +395,8 @@ def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_li
                 sys.stdout, sys.stderr = sys.__stdout__, sys.__stderr__
             e.seek(0)
             runs.append({"mode": " ".join(mode) or "(plain)", "status": status, "stderr": e.read()[-2000:],
-                         "seconds": round(time.perf_counter() - t_mode, 4)})
+                         "seconds": round(time.perf_counter() - t_mode, 4),
+                         "cpu_seconds": round(_cpu() - cpu_mode, 4)})
     grown_mb = (_status_kb("VmHWM") - rss0) / 1024
     out.write_text(json.dumps({"runs": runs, "grown_mb": grown_mb,
                                "modes_run": 2 if rejected else len(MODES)}))
@@ -433,18 +458,21 @@ def run_one(index: int, args: argparse.Namespace, seeds: list[Path], scratch: Pa
         except BaseException:
             code = 3
         os._exit(code)
-    deadline = t0 + args.time_limit * (len(MODES) + 2) + 5  # a backstop: each run has its own timer
-    timed_out = False
+    deadline = t0 + args.time_limit * WALL_FACTOR * (len(MODES) + 2) + 5  # each run has its own timers
+    timed_out: str | None = None
     while True:
         done, wait_status, _ = os.wait4(pid, os.WNOHANG)
         if done:
-            timed_out = os.WIFSIGNALED(wait_status) and os.WTERMSIG(wait_status) == signal.SIGALRM
+            if os.WIFSIGNALED(wait_status) and os.WTERMSIG(wait_status) == signal.SIGPROF:
+                timed_out = f"a run over {args.time_limit} s of CPU"
+            elif os.WIFSIGNALED(wait_status) and os.WTERMSIG(wait_status) == signal.SIGALRM:
+                timed_out = f"a run over {args.time_limit * WALL_FACTOR} s of wall time"
             break
         if time.perf_counter() > deadline:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(pid, signal.SIGKILL)
             os.wait4(pid, 0)
-            timed_out = True
+            timed_out = "the mutant past its backstop"
             break
         time.sleep(0.002)
     seconds = time.perf_counter() - t0
@@ -452,7 +480,7 @@ def run_one(index: int, args: argparse.Namespace, seeds: list[Path], scratch: Pa
     findings: list[str]
     grown_mb = None
     if timed_out:
-        findings = [f"time: a run over {args.time_limit} s"]
+        findings = [f"time: {timed_out}"]
         runs: list[dict[str, Any]] = []
     elif not out.exists():
         findings, runs = ["child died without a result"], []
@@ -464,6 +492,7 @@ def run_one(index: int, args: argparse.Namespace, seeds: list[Path], scratch: Pa
     return {"index": index, "seed_file": str(rel), "library": task is not None, "seconds": round(seconds, 3),
             "findings": findings, "rejected": bool(runs) and runs[0]["status"] == 2,
             "statuses": statuses, "mode_seconds": [r.get("seconds", 0.0) for r in runs],
+            "mode_cpu_seconds": [r.get("cpu_seconds", 0.0) for r in runs],
             "grown_mb": grown_mb}
 
 
@@ -506,7 +535,10 @@ def summarize(lines: list[dict[str, Any]], wall: float) -> dict[str, Any]:
             "rejected_at_load": sum(r["rejected"] for r in lines),
             "exit_statuses": dict(sorted(exits.items(), key=str)),
             "failing_mutants": len(failing), "finding_kinds": dict(kinds),
-            "slowest_s": max((r["seconds"] for r in lines), default=0.0),
+            "slowest_mutant_s": max((r["seconds"] for r in lines), default=0.0),
+            "slowest_run_cpu_s": max((s for r in lines for s in r.get("mode_cpu_seconds", ())),
+                                     default=0.0),
+            "slowest_run_wall_s": max((s for r in lines for s in r["mode_seconds"]), default=0.0),
             "over_time_limit": sum(any(f.startswith("time") for f in r["findings"]) for r in lines),
             "over_memory_limit": sum(any(f.startswith("memory") for f in r["findings"]) for r in lines),
             "most_memory_growth_mb": max((r.get("grown_mb") or 0.0 for r in lines), default=0.0),
@@ -535,7 +567,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--start", type=int, default=0, help="index of the first mutant")
     p.add_argument("--seed", type=int, default=0, help="seed of the mutations")
     p.add_argument("--jobs", type=int, default=2, help="worker processes")
-    p.add_argument("--time-limit", type=float, default=10.0, help="seconds per run (a loader or a mode)")
+    p.add_argument("--time-limit", type=float, default=10.0, help="CPU seconds per run (a loader or a mode); "
+                   f"{WALL_FACTOR} times as many of wall time")
     p.add_argument("--memory-mb", type=int, default=MEMORY_MB, help="memory per mutant above its start")
     p.add_argument("--out", help="write every mutant's result here (JSON lines) and the summary beside it")
     p.add_argument("--show", type=int, metavar="I", help="print mutant I and what each mode printed")
