@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -50,11 +50,13 @@ from hlm_cli.common import (
     probability_arg,
 )
 from learning.config import OBSERVATIONS, PAPER_PPO, PAPER_SETTINGS, ICRLConfig
-from verification.rounding import lower_fixed, upper_fixed
+from learning.report import LiveDisplay
+from learning.report import format_record as format_record  # re-exported: bench/icrl.py, tests
+from learning.report import horizon_note as horizon_note
+from learning.report import verdict_line as verdict_line
 
 if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
     from learning.icrl import ICRLRun
-    from learning.records import IterationRecord
     from learning.worlds import ContinuousWorld, World
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
@@ -325,85 +327,6 @@ def build_plot_parser() -> argparse.ArgumentParser:
     return p
 
 
-class LiveDisplay:
-    """The live progress of a run on stderr: a bar for the training in progress, a line per iteration."""
-
-    def __init__(self, stream: Any = None) -> None:
-        from tqdm import tqdm
-
-        self._tqdm = tqdm
-        self.stream = stream or sys.stderr
-        self.bar: Any = None
-        self.last: Mapping[str, Any] | None = None
-
-    def training(self, iteration: int, name: str, done: int, target: int) -> None:
-        """Advance (or open) the bar of this iteration's training."""
-        if self.bar is None:
-            post = ""
-            if self.last is not None:
-                post = (f"total {self.last['total_steps']:,}, predicted {self.last['predicted']:.3f}, "
-                        f"measured {self.last['measured']['rate']:.3f}")
-            self.bar = self._tqdm(total=target, desc=f"iteration {iteration:>3}: training {name}",
-                                  unit="step", unit_scale=True, leave=False, file=self.stream,
-                                  dynamic_ncols=True, postfix=post)
-        self.bar.update(done - self.bar.n)
-
-    def iteration(self, record: IterationRecord) -> None:
-        """Close the bar and print the iteration's line."""
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-        self.last = record.to_json()
-        self._tqdm.write(format_record(self.last), file=self.stream)
-
-
-def format_record(record: Mapping[str, Any]) -> str:
-    """One line per iteration: trained subsystem, estimates, route, predicted and measured success."""
-    m = record["measured"]
-    trained = record["trained"]
-    head = f"iteration {record['iteration']:>3}"
-    if trained:
-        head += f" {trained:<4} {record['steps'][trained]:>8,} steps"
-        if record.get("restarted"):
-            head += " (restarted)"
-    else:
-        head += " initial" if record["iteration"] == 0 else " (nothing trained)"
-    caps = record.get("caps") or {}
-    est = " ".join(f"{k}={v:.3f}{'*' if k in caps else ''}" for k, v in record["estimates"].items())
-    line = (f"{head} | total {record['total_steps']:>9,} | predicted {record['predicted']:.4f} "
-            f"measured {m['rate']:.4f} ({m['successes']}/{m['trials']}) | route {'-'.join(record['route'])}"
-            f" | {est}")
-    synthesis = record.get("synthesis")
-    if synthesis and synthesis.get("spec"):
-        line += f" | specified route {'-'.join(synthesis['route'])}"
-    cert = record.get("certificate")
-    if cert:
-        line += f" | {cert['statement']}"
-    if record.get("lifted"):
-        lifted = ", ".join(f"{n} (was {c:.3f})" for n, c in record["lifted"].items())
-        line += f" | plateau caps lifted: {lifted}, since with them the task was infeasible"
-    if record.get("message"):
-        line += f" | {record['message']}"
-    return line
-
-
-def horizon_note(record: Mapping[str, Any]) -> str:
-    """Which task each number of a record is about: the measured rollouts' step limit vs the horizons."""
-    m = record["measured"]
-    cap = m.get("max_steps")
-    horizon = m.get("route_horizon")
-    each = "each subsystem runs to its exit or its horizon"
-    if horizon:
-        each += f" (at most {horizon:,} steps on this route)"
-    certified = bool(record.get("certificate"))
-    if cap is None:
-        alike = ("the prediction, the measurement and the certificate" if certified
-                 else "the prediction and the measurement")
-        return f"task: {each}, for {alike} alike"
-    about = "the prediction and the certificate are" if certified else "the prediction is"
-    return f"task: the measured rollouts stop after {cap:,} steps in all; {about} about the task where {each}"
-
-
 def reused_line(run: ICRLRun) -> str:
     """The reused subsystems, each with the value this run measured on the policy it loaded and,
     for comparison only, the library's own figure (which certifies nothing here)."""
@@ -415,19 +338,6 @@ def reused_line(run: ICRLRun) -> str:
             part += f"; the library's figure {r.library_value:.4f}, not used"
         parts.append(part + ")")
     return "reused: " + ", ".join(parts)
-
-
-def verdict_line(record: Mapping[str, Any]) -> str:
-    """Every threshold the stopping rule checked at a record, and whether the run met them all.
-
-    E.g. ``met: certificate P(task) >= 0.991 >= T = 0.99; end-to-end bound 0.93 >= the end-to-end
-    threshold 0.2``; ``not met: ...`` where one falls short.
-    """
-    from learning.records import CheckRecord
-
-    checks = [CheckRecord(**c) for c in record.get("checks") or ()]
-    met = bool(checks) and all(c.holds for c in checks)
-    return f"{'met' if met else 'not met'}: " + "; ".join(c.describe() for c in checks)
 
 
 def _train(argv: Sequence[str]) -> int:
@@ -485,30 +395,9 @@ def _train(argv: Sequence[str]) -> int:
         if board is not None:
             board.close()
     last = run.history[-1].to_json()
-    m = last["measured"]
-    lo, hi = m["ci99"]
-    print(f"{status}: after {last['iteration']} iterations and {last['total_steps']:,} training steps "
-          f"({last['wall_time']:.0f} s): predicted {last['predicted']:.4f}, measured "
-          f"{m['rate']:.4f} (99% interval [{lower_fixed(lo)}, {upper_fixed(hi)}], "
-          f"{m['successes']}/{m['trials']}), threshold {run.config.threshold:g}; "
-          f"route {' -> '.join(last['route'])}")
-    print(horizon_note(last))
-    workers = run.config.workers
-    print("variant: " + ("Algorithm 1 (one subsystem trained per iteration)" if workers == 1 else
-                         f"parallel ICRL, up to {workers} subsystems trained per iteration"))
-    if last.get("certificate"):
-        cert = last["certificate"]
-        print(f"certificate: {cert['statement']}; route {' -> '.join(cert['route']) or 'none'}")
-    if last.get("end_to_end"):
-        print(f"end-to-end certificate: {last['end_to_end']['statement']}")
-    if last.get("checks"):
-        print(verdict_line(last))
-    if status == "stopped":
-        print(f"stopped after --max-iterations; continue with: hlm-train {args.model} --out {args.out} "
-              "--resume")
-    print(f"log: {run.out / 'log.jsonl'}")
-    if status == "infeasible":  # last, so that the reason and what to try end the output
-        print(f"infeasible: {last.get('message', '')}")
+    for line in run.summary(resume=f"hlm-train {args.model} --out {args.out} --resume",
+                            limit="--max-iterations"):
+        print(line)
     checks = last.get("checks")
     met = status == "met" and (checks is None or all(c["holds"] for c in checks))
     return EXIT_MET if met else EXIT_NOT_MET

@@ -16,6 +16,8 @@ Modules, from the bottom up (each imports only modules above it in this list):
   environment, policies and their counts or exact values on gridworlds, batched rollouts on any
   adapter, PPO trainers, the built-in adapters, a policy's estimate and the composed system's
   measurement;
+- :mod:`learning.report`: a run's live display and closing summary (``hlm-train``'s, and the
+  Python API's: :meth:`learning.icrl.ICRLRun.summary`);
 - :mod:`learning.looks`, :mod:`learning.icrl`: when a run certifies, and the loop (Algorithm 1);
 - :mod:`learning.plots`, :mod:`learning.maze_picture`: a run's figures, from its log; a continuous
   run drawn from above.

@@ -98,6 +98,7 @@ from learning.records import (
     Status,
     SynthesisRecord,
 )
+from learning.report import summary_lines
 from learning.rollouts import Policy
 from learning.run_folder import Checkpoint, RunError, RunFolder
 from learning.tasks import subsystem_tasks
@@ -268,6 +269,23 @@ class ICRLRun:
         if not read_only:
             folder.rewrite_log(run.history)
         return run
+
+    def summary(self, resume: str | None = None, limit: str = "max_iterations") -> list[str]:
+        """The closing summary ``hlm-train`` prints, one string per line
+        (:func:`learning.report.summary_lines`): status and figures, certificates, the thresholds
+        checked, and last, for an infeasible end, the reason and what to try.
+
+        Args:
+            resume: How to continue a stopped run (default: the :meth:`resume` call).
+            limit: What stopped a stopped run.
+
+        Raises:
+            RunError: The run has no record yet.
+        """
+        if not self.history:
+            raise RunError(f"{self.out}: the run has no record yet")
+        return summary_lines(self.history[-1].to_json(), self.status, self.config,
+                             self.out / "log.jsonl", resume, limit)
 
     def library(self, rollouts: int | None = None, seed: int | None = None,
                 only: Sequence[str] | None = None) -> Library:
@@ -854,7 +872,14 @@ class ICRLRun:
         return max_reach_graph(self.hlm, upper).meets(self.config.threshold)
 
     def run(self, reporter: Reporter | None = None, max_iterations: int | None = None) -> Status:
-        """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``)."""
+        """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``).
+
+        Args:
+            reporter: Receives the progress; :class:`learning.report.LiveDisplay` shows it as
+                ``hlm-train`` does (a bar for the training in progress, a line per iteration).
+            max_iterations: Stop after this many more iterations (resumable). The run's step limit
+                is its ``config.max_total_steps`` (status ``budget``).
+        """
         k = 0
         if self.config.workers > 1 and self.status == "running":
             self._pool()  # Ray starts, and its workers load torch, while the first iteration runs here
