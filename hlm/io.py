@@ -64,7 +64,9 @@ __all__ = ["FORMAT_VERSION", "dump_model", "format_state", "load_model", "model_
 FORMAT_VERSION = 1
 
 _TOP_KEYS = {"version": True, "name": False, "state": False, "initial": True, "target": True,
-             "threshold": False, "conditions": True, "subsystems": True, "library": False}
+             "threshold": False, "conditions": False, "subsystems": True, "library": False}
+"""The top-level keys, each with whether it is required; ``conditions`` is, unless every subsystem
+is taken from a library (:func:`_conditions_raw`)."""
 _SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "success_prob": False,
                    "rollouts": False, "max_success_prob": False, "exact_values": False}
 _FROM_KEYS = {"from": True, "name": False}
@@ -175,6 +177,33 @@ def _from_library(doc: Doc, name: str, value: dict[str, Any], path: str, librari
         exact_values=fig.exact_values, origin=origin)
 
 
+def _from_library_entry(value: Any) -> bool:
+    """Whether a ``subsystems:`` entry is taken from a library (``{from: LIB, ...}``)."""
+    return isinstance(value, dict) and "from" in value
+
+
+def _conditions_raw(doc: Doc, raw: dict[str, Any]) -> Any:
+    """The ``conditions:`` mapping; where it is left out, ``{}`` if every subsystem is taken from a
+    library (each brings its conditions, and the target must be one of them).
+
+    Raises:
+        ModelSchemaError: ``conditions:`` is left out although a subsystem is not from a library.
+    """
+    if "conditions" in raw:
+        return raw["conditions"]
+    subsystems = raw["subsystems"]
+    if not isinstance(subsystems, dict):
+        return {}  # the subsystems' own error follows
+    own = [n for n, v in subsystems.items() if not _from_library_entry(v)]
+    if not own:
+        return {}
+    line = doc.lines.get(f"subsystems.{own[0]}")
+    at = f" (line {line})" if line is not None else ""
+    raise doc.error(f"missing required key 'conditions' in a model: subsystem '{own[0]}'{at} is not taken "
+                    "from a library, and the conditions its entry and exit name are defined there (only "
+                    "a model whose every subsystem is {from: LIB} may leave conditions out)", "")
+
+
 def _resolve(doc: Doc, spec: Model) -> None:
     """Collect the problems that need the whole model, and raise them together."""
     problems: list[ModelFileError] = []
@@ -235,8 +264,8 @@ def parse_model(text: str, file: str = "<string>") -> Model:
     coords = coordinates(doc, raw["state"]) if "state" in raw else None
     libraries = _libraries(doc, raw["library"], file, coords) if "library" in raw else {}
 
-    conditions_raw = raw["conditions"]
-    if not isinstance(conditions_raw, dict) or (not conditions_raw and not libraries):
+    conditions_raw = _conditions_raw(doc, raw)
+    if not isinstance(conditions_raw, dict) or (not conditions_raw and not libraries and "conditions" in raw):
         raise doc.error(f"expected a non-empty mapping of conditions, found {describe(conditions_raw)}",
                         "conditions")
     check_names(doc, conditions_raw, "conditions", "condition name")
@@ -250,7 +279,7 @@ def parse_model(text: str, file: str = "<string>") -> Model:
     check_names(doc, subsystems_raw, "subsystems", "subsystem name")
     subsystems = tuple(
         _from_library(doc, name, v, f"subsystems.{name}", libraries, conditions)
-        if isinstance(v, dict) and "from" in v else _subsystem(doc, name, v, f"subsystems.{name}", coords)
+        if _from_library_entry(v) else _subsystem(doc, name, v, f"subsystems.{name}", coords)
         for name, v in subsystems_raw.items())
 
     name = raw.get("name", as_name(Path(file).stem) if file != "<string>" else "model")
