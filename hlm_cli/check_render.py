@@ -1,8 +1,10 @@
 """``hlm-check``'s output: the JSON view of a :class:`~hlm_cli.check_report.CheckReport` and its text.
 
 The JSON view is built from the report's result objects; the text is rendered from the JSON view, so
-the two always say the same. Lower bounds print rounded down and upper bounds up
-(:mod:`verification.rounding`).
+the two always say the same. Lower bounds print rounded down, upper bounds, caps and requirements
+up, estimates to nearest; a cap or requirement equal to the estimate beside it prints the
+estimate's digits, and a subsystem whose lower and upper bounds coincide (an exact value) prints
+that value to nearest in both columns (:mod:`verification.rounding`).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from hlm.errors import HLMError
 from hlm.io import format_state
 from hlm.library import load_library, sha256_of
 from hlm_cli.check_report import CheckReport
-from verification.rounding import lower_fixed, lower_sig, upper_fixed
+from verification.rounding import beside_fixed, bounds_fixed, lower_sig, nearest_fixed, upper_fixed
 
 
 def _check_json(report: CheckReport) -> dict[str, Any] | None:
@@ -152,8 +154,25 @@ def report_json(report: CheckReport) -> dict[str, Any]:
     }
 
 
+SYNTHESIS_NOTE = ("estimate: to nearest; cap, required: rounded up, and printed as the estimate "
+                  "where equal to it")
+"""How the synthesis table's columns round (:mod:`verification.rounding`)."""
+CERTIFICATE_NOTE = "rounding: lower down, upper up; an exact value (lower = upper) to nearest in both"
+"""How the certificate table's columns round."""
+
+
 def _fmt(x: float | None, width: int = 8) -> str:
-    return f"{'-':>{width}}" if x is None else f"{x:>{width}.4f}"
+    """A point value (an estimate) to nearest, or ``-``."""
+    return f"{'-':>{width}}" if x is None else f"{nearest_fixed(x):>{width}}"
+
+
+def _up_beside(x: float | None, estimate: float | None, width: int = 8) -> str:
+    """A cap or requirement, rounded up, beside the estimate (to nearest) it is compared with:
+    equal to it, it prints the estimate's digits (:func:`verification.rounding.beside_fixed`)."""
+    if x is None:
+        return f"{'-':>{width}}"
+    text = upper_fixed(x) if estimate is None else beside_fixed(x, "up", estimate, "nearest")
+    return f"{text:>{width}}"
 
 
 def print_text(doc: dict[str, Any], out: TextIO) -> None:
@@ -220,14 +239,15 @@ def _print_certificate(doc: dict[str, Any], cert: dict[str, Any], w: Any) -> Non
     for r in rows:
         counts = f"{r['successes']}/{r['trials']}" if r["trials"] else "-"
         used = "used" if r["used"] else ""
-        w(f"{r['name']:<{nw}}  {r['scope']:<9}  {counts:>11}  {lower_fixed(r['lower']):>8}  "
-          f"{upper_fixed(r['upper']):>8}  {used}".rstrip() + "\n")
+        lower, upper = bounds_fixed(r["lower"], r["upper"])
+        w(f"{r['name']:<{nw}}  {r['scope']:<9}  {counts:>11}  {lower:>8}  {upper:>8}  {used}".rstrip() + "\n")
     rejected = cert["value_with_pooled"] is not None
     notes = [f"{r['name']}: {r['note']}" for r in rows
              if r["note"] and not (rejected and r["scope"] == "pooled") and r["scope"] != "exact"] + \
         cert["notes"]
     for note in notes:
         w(f"  note: {note}\n")
+    w(f"  {CERTIFICATE_NOTE}\n")
     route = " -> ".join(cert["route"]) if cert["value"] > 0 else "none"
     target = f"P(reach {doc['target']})"
     w(f"\ncertified: {cert['statement'].replace('P(task)', target)} "
@@ -271,8 +291,9 @@ def _print_synthesis(doc: dict[str, Any], syn: dict[str, Any], w: Any) -> None:
     w(f"{'subsystem':<{nw}}  {'estimate':>8}  {'cap':>8}  {'required':>8}  meta-policy\n")
     for r in rows:
         used = f"used (step {r['route_step']})" if r["used"] else ""
-        w(f"{r['name']:<{nw}}  {_fmt(r['estimate'])}  {_fmt(r['cap'])}  {_fmt(r['required'])}  "
-          f"{used}".rstrip() + "\n")
+        w(f"{r['name']:<{nw}}  {_fmt(r['estimate'])}  {_up_beside(r['cap'], r['estimate'])}  "
+          f"{_up_beside(r['required'], r['estimate'])}  {used}".rstrip() + "\n")
+    w(f"\n{SYNTHESIS_NOTE}\n")
     if syn["status"] == "infeasible":
         caps = ", ".join(syn["binding_caps"]) or "none"
         w(f"\nno specification meets {doc['threshold']:g}: the best achievable probability under the "

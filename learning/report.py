@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from learning.config import ICRLConfig
-from verification.rounding import lower_fixed, upper_fixed
+from verification.rounding import beside_fixed, lower_fixed, upper_fixed
 
 if TYPE_CHECKING:
     from learning.records import IterationRecord
@@ -57,7 +57,12 @@ class LiveDisplay:
 
 
 def format_record(record: Mapping[str, Any]) -> str:
-    """One line per iteration: trained subsystem, estimates, route, predicted and measured success."""
+    """One line per iteration: trained subsystem, estimates, route, predicted and measured success.
+
+    Estimates, the prediction and the measured rate are point values, rounded to nearest; a lifted
+    cap rounds up, and prints as the subsystem's estimate where equal to it
+    (:mod:`verification.rounding`).
+    """
     m = record["measured"]
     trained = record["trained"]
     head = f"iteration {record['iteration']:>3}"
@@ -79,7 +84,8 @@ def format_record(record: Mapping[str, Any]) -> str:
     if cert:
         line += f" | {cert['statement']}"
     if record.get("lifted"):
-        lifted = ", ".join(f"{n} (was {c:.3f})" for n, c in record["lifted"].items())
+        lifted = ", ".join(f"{n} (was {beside_fixed(c, 'up', record['estimates'][n], 'nearest', 3)})"
+                           for n, c in record["lifted"].items())
         line += f" | plateau caps lifted: {lifted}, since with them the task was infeasible"
     if record.get("message"):
         line += f" | {record['message']}"
