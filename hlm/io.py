@@ -6,7 +6,8 @@ instead of a list of states: ``{region: [constraint, ...]}``, each
 constraint ``{ball: [x, y], center: [cx, cy], radius: r}`` or
 ``{box: [vx], low: [l], high: [h]}`` (one coordinate may be named without a
 list, and its number given without one), no coordinate in two constraints of
-a region (:mod:`hlm.regions`).
+a region (:mod:`hlm.regions`). A model whose every subsystem is taken from a
+library (``{from: LIB}``) may leave out ``conditions:``: each brings its own.
 
 Field-level problems (syntax, unknown or missing keys, wrong types, values out
 of range) raise at once with the file, the dotted path and the line. Problems
