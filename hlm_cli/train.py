@@ -56,10 +56,16 @@ from learning.report import horizon_note as horizon_note
 from learning.report import verdict_line as verdict_line
 
 if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
+    from learning.adapter import EnvAdapter
     from learning.icrl import ICRLRun
     from learning.worlds import ContinuousWorld, World
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
+DEFAULT_ENV = "labyrinth"
+"""The environment of a run started without ``--env``."""
+RUN_ENV_HELP = ("the --env the run was trained on, if it names code (FILE.py:NAME, module.path:NAME): "
+                "a run folder never imports code unless its spec is passed again; must equal the "
+                "recorded spec")
 DEFAULTS = ICRLConfig()
 """The settings a flag left out gets (this project's choices; ``--paper`` changes some)."""
 OUR_OBSERVATION = "view"
@@ -215,9 +221,10 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                         "subsystem's horizon on the small scenario)")
 
 
-def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
+def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld | EnvAdapter,
                      file_threshold: float | None = None) -> ICRLConfig:
-    """The :class:`ICRLConfig` of parsed flags."""
+    """The :class:`ICRLConfig` of parsed flags (an adapter without a ``train_horizon`` of its own
+    trains on each subsystem's horizon)."""
     paper = bool(args.paper)
     continuous = world.name.startswith("point-maze")
     ppo = DEFAULTS.ppo
@@ -228,7 +235,8 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld,
         n_envs=args.n_envs or (PAPER_PPO["n_envs"] if paper else ppo.n_envs),
         normalize_reward=continuous if args.normalize_reward is None else args.normalize_reward,
         normalize_observation=continuous if args.normalize_reward is None else args.normalize_reward,
-        train_horizon=world.train_horizon if horizon is None else (None if horizon == 0 else horizon))
+        train_horizon=(getattr(world, "train_horizon", None) if horizon is None
+                       else (None if horizon == 0 else horizon)))
     threshold = args.threshold if args.threshold is not None else (
         file_threshold if file_threshold is not None else DEFAULTS.threshold)
     return ICRLConfig(
@@ -260,11 +268,15 @@ def build_parser() -> argparse.ArgumentParser:
                     "threshold is met. 'hlm-train plot RUN' draws a run.",
         epilog=TRAIN_EXIT)
     p.add_argument("model", metavar="MODEL.yaml", help="model file (its success figures are ignored)")
-    p.add_argument("--env", default="labyrinth", metavar="ENV|MAP",
+    p.add_argument("--env", default=None, metavar="ENV",
                    help="environment: labyrinth (default), small, a map file of your own gridworld "
                         "(rows of # wall, . floor, L lava, G goal; the model's initial state is the "
-                        "start), point-maze (the continuous labyrinth on MuJoCo) or point-maze:MAP (any "
-                        "map, 1 m cells, with a model in metres)")
+                        "start), point-maze (the continuous labyrinth on MuJoCo), point-maze:MAP (any "
+                        "map, 1 m cells, with a model in metres), or your own: FILE.py:NAME or "
+                        "module.path:NAME (NAME() returns the EnvAdapter; the current directory is on "
+                        "the import path), gym:ID (a toy-text Gymnasium id: FrozenLake-v1, "
+                        "CliffWalking-v1, Taxi-v4). The run folder records it; with --resume a spec "
+                        "that imports code must be passed again (a run folder never runs code unasked)")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder (log, checkpoints, plots)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last checkpoint with its saved settings "
@@ -303,6 +315,7 @@ def build_export_parser() -> argparse.ArgumentParser:
                    help="the seed of those rollouts (default: the run's seed)")
     p.add_argument("--subsystems", default=None, metavar="NAME,...",
                    help="export only these subsystems (default: all)")
+    p.add_argument("--env", default=None, metavar="SPEC", help=RUN_ENV_HELP)
     p.add_argument("--no-trainers", action="store_true",
                    help="copy the policies only, not the trainers (smaller; a reused subsystem that "
                         "must train further then starts from a fresh network)")
@@ -323,6 +336,9 @@ def build_plot_parser() -> argparse.ArgumentParser:
                         "(default 20; 0: no maze picture)")
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="the seed of those rollouts (default: the run's seed)")
+    p.add_argument("--env", default=None, metavar="SPEC",
+                   help="checked against the run's --env if given (the figures read only the log and "
+                        "import nothing)")
     add_debug_argument(p)
     return p
 
@@ -340,6 +356,15 @@ def reused_line(run: ICRLRun) -> str:
     return "reused: " + ", ".join(parts)
 
 
+def env_flag(run: ICRLRun) -> str:
+    """`` --env SPEC`` where continuing ``run`` needs it (it was made from code), else ""."""
+    from learning.user_env import code_spec
+
+    spec = run.env_spec
+    made = code_spec(spec) if spec is not None else None
+    return f" --env {spec}" if made is not None and made.imports_code else ""
+
+
 def _train(argv: Sequence[str]) -> int:
     import torch
 
@@ -354,18 +379,19 @@ def _train(argv: Sequence[str]) -> int:
     if args.resume:
         if args.reuse is not None:
             raise UsageError("--reuse starts a run; a resumed run reuses what it reused when it started")
-        run = ICRLRun.resume(args.out, max_total_steps=args.max_steps)
+        run = ICRLRun.resume(args.out, max_total_steps=args.max_steps, env=args.env)
         if args.workers != DEFAULTS.workers and args.workers != run.config.workers:
             raise UsageError(f"--workers: the run was started with --workers {run.config.workers}, which "
                              "decides which subsystems train together; a resume keeps it")
     else:
         spec = load_model(args.model)
-        world = get_world(args.env, spec.initial)
+        env = DEFAULT_ENV if args.env is None else args.env
+        world = get_world(env, spec.initial, spec)
         if isinstance(world, ContinuousWorld):
             world = replace(world, reward=args.reward)
         config = config_from_args(args, world, spec.threshold)
         reuse = None if args.reuse is None else library_of(args.reuse)
-        run = ICRLRun.start(args.out, args.model, world, config, reporter=display, reuse=reuse)
+        run = ICRLRun.start(args.out, args.model, world, config, reporter=display, reuse=reuse, env=env)
         if run.reused:
             print(reused_line(run), file=sys.stderr if display else sys.stdout)
     if args.ray_address is not None and run.config.workers == 1:
@@ -395,7 +421,7 @@ def _train(argv: Sequence[str]) -> int:
         if board is not None:
             board.close()
     last = run.history[-1].to_json()
-    for line in run.summary(resume=f"hlm-train {args.model} --out {args.out} --resume",
+    for line in run.summary(resume=f"hlm-train {args.model} --out {args.out} --resume{env_flag(run)}",
                             limit="--max-iterations"):
         print(line)
     checks = last.get("checks")
@@ -416,6 +442,12 @@ def _plot(argv: Sequence[str]) -> int:
     for flag, value in (("--trajectories", args.trajectories), ("--seed", args.seed)):
         if value is not None and value < 0:
             raise UsageError(f"{flag}: expected an integer >= 0, found {value}")
+    if args.env is not None:  # nothing is imported: only a different spec is refused
+        from learning.run_folder import RunFolder
+        from learning.user_env import spec_to_load
+
+        saved = RunFolder(args.run).load()
+        spec_to_load(args.run, saved.env, args.env, saved.env_file)
     for path in plot_run(args.run, out=args.out, at=at, trajectories=args.trajectories, seed=args.seed):
         print(path)
     return EXIT_MET
@@ -429,7 +461,7 @@ def _export(argv: Sequence[str]) -> int:
 
     torch.set_num_threads(1)
     args = build_export_parser().parse_args(argv)
-    run = ICRLRun.resume(args.run, read_only=True)
+    run = ICRLRun.resume(args.run, read_only=True, env=args.env)
     names = None if args.subsystems is None else [n.strip() for n in args.subsystems.split(",") if n.strip()]
     unknown = [n for n in names or () if n not in run.progress]
     if unknown:

@@ -103,7 +103,16 @@ from learning.rollouts import Policy
 from learning.run_folder import Checkpoint, RunError, RunFolder
 from learning.tasks import subsystem_tasks
 from learning.train import PolicySnapshot, SB3PPOTrainer
-from learning.worlds import World, check_world, get_world, map_world, without_success_figures
+from learning.user_env import spec_file, spec_to_load
+from learning.worlds import (
+    POINT_MAZE,
+    WORLDS,
+    World,
+    check_world,
+    get_world,
+    map_world,
+    without_success_figures,
+)
 from verification.reachability import max_reach_graph, policy_value
 from verification.rounding import lower_sig, upper_sig
 from verification.synthesis import SynthesisProblem, SynthesisResult, synthesize
@@ -181,6 +190,8 @@ class ICRLRun:
         self.tensorboard: str | None = None
         self.pool: RayPool | None = None
         self.reused: dict[str, ReusedRecord] = {}
+        self.env_spec: str | None = None
+        self.env_file: str | None = None
 
     @property
     def records(self) -> list[dict[str, Any]]:
@@ -191,7 +202,8 @@ class ICRLRun:
 
     @classmethod
     def start(cls, out: str | Path, model_path: str, world: EnvAdapter, config: ICRLConfig,
-              reporter: Reporter | None = None, reuse: Library | None = None) -> ICRLRun:
+              reporter: Reporter | None = None, reuse: Library | None = None, *,
+              env: str | None = None) -> ICRLRun:
         """Create the run folder, the trainers and the initial evaluation (iteration 0).
 
         Subsystems the model takes from a library (``{from: LIB}``), and with ``reuse`` those equal
@@ -199,7 +211,10 @@ class ICRLRun:
         stored policy and trainer, and the policy is measured as the run measures its own (the
         library's figures are kept for comparison only); the others from untrained networks. A model that
         names libraries is kept in the run folder written out by value, so that the run needs
-        nothing outside it.
+        nothing outside it. ``env`` is the ``--env`` spec that made ``world``
+        (:func:`learning.worlds.get_world`), kept in the checkpoint so that a resume, a plot and
+        an export can make it again (one that imports code only when it is passed again:
+        :func:`learning.user_env.spec_to_load`); None: the world came from Python.
 
         Raises:
             RunError: The folder already holds a run (resume it, or choose another); a library
@@ -216,6 +231,7 @@ class ICRLRun:
         folder = RunFolder.create(out, model_path, getattr(world, "map_text", None), model_text=text)
         run = cls(folder, world, config)
         run.reuse = sources
+        run.env_spec, run.env_file = env, spec_file(env)
         t0 = time.perf_counter()
         run._initialise()
         record = run._record(0, None, None, {}, t0)
@@ -228,18 +244,25 @@ class ICRLRun:
 
     @classmethod
     def resume(cls, out: str | Path, *, world: EnvAdapter | None = None,
-               max_total_steps: int | None = None, read_only: bool = False) -> ICRLRun:
+               max_total_steps: int | None = None, read_only: bool = False,
+               env: str | None = None) -> ICRLRun:
         """Reopen a run from its last checkpoint; its log is cut back to the checkpoint's records.
 
         Args:
             out: The run folder.
-            world: The environment (default: the one named in the checkpoint).
+            world: The environment (default: made from the checkpoint's record: see ``env``).
             max_total_steps: Replaces the saved step budget (the only setting a resume may change).
             read_only: Open the run without touching its files (to read or export it; do not
                 iterate it then).
+            env: The ``--env`` spec to make the environment from; needed, and equal to the
+                recorded one, where the run was made from code (``FILE.py:NAME``,
+                ``module:NAME``), which a run folder never imports unasked
+                (:func:`learning.user_env.spec_to_load`); a built-in world, a map and
+                ``gym:ID`` need none.
 
         Raises:
-            RunError: No checkpoint, or one this version cannot read.
+            RunError: No checkpoint, or one this version cannot read; a run made from code
+                without ``env``, or an ``env`` other than the recorded one.
         """
         folder = RunFolder(out)
         saved = folder.load()
@@ -247,15 +270,9 @@ class ICRLRun:
         if max_total_steps is not None:
             config = replace(config, max_total_steps=max_total_steps)
         if world is None:
-            initial = load_model(str(folder.model_file)).initial
-            if saved.map is None:
-                world = get_world(saved.world, initial)
-            elif saved.world.startswith("point-maze"):
-                world = get_world(f"{saved.world.partition(':')[0]}:{folder.file(saved.map)}", initial)
-            else:
-                world = map_world(folder.file(saved.map), initial)
-            world = replace(world, name=saved.world, **saved.world_settings)
+            world = _saved_world(folder, saved, env)
         run = cls(folder, world, config)
+        run.env_spec, run.env_file = saved.env, saved.env_file
         for name, progress in saved.subsystems.items():
             run.progress[name] = progress
             run.policies[name] = run._load_policy(progress.policy_file)
@@ -347,6 +364,7 @@ class ICRLRun:
         map_text = getattr(self.world, "map_text", None)
         checkpoint = Checkpoint(
             world=self.world.name, map=None if map_text is None else self.folder.map_file.name,
+            env=self.env_spec, env_file=self.env_file,
             config=self.config, status=self.status, elapsed=self.elapsed, lower=self.lower,
             looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress,
             world_settings=dict(getattr(self.world, "settings", {})))
@@ -917,3 +935,44 @@ def _synthesis_record(synthesis: SynthesisResult, names: tuple[str, ...]) -> Syn
     if synthesis.spec is not None:
         spec = {n: float(v) for n, v in zip(names, synthesis.spec.tolist(), strict=True)}
     return SynthesisRecord(synthesis.status, spec, synthesis.route, float(synthesis.predicted))
+
+
+def _saved_world(folder: RunFolder, saved: Checkpoint, env: str | None) -> EnvAdapter:
+    """The environment of a run being reopened, made from its checkpoint's record.
+
+    A recorded spec that imports code is imported only when ``env`` passes it again, and an ``env``
+    other than the recorded one is refused (:func:`learning.user_env.spec_to_load`); the adapter
+    made must have the recorded name. A built-in world, a map (the folder's copy) and ``gym:ID``
+    need no ``env``; a world that came from Python (no spec recorded) needs the ``env`` of the code
+    that makes it.
+
+    Raises:
+        RunError: As :func:`~learning.user_env.spec_to_load`, an adapter of another name, or a
+            world made in Python without an ``env``.
+        ParameterError: The spec cannot be loaded.
+    """
+    model = load_model(str(folder.model_file))
+    spec = spec_to_load(folder.path, saved.env, env, saved.env_file)
+    if spec is not None:
+        world = get_world(spec, model.initial, model)
+        if world.name != saved.world:
+            raise RunError(f"{folder.path} was trained on '{saved.world}'; --env {spec} makes "
+                           f"'{world.name}'")
+        return world
+    builtin = saved.world in WORLDS or saved.world.split(":")[0] == POINT_MAZE
+    if saved.env is None and env is not None and env != saved.world and (env in WORLDS or builtin):
+        raise RunError(f"{folder.path} was trained on '{saved.world}', not --env {env}")
+    if saved.map is None and not builtin:
+        raise RunError(f"{folder.path} was trained on '{saved.world}', an environment passed from Python, "
+                       "and the run folder does not say how to make it: pass --env FILE.py:NAME or "
+                       "module:NAME of the code that makes it (from Python: ICRLRun.resume(RUN, "
+                       "world=ADAPTER))")
+    made: Any  # a World or a ContinuousWorld (a dataclass with the recorded name and settings)
+    if saved.map is None:
+        made = get_world(saved.world, model.initial)
+    elif saved.world.startswith(POINT_MAZE):
+        made = get_world(f"{POINT_MAZE}:{folder.file(saved.map)}", model.initial)
+    else:
+        made = map_world(folder.file(saved.map), model.initial)
+    world_made: EnvAdapter = replace(made, name=saved.world, **saved.world_settings)
+    return world_made

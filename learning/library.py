@@ -185,8 +185,8 @@ def export_library(library: Library, out: str | Path, *, trainers: bool = True) 
                              training=sub.training if refs["trainer"] is not None else {})
     exported = replace(library, file=str(out), subsystems=subs)
     write_atomic(out, dump_library(exported, header=(
-        f"Subsystem library exported by hlm-train export (format: hlm/library.py); its files are "
-        f"in {files.name}/.")))
+        f"Subsystem library exported with copies of its files (by hlm-train export or "
+        f"learning.library.export_library; format: hlm/library.py); its files are in {files.name}/.")))
     return out
 
 

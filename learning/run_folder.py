@@ -232,6 +232,11 @@ class Checkpoint:
         subsystems: Each subsystem's progress, by name.
         world_settings: The environment's settings besides its name (the continuous labyrinth's
             reward), for a resume to make the same environment.
+        env: The ``--env`` spec the run was made from (:mod:`learning.user_env`; None: an
+            environment passed from Python, or a checkpoint written before it was recorded).
+            A resume imports a spec that names code only when it is passed again.
+        env_file: For ``--env FILE.py:NAME``, the file's absolute path (the spec may name it
+            relative to another directory).
     """
 
     world: str
@@ -244,11 +249,13 @@ class Checkpoint:
     records: tuple[IterationRecord, ...]
     subsystems: Mapping[str, SubsystemProgress]
     world_settings: Mapping[str, Any] = field(default_factory=dict)
+    env: str | None = None
+    env_file: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The checkpoint as ``state.json``'s data (format :data:`FORMAT_VERSION`)."""
         return {"format": FORMAT_VERSION, "model": MODEL_FILE, "world": self.world, "map": self.map,
-                "world_settings": dict(self.world_settings),
+                "world_settings": dict(self.world_settings), "env": self.env, "env_file": self.env_file,
                 "config": self.config.to_dict(), "status": self.status, "elapsed": self.elapsed,
                 "lower": dict(self.lower), "looks": self.looks,
                 "records": [r.to_json() for r in self.records],
@@ -402,7 +409,11 @@ class RunFolder:
                 subsystems[name] = SubsystemProgress.from_json(s)
             looks = data["looks"] if fmt == 2 else sum(
                 1 for r in records if r.certificate is not None and r.certificate.look is not None)
-            return Checkpoint(world=data["world"], map=data.get("map"), config=config,
+            env, env_file = data.get("env"), data.get("env_file")
+            if not all(v is None or isinstance(v, str) for v in (env, env_file)):
+                raise TypeError("env and env_file must be strings")
+            return Checkpoint(world=data["world"], map=data.get("map"), env=env, env_file=env_file,
+                              config=config,
                               status=data["status"], elapsed=float(data["elapsed"]),
                               lower=dict(data["lower"]), looks=int(looks), records=records,
                               subsystems=subsystems, world_settings=dict(data.get("world_settings", {})))

@@ -424,22 +424,39 @@ WORLDS: Mapping[str, Callable[[], World]] = {
 """The ``--env`` choices."""
 
 
-def get_world(name: str, initial_state: State | None = None) -> World | ContinuousWorld:
-    """The world called ``name``, or the gridworld drawn in the map file ``name``
-    (:func:`map_world`, starting at ``initial_state``: the model file's initial state).
+def get_world(name: str, initial_state: State | None = None, model: Model | None = None
+              ) -> World | ContinuousWorld | EnvAdapter:
+    """The environment of ``hlm-train --env name``.
+
+    In this order: a built-in world (:data:`WORLDS`); ``point-maze`` or ``point-maze:MAP``
+    (:func:`continuous_world`); ``gym:ID``, ``FILE.py:NAME`` (a spec whose part before the last
+    ``:`` ends in ``.py``) and, unless ``name`` is an existing file, ``module.path:NAME``: one's own
+    environment (:mod:`learning.user_env`, which imports the code); an existing file: the gridworld
+    drawn in it (:func:`map_world`, starting at ``initial_state``: the model file's initial state).
+
+    Args:
+        name: The spec.
+        initial_state: The model's initial state (a map's start).
+        model: The model the run trains (``gym:ID`` decides its failures by the model's exits).
 
     Raises:
-        ParameterError: An unknown name that is no file either (with a suggestion), or a bad map.
+        ParameterError: An unknown name that is no file either (with a suggestion), a bad map, or
+            one's own environment that cannot be made (naming the spec).
     """
     if name in WORLDS:
         return WORLDS[name]()
     if name == POINT_MAZE or name.startswith(POINT_MAZE + ":"):
         return continuous_world(name)
+    from learning.user_env import FORMS, code_spec, load_adapter
+
+    spec = code_spec(name)
+    if spec is not None:
+        return load_adapter(spec, model)
     if Path(name).is_file():
         return map_world(name, initial_state)
     choices = (*WORLDS, POINT_MAZE)
     raise ParameterError(f"unknown environment '{name}' (expected one of {', '.join(choices)}, a map "
-                         f"file, or {POINT_MAZE}:MAP){did_you_mean(name, choices)}")
+                         f"file, or {POINT_MAZE}:MAP; or one's own: {FORMS}){did_you_mean(name, choices)}")
 
 
 def without_success_figures(spec: Model) -> Model:

@@ -327,7 +327,7 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
         ICRLConfig.from_dict({"colour": 1})
     with pytest.raises(ParameterError, match=re.escape(
             "unknown environment 'labyrinht' (expected one of labyrinth, small, point-maze, a map file, or "
-            "point-maze:MAP); "
+            "point-maze:MAP; or one's own: FILE.py:NAME, module.path:NAME or gym:ID); "
             "did you mean 'labyrinth'?")):
         get_world("labyrinht")
 
