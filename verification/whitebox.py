@@ -18,13 +18,26 @@ confidence on it.
 (``P=? [F<=T "exit"]`` on a DTMC built with ``SparseMatrixBuilder``), and
 :func:`simulate_rollouts` runs the policy, for comparison with rollout
 estimates.
+
+:func:`optimal_reach_within` is the same recursion with a maximum over the
+actions in place of the policy's average (Puterman 1994, Sec. 4.5): the best
+any policy does within the horizon, attained by a deterministic Markov
+policy, so an upper bound on every learned policy's value;
+:func:`optimal_subsystem_value` takes its minimum over the entry states.
+
+:func:`mdp_sha256` is a fingerprint of an MDP's transitions: two MDPs with the
+same states, actions, successors, probabilities (bit for bit) and failure
+states have the same one, whatever order they were built in.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import math
 from collections.abc import Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -263,6 +276,122 @@ def exact_subsystem_value(model: ExplicitMDP, policy: Policy, entry_states: Iter
     values.setflags(write=False)
     return WhiteBoxValue(value=worst[1], worst_state=worst[0], entry_values=per,
                          horizon=int(horizon), values=values)
+
+
+def optimal_reach_within(model: ExplicitMDP, exit_states: Iterable[State], horizon: int) -> np.ndarray:
+    """max over policies of P_s(F<=horizon exit), for every state s (finite-horizon Bellman recursion).
+
+    V_0 = 1[exit], and V_t(s) = max_a sum_s' P(s, a, s') V_{t-1}(s') at every state with actions
+    that is neither an exit nor a failure state; exit states keep 1, failure states and states
+    without actions 0. Deterministic Markov (time-dependent) policies attain V_T (Puterman 1994,
+    Sec. 4.5), so V_T bounds the value of every policy, learned or not, from above.
+
+    Complexity: O(horizon x nnz(P)).
+
+    Raises:
+        ParameterError: A bad horizon or unknown exit states.
+    """
+    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 0:
+        raise ParameterError(f"horizon must be an integer >= 0, found {horizon}")
+    n = model.n_states
+    exit_mask = np.zeros(n, dtype=bool)
+    exit_mask[model.indices(exit_states, "exit set")] = True
+    groups = model.mdp.row_group
+    has_rows = np.diff(groups) > 0
+    fail = np.zeros(n, dtype=bool)
+    fail[list(model.failure)] = True
+    moving = has_rows & ~exit_mask & ~fail
+    starts = groups[:-1][has_rows]
+    rows_of = np.flatnonzero(has_rows)
+    update = moving[rows_of]  # among the states with rows, those that move
+    v = exit_mask.astype(np.float64)
+    if not starts.size:
+        return v
+    for _ in range(int(horizon)):
+        q = model.mdp.matrix @ v
+        best = np.maximum.reduceat(q, starts)
+        v = v.copy()
+        v[rows_of[update]] = best[update]
+    out: np.ndarray = v
+    return out
+
+
+def optimal_subsystem_value(model: ExplicitMDP, entry_states: Iterable[State],
+                            exit_states: Iterable[State], horizon: int) -> WhiteBoxValue:
+    """The best value any policy of a subsystem attains: the minimum over its entry states of
+    :func:`optimal_reach_within` (Theorem 1's value of the best policy; one policy attains the
+    maximum at every entry state at once, so the minimum of the maxima is attained).
+
+    Raises:
+        ParameterError: No entry states, unknown states, or a bad horizon.
+    """
+    entry = tuple(dict.fromkeys(entry_states))
+    if not entry:
+        raise ParameterError("the subsystem needs at least one entry state")
+    idx = model.indices(entry, "entry set")
+    values = optimal_reach_within(model, exit_states, horizon)
+    per = tuple((x, float(values[i])) for x, i in zip(entry, idx.tolist(), strict=True))
+    worst = min(per, key=lambda t: t[1])
+    values.setflags(write=False)
+    return WhiteBoxValue(value=worst[1], worst_state=worst[0], entry_values=per,
+                         horizon=int(horizon), values=values)
+
+
+MDP_FINGERPRINT_FORMAT = 1
+"""The version of :func:`mdp_sha256`'s canonical text (it changes only with a new number)."""
+
+
+def canonical_text(value: Any) -> str:
+    """A state's or an action's canonical text, for :func:`mdp_sha256`.
+
+    None, booleans, integers (NumPy's too) and strings as JSON; a float with an integral value
+    as that integer (``1.0`` equals ``1`` as a Python key, so both name one state), any other
+    float exactly as ``float.hex``; tuples, lists and 1-D arrays as ``[a,b,...]`` of their items'
+    texts; anything else as its type's name and ``repr``.
+    """
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is None or isinstance(value, bool | str):
+        return json.dumps(value, ensure_ascii=True)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isfinite(value) and value.is_integer():
+            return str(int(value))
+        return value.hex()
+    if isinstance(value, tuple | list | np.ndarray):
+        return "[" + ",".join(canonical_text(v) for v in value) + "]"
+    return json.dumps(f"{type(value).__name__}:{value!r}", ensure_ascii=True)
+
+
+def mdp_sha256(model: ExplicitMDP) -> str:
+    """The SHA-256 (hex) of an MDP's transitions in a canonical, order-independent text.
+
+    The text (format :data:`MDP_FINGERPRINT_FORMAT`) lists every state, sorted by its
+    :func:`canonical_text`; after each, ``F`` for a failure state, then its actions sorted by
+    their canonical text, each with its successors sorted the same way and their probabilities
+    written exactly (``float.hex`` of the stored float64; zero probabilities are not stored).
+    So the hash does not depend on the order in which the states, actions or successors were
+    given, and any change of a probability, however small, changes it.
+
+    Complexity: O(nnz(P) log nnz(P)).
+    """
+    matrix = model.mdp.matrix.tocsr()
+    matrix.sort_indices()
+    names = [canonical_text(x) for x in model.states]
+    lines = [f"hlm-mdp {MDP_FINGERPRINT_FORMAT}"]
+    groups = model.mdp.row_group
+    for s in sorted(range(model.n_states), key=names.__getitem__):
+        actions = []
+        for j, a in enumerate(model.actions[s]):
+            row = int(groups[s]) + j
+            lo, hi = int(matrix.indptr[row]), int(matrix.indptr[row + 1])
+            succ = sorted((names[int(t)], float(p).hex())
+                          for t, p in zip(matrix.indices[lo:hi].tolist(), matrix.data[lo:hi].tolist(),
+                                          strict=True))
+            actions.append(f" {canonical_text(a)}:" + ",".join(f"{t}={p}" for t, p in succ))
+        lines.append(names[s] + (" F" if s in model.failure else "") + "".join(sorted(actions)))
+    return hashlib.sha256(("\n".join(lines) + "\n").encode("ascii")).hexdigest()
 
 
 def check_reach_within_storm(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State],
