@@ -6,9 +6,12 @@ those on the best route under the caps. For each of them
 :func:`verification.reachability.needed_value` computes the least value that
 subsystem would need, the other caps as they are, for some meta-policy to
 meet T; the best achievable probability under the caps is the largest
-threshold the run could still meet. Where the environment's MDP is known, a needed
-value above the best any policy of that subsystem attains
-(:func:`learning.envs.gridworld.optimal_values`) is reported as out of reach.
+threshold the run could still meet. Where the environment's MDP is known, every
+subsystem counts at most at the best value any policy of it attains (its
+*optimum*: :func:`verification.whitebox.optimal_subsystem_value`, on a
+gridworld :func:`learning.envs.gridworld.optimal_values`), capped or not: a
+needed value above it is reported as out of reach, never asked for, and the
+subsystems whose shortfall (optimum minus cap) could lift the task come first.
 """
 
 from __future__ import annotations
@@ -23,6 +26,9 @@ from verification.rounding import lower_sig, upper_sig
 REASONS = {"n_max": "its budget is spent", "plateau": "its estimate stopped improving",
            "optimal": "no policy does better", "file": "the model file's max_success_prob"}
 """Why a subsystem was capped, in words, per cap reason."""
+OPTIMUM_TOL = 1e-4
+"""A subsystem whose exact value is within this of its optimum is at its optimum: ICRL caps it
+there (reason ``optimal``) and trains it no further (:mod:`learning.icrl`)."""
 
 
 @dataclass(frozen=True)
@@ -52,13 +58,29 @@ def _shown_need(hlm: HighLevelModel, upper: Mapping[str, float], name: str, thre
     return upper_sig(need, 6)
 
 
-def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, Cap]) -> str:
+def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, Cap],
+                      optima: Mapping[str, float] | None = None) -> str:
     """One sentence: the best achievable probability under ``caps``, the caps that bind, and
     what to try (which subsystem needs how much, and the most the caps allow).
 
-    Subsystems without a cap count at 1 (they could still train).
+    Args:
+        hlm: The task's high-level model.
+        threshold: Its threshold T.
+        caps: The capped subsystems.
+        optima: The optimum of each subsystem where the MDP is known (a cap's own ``optimum``
+            counts too). Subsystems without a cap count at their optimum, else at 1 (they could
+            still train).
+
+    What to try lists first the capped subsystems that alone could lift the task to T, the
+    others as they are (those whose shortfall binds), with the least value each would need;
+    then those that could not, however well they train, because the value they would need
+    exceeds their optimum (never asking for more than it); if none could alone but all at their
+    optima could, it says so and names the largest shortfalls.
     """
-    upper = {n: caps[n].value if n in caps else 1.0 for n in hlm.subsystems}
+    best_of = {n: float(v) for n, v in (optima or {}).items()}
+    best_of.update({n: float(c.optimum) for n, c in caps.items() if c.optimum is not None})
+    reach = {n: min(1.0, best_of.get(n, 1.0)) for n in hlm.subsystems}
+    upper = {n: caps[n].value if n in caps else reach[n] for n in hlm.subsystems}
     best = max_reach_graph(hlm, upper)
     route = best.route
     binding = [n for n in route if n in caps and caps[n].value < 1.0]
@@ -69,25 +91,55 @@ def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, 
         parts.append("binding caps: " + ", ".join(
             f"{n} at {upper_sig(caps[n].value, 4)} ({REASONS.get(caps[n].reason, caps[n].reason)}"
             + (f", {caps[n].steps:,} steps" if caps[n].reason == "n_max" else "") + ")" for n in binding))
-    tries = []
+    most = max_reach_graph(hlm, reach)
+    tries: list[str] = []
+    beyond: list[str] = []
+    at_optimum: list[str] = []
     order = sorted(caps, key=lambda n: route.index(n) if n in route else len(route))
     for name in order:
         cap = caps[name]
         need = needed_value(hlm, upper, name, threshold)
-        if need is None or need <= cap.value:
+        if need is not None and need <= cap.value:
+            continue
+        optimum = best_of.get(name)
+        if need is None or (optimum is not None and need > optimum):
+            if optimum is not None and cap.value >= optimum - OPTIMUM_TOL:
+                at_optimum.append(f"{name} (optimum {upper_sig(optimum, 4)})")
+            elif optimum is not None:
+                beyond.append(f"{name} alone cannot lift it: no policy of it reaches more than "
+                              f"{upper_sig(optimum, 4)} (now {upper_sig(cap.value, 4)})")
             continue
         need_text = _shown_need(hlm, upper, name, threshold, need)
-        if cap.optimum is not None and need > cap.optimum:
-            tries.append(f"{name} would need >= {need_text}, but no policy of it reaches more than "
-                         f"{upper_sig(cap.optimum, 4)}")
+        if cap.reason == "optimal" and optimum is not None and optimum > cap.value:
+            tries.append(f"{name} needs >= {need_text} (now {upper_sig(cap.value, 4)}, within "
+                         f"{OPTIMUM_TOL:g} of its optimum {upper_sig(optimum, 4)}, so not trained further)")
         elif cap.reason == "n_max":
-            tries.append(f"a larger --n-max: {name} needs >= {need_text} (now {upper_sig(cap.value, 4)})")
+            tries.append(f"a larger n_max (--n-max): {name} needs >= {need_text} (now "
+                         f"{upper_sig(cap.value, 4)})")
         else:
             tries.append(f"{name} needs >= {need_text} (now {upper_sig(cap.value, 4)}, "
                          f"{REASONS.get(cap.reason, cap.reason)})")
     if not tries:
-        tries.append("no single capped subsystem can lift the task to the threshold, however well it "
-                     "trains; several must, or another route")
+        if most.meets(threshold) and best_of:
+            short = sorted(((reach[n] - caps[n].value, n) for n in caps if reach[n] > caps[n].value),
+                           reverse=True)
+            tries.append("no single capped subsystem can lift the task to the threshold alone; at their "
+                         f"optima they could (at most {lower_sig(most.value, 4)}, route "
+                         f"{' -> '.join(most.route)}): train several further, the largest shortfalls first: "
+                         + ", ".join(f"{n} (now {upper_sig(caps[n].value, 4)}, at most "
+                                     f"{upper_sig(reach[n], 4)})" for _, n in short))
+        elif best_of and not most.meets(threshold):
+            unknown = "" if all(n in best_of for n in hlm.subsystems) else " (1 where it is unknown)"
+            tries.append(f"no policies meet the threshold: with every subsystem at its optimum{unknown} "
+                         f"the best is {upper_sig(most.value, 4)}" + (f" (route {' -> '.join(most.route)})"
+                                                                      if most.route else ""))
+        else:
+            tries.append("no single capped subsystem can lift the task to the threshold, however well it "
+                         "trains; several must, or another route")
+    tries.extend(beyond)
+    if at_optimum:
+        tries.append(f"{', '.join(at_optimum)} {'is' if len(at_optimum) == 1 else 'are'} at "
+                     f"{'its optimum' if len(at_optimum) == 1 else 'their optima'} already")
     tries.append(f"or a threshold of at most {lower_sig(best.value, 4)} (the most these caps allow)"
                  if best.value > 0 else "the target cannot be reached at all under these caps")
     parts.append("to try (other caps as they are): " + "; ".join(tries))

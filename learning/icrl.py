@@ -70,7 +70,7 @@ from hlm.io import dump_model, load_model
 from hlm.library import Library
 from hlm.model import RolloutCounts
 from learning.adapter import EnvAdapter
-from learning.advice import Cap, infeasible_advice
+from learning.advice import OPTIMUM_TOL, Cap, infeasible_advice
 from learning.config import ICRLConfig
 from learning.envs.gridworld import optimal_values
 from learning.estimate import TabularPolicy
@@ -116,6 +116,7 @@ from learning.worlds import (
 from verification.reachability import max_reach_graph, policy_value
 from verification.rounding import lower_sig, upper_sig
 from verification.synthesis import SynthesisProblem, SynthesisResult, synthesize
+from verification.whitebox import optimal_subsystem_value
 
 if TYPE_CHECKING:  # Ray is imported only by a run with workers
     from learning.distributed import RayPool
@@ -399,12 +400,14 @@ class ICRLRun:
             progress = self.progress[sub.name]
             self._set_estimate(progress, ev)
             progress.best = ev.value
+            optimum = self._optimum(c)
             if sub.name in self.reuse:
                 self._adopted(progress, self.reuse[sub.name])
+                self._cap_at_optimum(progress)
                 continue
-            if cfg.optimal_caps and self.grid is not None:
-                progress.optimum = self._optimum(c)
-                progress.cap, progress.cap_reason = progress.optimum, "optimal"
+            if cfg.optimal_caps and optimum is not None:
+                progress.cap, progress.cap_reason = optimum, "optimal"
+            self._cap_at_optimum(progress)
             if cfg.start_from_file:
                 fs = file_subs[sub.name]
                 if fs.estimate is not None:
@@ -828,8 +831,11 @@ class ICRLRun:
         self._apply_cap(progress)
 
     def _apply_cap(self, progress: SubsystemProgress) -> None:
-        """Cap a subsystem that has spent its budget (N_max), or whose estimate has stopped
-        improving while the task can do without more from it (a plateau; never after a lift)."""
+        """Cap a subsystem that is at its optimum (:meth:`_cap_at_optimum`), has spent its budget
+        (N_max), or whose estimate has stopped improving while the task can do without more from
+        it (a plateau; never after a lift)."""
+        if self._cap_at_optimum(progress):
+            return
         if progress.cap_reason in ("n_max", "plateau"):  # white-box and file caps give way to these
             return
         if progress.policy_steps >= self.config.n_max:
@@ -852,27 +858,60 @@ class ICRLRun:
         for name in lifted:
             progress = self.progress[name]
             progress.cap, progress.cap_reason, progress.lifted = None, None, True
+            optimum = self._optimum(self.hlm.index[name]) if self.config.optimal_caps else None
+            if optimum is not None:  # with optimal_caps, back to the cap a plateau cap replaced
+                progress.cap, progress.cap_reason = optimum, "optimal"
             self.lower[name] = min(self.lower.get(name, progress.estimate), progress.estimate)
         return lifted
 
+    def _cap_at_optimum(self, progress: SubsystemProgress) -> bool:
+        """Cap a subsystem whose measured exact value is within :data:`learning.advice.OPTIMUM_TOL`
+        of its optimum, at that value (reason ``optimal``): no training can raise it by more, so
+        it is trained no further; whether it is so capped.
+
+        Only exact estimates count (a rollout rate at the optimum may be luck); such a cap is
+        never lifted.
+        """
+        optimum = self._optimum(self.hlm.index[progress.name])
+        if (self.config.estimator != "exact" or optimum is None or progress.measured is None
+                or progress.measured < optimum - OPTIMUM_TOL):
+            return False
+        progress.cap, progress.cap_reason = min(float(progress.measured), optimum), "optimal"
+        return True
+
     def _optimum(self, c: int) -> float | None:
-        """The best value any policy of subsystem ``c`` attains (min over its entry states), on a
-        gridworld's known table; None elsewhere."""
-        grid = self.grid
-        if grid is None:
-            return None
+        """The best value any policy of subsystem ``c`` attains: the minimum over its entry states
+        of the best probability of reaching its exit within its horizon, as the run's values are
+        (Theorem 1). On a gridworld from its table (:func:`learning.envs.gridworld.optimal_values`),
+        on any other environment with an explicit MDP from that MDP
+        (:func:`verification.whitebox.optimal_subsystem_value`); None where the MDP is unknown or
+        the subsystem has regions. Computed once, kept in the subsystem's progress."""
         sub = self.subsystems[c]
-        opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states], sub.horizon,
-                             grid.slip_prob)
-        return float(min(opt[grid.state_index(x)] for x in sub.entry_states))
+        progress = self.progress[sub.name]
+        if progress.optimum is not None:
+            return progress.optimum
+        if sub.has_regions:
+            return None
+        grid = self.grid
+        if grid is not None:
+            opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states], sub.horizon,
+                                 grid.slip_prob)
+            value = float(min(opt[grid.state_index(x)] for x in sub.entry_states))
+        else:
+            mdp = self.world.explicit_mdp()
+            if mdp is None:
+                return None
+            value = optimal_subsystem_value(mdp, sub.entry_states, sub.exit_states, sub.horizon).value
+        progress.optimum = value
+        return value
 
     def _infeasible_advice(self) -> str:
         """The message of an infeasible end: binding caps, best achievable, what to try
         (:func:`learning.advice.infeasible_advice`)."""
-        caps = {n: Cap(float(p.cap), p.cap_reason or "", p.policy_steps,
-                       p.optimum if p.optimum is not None else self._optimum(self.hlm.index[n]))
+        optima = {n: v for n in self.progress if (v := self._optimum(self.hlm.index[n])) is not None}
+        caps = {n: Cap(float(p.cap), p.cap_reason or "", p.policy_steps, optima.get(n))
                 for n, p in self.progress.items() if p.cap is not None}
-        return infeasible_advice(self.hlm, self.config.threshold, caps)
+        return infeasible_advice(self.hlm, self.config.threshold, caps, optima)
 
     def _plateaued(self, progress: SubsystemProgress, history: Sequence[float] | None = None) -> bool:
         """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``
@@ -916,11 +955,16 @@ def _check_settings(world: EnvAdapter, config: ICRLConfig, sampled: bool) -> Non
     """Settings the world cannot honour.
 
     Raises:
-        RunError: White-box caps without a gridworld's table, or an end-to-end certificate from
-            deterministic policies on deterministic dynamics (one trajectory, repeated).
+        RunError: White-box caps without the environment's MDP or on a model with regions, or an
+            end-to-end certificate from deterministic policies on deterministic dynamics (one
+            trajectory, repeated).
     """
-    if config.optimal_caps and not isinstance(world, World):
-        raise RunError(f"--optimal-caps needs a gridworld's table; '{world.name}' has none")
+    if config.optimal_caps and not isinstance(world, World) and world.explicit_mdp() is None:
+        raise RunError(f"optimal_caps (--optimal-caps) needs the environment's explicit MDP, and "
+                       f"'{world.name}' has none (its adapter's explicit_mdp() returns None)")
+    if config.optimal_caps and sampled:
+        raise RunError("optimal_caps (--optimal-caps) needs listed entry and exit states; this model's "
+                       "regions have no optimum on a finite MDP")
     wants_e2e = config.end_to_end_confidence is not None or (config.confidence is not None and sampled)
     if wants_e2e and config.deterministic and getattr(world, "deterministic_dynamics", False):
         raise RunError(

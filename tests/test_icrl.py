@@ -435,9 +435,11 @@ def test_infeasible_caps_stop_the_run_and_say_so(tmp_path: Path) -> None:
     # both routes are held at 0.5; a2 cannot be made good (its lava nook), b1 could
     message = last["message"]
     assert message.startswith("under the caps the best achievable probability is 0.5 < 0.95 (route ")
-    assert "a2 would need >= 0.95, but no policy of it reaches more than 0.8914" in message
-    assert "b1 needs >= 0.95 (now 0.5, the model file's max_success_prob)" in message
-    assert message.endswith("or a threshold of at most 0.5 (the most these caps allow)")
+    # never asked for more than its optimum (issue 28, item 3)
+    assert "a2 alone cannot lift it: no policy of it reaches more than 0.8914 (now 0.5)" in message
+    # b2 and b3, uncapped, count at their optima (a hair below 1), so b1 needs a hair above 0.95
+    assert "b1 needs >= 0.9501 (now 0.5, the model file's max_success_prob)" in message
+    assert message.endswith("or a threshold of at most 0.4999 (the most these caps allow)")
 
 
 def test_hlm_train_ends_an_infeasible_run_with_what_to_try(tmp_path: Path,
