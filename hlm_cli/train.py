@@ -295,6 +295,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "run's or library's from its stored policy and trainer, the policy measured "
                         "by this run (the library's figures certify nothing here); train only what "
                         "the task still needs (subsystems taken with {from: LIB} are reused anyway)")
+    p.add_argument("--accept-env-change", action="store_true",
+                   help="reuse a library (--reuse, or {from: LIB} in the model) although it was trained "
+                        "on another environment than this one (its recorded fingerprint differs; without "
+                        "this flag that is an error): this run measures every reused policy on this "
+                        "environment before any of its figures count, as it always does, and the "
+                        "library's own figures are marked not comparable")
     add_debug_argument(p)
     add_config_arguments(p)
     return p
@@ -351,9 +357,11 @@ def reused_line(run: ICRLRun) -> str:
     for n, r in run.reused.items():
         part = f"{n} ({r.name} of {r.library}, measured by this run {first.estimates[n]:.4f}"
         if r.library_value is not None:
-            part += f"; the library's figure {r.library_value:.4f}, not used"
+            other = ", from another environment" if r.library in run.env_changed else ""
+            part += f"; the library's figure {r.library_value:.4f}{other}, not used"
         parts.append(part + ")")
-    return "reused: " + ", ".join(parts)
+    line = "reused: " + ", ".join(parts)
+    return line + (f"\n{first.message}" if run.env_changed and first.message else "")
 
 
 def env_flag(run: ICRLRun) -> str:
@@ -379,6 +387,10 @@ def _train(argv: Sequence[str]) -> int:
     if args.resume:
         if args.reuse is not None:
             raise UsageError("--reuse starts a run; a resumed run reuses what it reused when it started")
+        if args.accept_env_change:
+            raise UsageError("--accept-env-change starts a run: a resumed run's figures were measured on "
+                             "the environment it started on; to use its policies on another, start a new "
+                             f"run with --reuse {args.out} --accept-env-change")
         run = ICRLRun.resume(args.out, max_total_steps=args.max_steps, env=args.env)
         if args.workers != DEFAULTS.workers and args.workers != run.config.workers:
             raise UsageError(f"--workers: the run was started with --workers {run.config.workers}, which "
@@ -391,7 +403,8 @@ def _train(argv: Sequence[str]) -> int:
             world = replace(world, reward=args.reward)
         config = config_from_args(args, world, spec.threshold)
         reuse = None if args.reuse is None else library_of(args.reuse)
-        run = ICRLRun.start(args.out, args.model, world, config, reporter=display, reuse=reuse, env=env)
+        run = ICRLRun.start(args.out, args.model, world, config, reporter=display, reuse=reuse,
+                            accept_env_change=args.accept_env_change, env=env)
         if run.reused:
             print(reused_line(run), file=sys.stderr if display else sys.stdout)
     if args.ray_address is not None and run.config.workers == 1:

@@ -78,10 +78,13 @@ from learning.evaluation import CompositeCounts, Evaluation, composite_rollouts,
 from learning.jobs import TrainJob, TrainOutcome, freeze, make_trainer, policy_bytes, run_job
 from learning.library import (
     ReuseSource,
+    environment_identity,
+    environment_mismatch,
     figures_fit,
     library_text,
     reuse_sources,
     run_library,
+    same_environment,
 )
 from learning.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
 from learning.progress import SubsystemProgress
@@ -193,6 +196,8 @@ class ICRLRun:
         self.reused: dict[str, ReusedRecord] = {}
         self.env_spec: str | None = None
         self.env_file: str | None = None
+        self.environment = environment_identity(world)
+        self.env_changed: set[str] = set()
 
     @property
     def records(self) -> list[dict[str, Any]]:
@@ -204,7 +209,7 @@ class ICRLRun:
     @classmethod
     def start(cls, out: str | Path, model_path: str, world: EnvAdapter, config: ICRLConfig,
               reporter: Reporter | None = None, reuse: Library | None = None, *,
-              env: str | None = None) -> ICRLRun:
+              accept_env_change: bool = False, env: str | None = None) -> ICRLRun:
         """Create the run folder, the trainers and the initial evaluation (iteration 0).
 
         Subsystems the model takes from a library (``{from: LIB}``), and with ``reuse`` those equal
@@ -217,9 +222,16 @@ class ICRLRun:
         an export can make it again (one that imports code only when it is passed again:
         :func:`learning.user_env.spec_to_load`); None: the world came from Python.
 
+        A library trained on another environment than ``world`` (its recorded identity,
+        :func:`learning.library.environment_identity`, differs) is refused, unless
+        ``accept_env_change``: the run then goes on, measuring every reused policy on ``world``
+        before any figure counts (as it always does), marks the library's figures as not
+        comparable, and says so in the message of iteration 0.
+
         Raises:
             RunError: The folder already holds a run (resume it, or choose another); a library
-                of another environment, or with a missing or changed file.
+                of another environment (without ``accept_env_change``), or with a missing or
+                changed file.
         """
         RunFolder(out).check_free()
         # a bad model file, or one that does not fit the world, fails before anything is written
@@ -227,17 +239,25 @@ class ICRLRun:
         tasks = subsystem_tasks(model)
         check_world(world, tasks)
         _check_settings(world, config, any(t.has_regions for t in tasks))
-        sources = reuse_sources(model, world, reuse)
+        sources = reuse_sources(model, world, reuse, accept_env_change=accept_env_change)
         text = dump_model(model, header=f"{model_path}, written out by value") if model.libraries else None
         folder = RunFolder.create(out, model_path, getattr(world, "map_text", None), model_text=text)
         run = cls(folder, world, config)
         run.reuse = sources
         run.env_spec, run.env_file = env, spec_file(env)
+        recorded = {s.library: reuse.environment if reuse is not None and s.library == reuse.file
+                    else model.environment for s in sources.values()}
+        run.env_changed = {lib for lib, env in recorded.items()
+                           if env is not None and not same_environment(env, run.environment)}
         t0 = time.perf_counter()
         run._initialise()
         record = run._record(0, None, None, {}, t0)
         if sources:
             record = replace(record, reused=run.reused)
+        if run.env_changed:
+            record = replace(record, message=" ".join(
+                environment_mismatch(lib, recorded[lib] or {}, run.environment, accepted=True)
+                for lib in sorted(run.env_changed)))
         run._commit(record)
         if reporter is not None:
             reporter.iteration(record)
@@ -263,7 +283,8 @@ class ICRLRun:
 
         Raises:
             RunError: No checkpoint, or one this version cannot read; a run made from code
-                without ``env``, or an ``env`` other than the recorded one.
+                without ``env``, or an ``env`` other than the recorded one; an environment other than
+                the one the run was started on (its recorded identity differs).
         """
         folder = RunFolder(out)
         saved = folder.load()
@@ -272,6 +293,14 @@ class ICRLRun:
             config = replace(config, max_total_steps=max_total_steps)
         if world is None:
             world = _saved_world(folder, saved, env)
+        here = environment_identity(world)
+        if saved.environment is not None and not same_environment(saved.environment, here):
+            raise RunError(environment_mismatch(
+                f"{folder.path}: the run", saved.environment, here, way_out=(
+                    "A resumed run goes on with its own estimates, caps and looks, all measured there; "
+                    f"to use its policies here start a new run that reuses them (hlm-train MODEL --out "
+                    f"NEW --reuse {folder.path} --accept-env-change; from Python ICRLRun.start(..., "
+                    "reuse=library_of(RUN), accept_env_change=True)), which measures them here")))
         run = cls(folder, world, config)
         run.env_spec, run.env_file = saved.env, saved.env_file
         for name, progress in saved.subsystems.items():
@@ -368,7 +397,7 @@ class ICRLRun:
             env=self.env_spec, env_file=self.env_file,
             config=self.config, status=self.status, elapsed=self.elapsed, lower=self.lower,
             looks=self.looks.taken, records=tuple(self.history), subsystems=self.progress,
-            world_settings=dict(getattr(self.world, "settings", {})))
+            world_settings=dict(getattr(self.world, "settings", {})), environment=self.environment)
         self.folder.commit(checkpoint, record, library=library_text(self.library()))
 
     # -- the algorithm ---------------------------------------------------------------------
@@ -452,7 +481,7 @@ class ICRLRun:
         if progress.policy_steps >= self.config.n_max:
             progress.cap, progress.cap_reason = progress.estimate, "n_max"
         library_value = None if sub.figures.estimate is None else float(sub.figures.estimate)
-        comparable = figures_fit(sub.figures, self.config)
+        comparable = figures_fit(sub.figures, self.config) and source.library not in self.env_changed
         self.reused[progress.name] = ReusedRecord(source.library, source.source, sub.steps, "measured",
                                                   self._fits_trainer(source), library_value, comparable)
 

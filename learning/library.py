@@ -16,10 +16,13 @@ entry conditions, exit condition and horizon). The environment must be the
 one the library was trained on (:func:`environment_identity`), else
 :class:`learning.run_folder.RunError`.
 
-Environment identity: the kind of world, the SHA-256 of its map and what
-changes its dynamics (a gridworld's slip probability; PointMaze's package
-versions). A run on another map, or with other dynamics, has figures that
-mean nothing here.
+Environment identity (:func:`environment_identity`): the kind of world, the
+SHA-256 of its map and what changes its dynamics (a gridworld's slip
+probability; PointMaze's package versions); for any other adapter with an
+explicit MDP the SHA-256 of that MDP's transitions
+(:func:`verification.whitebox.mdp_sha256`), else the version and parameters
+its ``identity()`` declares, else only its name, noted as such. A run on
+another map, or with other dynamics, has figures that mean nothing here.
 """
 
 from __future__ import annotations
@@ -50,9 +53,10 @@ from learning.config import ICRLConfig
 from learning.progress import SubsystemProgress
 from learning.run_folder import RunError, write_atomic
 from learning.worlds import ContinuousWorld, World
+from verification.whitebox import mdp_sha256
 
-__all__ = ["ReuseSource", "environment_identity", "export_library", "library_text", "reuse_sources",
-           "run_library"]
+__all__ = ["ReuseSource", "environment_identity", "environment_mismatch", "export_library", "library_text",
+           "reuse_sources", "run_library", "same_environment"]
 
 
 def _version(package: str) -> str:
@@ -67,12 +71,34 @@ def map_sha256(rows: Sequence[str]) -> str:
     return hashlib.sha256("".join(r + "\n" for r in rows).encode()).hexdigest()
 
 
+NAME_ONLY_NOTE = ("name only: the adapter has no explicit MDP and declares no identity(), so nothing "
+                  "more is checked")
+"""The note of an adapter's identity that holds only its name."""
+_DIGESTS: list[tuple[Any, str]] = []
+"""The fingerprints of the last few explicit MDPs (a run records its identity at every commit)."""
+
+
+def _mdp_digest(mdp: Any) -> str:
+    for seen, digest in _DIGESTS:
+        if seen is mdp:
+            return digest
+    digest = mdp_sha256(mdp)
+    _DIGESTS.insert(0, (mdp, digest))
+    del _DIGESTS[8:]
+    return digest
+
+
 def environment_identity(world: EnvAdapter) -> dict[str, Any]:
     """What makes two environments the same for a trained policy and its figures.
 
     A gridworld: its map's SHA-256 and slip probability. The continuous labyrinth: its map's
     SHA-256 and the versions of gymnasium-robotics and MuJoCo that simulate it. Any other
-    adapter: its ``identity()`` if it has one, else its name.
+    adapter: ``{kind: adapter, name, mdp_sha256}`` where it has an explicit MDP (the SHA-256 of
+    its transitions in a canonical, order-independent form with exact probabilities,
+    :func:`verification.whitebox.mdp_sha256`; building the MDP is then part of starting a run);
+    else ``{kind: adapter, name}`` and what its ``identity()`` returns (its version and
+    parameters), if it declares one; else ``{kind: adapter, name, note}``, the note saying that
+    only the name is checked (:data:`NAME_ONLY_NOTE`).
     """
     if isinstance(world, World):
         return {"kind": "gridworld", "map_sha256": map_sha256(world.layout.rows),
@@ -80,10 +106,39 @@ def environment_identity(world: EnvAdapter) -> dict[str, Any]:
     if isinstance(world, ContinuousWorld):
         return {"kind": "point-maze", "map_sha256": map_sha256(world.rows),
                 "gymnasium_robotics": _version("gymnasium-robotics"), "mujoco": _version("mujoco")}
+    out: dict[str, Any] = {"kind": "adapter", "name": world.name}
+    mdp = world.explicit_mdp()
+    if mdp is not None:
+        return {**out, "mdp_sha256": _mdp_digest(mdp)}
     identity = getattr(world, "identity", None)
     if callable(identity):
-        return dict(identity())
-    return {"kind": "adapter", "name": world.name}
+        declared = dict(identity())
+        return {**out, **{k: v for k, v in declared.items() if k not in out}}
+    return {**out, "note": NAME_ONLY_NOTE}
+
+
+def same_environment(recorded: Mapping[str, Any], here: Mapping[str, Any]) -> bool:
+    """Whether a recorded identity is this environment's (a name-only note is no part of it)."""
+    def key(env: Mapping[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in env.items() if k != "note"}
+
+    return key(recorded) == key(here)
+
+
+def environment_mismatch(where: str, recorded: Mapping[str, Any], here: Mapping[str, Any], *,
+                         way_out: str | None = None, accepted: bool = False, plural: bool = False) -> str:
+    """The message of a mismatch of environments: where (``plural``: naming several libraries),
+    both fingerprints shortly (values cut to 12 characters), and the way out (default: accepting
+    the change; ``accepted``: it was)."""
+    head = (f"{where} {'were' if plural else 'was'} trained on another environment "
+            f"({describe_environment(recorded, 12)}) than this one ({describe_environment(here, 12)})")
+    if accepted:
+        return (f"{head}; the change was accepted (accept_env_change): every reused policy was measured "
+                "on this environment, and the library's figures are not comparable")
+    return head + "; its figures mean nothing here. " + (way_out or (
+        "Use the environment it was trained on, or accept the change (accept_env_change=True, "
+        "hlm-train --accept-env-change): every reused policy is then measured on this environment "
+        "before any figure of it counts"))
 
 
 def _actions(config: ICRLConfig) -> str:
@@ -236,26 +291,30 @@ def library_of(source: str | Path) -> Library:
         raise RunError(str(exc)) from None
 
 
-def reuse_sources(model: Model, world: EnvAdapter, reuse: Library | None) -> dict[str, ReuseSource]:
+def reuse_sources(model: Model, world: EnvAdapter, reuse: Library | None, *,
+                  accept_env_change: bool = False) -> dict[str, ReuseSource]:
     """The subsystems of a new task that start from a library, by name.
 
     Those taken with ``{from: LIB}`` come from their library; with ``reuse``, so does every
     other subsystem equal by value to one of its subsystems (the first such, in file order).
-    File hashes are checked.
+    File hashes are checked, and so is each library's environment against ``world``'s
+    (:func:`same_environment`), unless ``accept_env_change``: the run then measures every reused
+    policy on ``world`` before its figures count, as it always does (:meth:`learning.icrl.ICRLRun.start`).
 
     Raises:
-        RunError: A library was trained on another environment than ``world``, or names a
-            missing or changed file.
+        RunError: A library was trained on another environment than ``world`` (naming the model
+            file's line or the library and both fingerprints), or names a missing or changed file.
     """
     here = environment_identity(world)
-    if model.environment is not None and dict(model.environment) != here:
-        raise RunError(f"{model.source}: its libraries were trained on another environment "
-                       f"({describe_environment(model.environment, 12)}) than '{world.name}' "
-                       f"({describe_environment(here, 12)})")
-    if reuse is not None and dict(reuse.environment) != here:
-        raise RunError(f"--reuse {reuse.file}: trained on another environment "
-                       f"({describe_environment(reuse.environment, 12)}) than '{world.name}' "
-                       f"({describe_environment(here, 12)})")
+    if model.environment is not None and not accept_env_change and not same_environment(model.environment,
+                                                                                          here):
+        names = ", ".join(f"{n}: {f}" for n, f in model.libraries.items())
+        line = model.lines.get("library")
+        where = f"{model.source}{f', line {line}' if line else ''} (library {names}): its libraries"
+        raise RunError(environment_mismatch(where, model.environment, here, plural=True))
+    if reuse is not None and not accept_env_change and not same_environment(reuse.environment, here):
+        raise RunError(environment_mismatch(f"the reused library {reuse.file} (--reuse)", reuse.environment,
+                                            here))
     out: dict[str, ReuseSource] = {}
     loaded = {} if reuse is None else {reuse.file: reuse}
     for s in model.subsystems:

@@ -237,6 +237,8 @@ class Checkpoint:
             A resume imports a spec that names code only when it is passed again.
         env_file: For ``--env FILE.py:NAME``, the file's absolute path (the spec may name it
             relative to another directory).
+        environment: The environment's identity (:func:`learning.library.environment_identity`),
+            which a resume checks; None in checkpoints written before it was recorded.
     """
 
     world: str
@@ -251,11 +253,13 @@ class Checkpoint:
     world_settings: Mapping[str, Any] = field(default_factory=dict)
     env: str | None = None
     env_file: str | None = None
+    environment: Mapping[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The checkpoint as ``state.json``'s data (format :data:`FORMAT_VERSION`)."""
         return {"format": FORMAT_VERSION, "model": MODEL_FILE, "world": self.world, "map": self.map,
                 "world_settings": dict(self.world_settings), "env": self.env, "env_file": self.env_file,
+                "environment": None if self.environment is None else dict(self.environment),
                 "config": self.config.to_dict(), "status": self.status, "elapsed": self.elapsed,
                 "lower": dict(self.lower), "looks": self.looks,
                 "records": [r.to_json() for r in self.records],
@@ -416,7 +420,9 @@ class RunFolder:
                               config=config,
                               status=data["status"], elapsed=float(data["elapsed"]),
                               lower=dict(data["lower"]), looks=int(looks), records=records,
-                              subsystems=subsystems, world_settings=dict(data.get("world_settings", {})))
+                              subsystems=subsystems, world_settings=dict(data.get("world_settings", {})),
+                              environment=(None if data.get("environment") is None
+                                           else dict(data["environment"])))
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise RunError(f"{path}: corrupt checkpoint of format {fmt} ({type(exc).__name__}: {exc}); "
                            "start a new run in another --out") from None
