@@ -57,7 +57,14 @@ from hlm.fields import (
     rollouts_data,
     state_data,
 )
-from hlm.library import Library, describe_environment, load_library, sha256_field, subsystem_of
+from hlm.library import (
+    Library,
+    describe_environment,
+    load_library,
+    same_environment,
+    sha256_field,
+    subsystem_of,
+)
 from hlm.model import Condition, Model, Origin, Subsystem
 
 __all__ = ["FORMAT_VERSION", "dump_model", "format_state", "load_model", "model_data", "parse_model"]
@@ -124,7 +131,7 @@ def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) 
                             f"{list(lib.coordinates or ())}, this model over state: {list(coords or ())}",
                             where)
         for other, seen in out.items():
-            if dict(seen.environment) != dict(lib.environment):
+            if not same_environment(seen.environment, lib.environment):
                 raise doc.error(f"library '{name}' was trained on another environment than library "
                                 f"'{other}' ({describe_environment(lib.environment)} vs "
                                 f"{describe_environment(seen.environment)}); a model's libraries share one",

@@ -281,6 +281,14 @@ def sha256_of(path: str | os.PathLike[str], limit: int = MAX_POLICY_BYTES) -> st
     return h.hexdigest()
 
 
+def same_environment(recorded: Mapping[str, Any], here: Mapping[str, Any]) -> bool:
+    """Whether a recorded environment identity is this one's (a name-only note is no part of it)."""
+    def key(env: Mapping[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in env.items() if k != "note"}
+
+    return key(recorded) == key(here)
+
+
 def describe_environment(environment: Mapping[str, Any], width: int | None = None) -> str:
     """A library's environment record in one line, for messages (values cut to ``width`` characters)."""
     return ", ".join(f"{k} {str(v)[:width]}" for k, v in environment.items())

@@ -45,6 +45,7 @@ from hlm.library import (
     describe_environment,
     dump_library,
     load_library,
+    same_environment,
     sha256_of,
 )
 from hlm.model import Model, RolloutCounts, Subsystem
@@ -115,14 +116,6 @@ def environment_identity(world: EnvAdapter) -> dict[str, Any]:
         declared = dict(identity())
         return {**out, **{k: v for k, v in declared.items() if k not in out}}
     return {**out, "note": NAME_ONLY_NOTE}
-
-
-def same_environment(recorded: Mapping[str, Any], here: Mapping[str, Any]) -> bool:
-    """Whether a recorded identity is this environment's (a name-only note is no part of it)."""
-    def key(env: Mapping[str, Any]) -> dict[str, Any]:
-        return {k: v for k, v in env.items() if k != "note"}
-
-    return key(recorded) == key(here)
 
 
 def environment_mismatch(where: str, recorded: Mapping[str, Any], here: Mapping[str, Any], *,

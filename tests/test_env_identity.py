@@ -297,3 +297,13 @@ def test_hlm_train_on_ones_own_changed_environment(door_library: tuple[Path, Pat
     assert f"the library's figure {figure:.4f}, from another environment, not used" in out
     first = read_log(tmp_path / "y")[0]
     assert first["estimates"]["to_door"] < 0.9 and first["status"] != "met"
+
+
+def test_the_name_only_note_is_no_part_of_the_identity_for_the_model_loader_either() -> None:
+    """hlm.io compares a model's libraries with the same rule as reuse does."""
+    from hlm.library import same_environment
+
+    old = {"kind": "adapter", "name": "keydoor"}
+    new = {**old, "note": "only the name is recorded"}
+    assert same_environment(old, new) and same_environment(new, old)
+    assert not same_environment(old, {**old, "name": "other"})
