@@ -6,6 +6,7 @@ import numpy as np
 from learning.adapter import GymAdapter
 from learning.config import ICRLConfig, PPOConfig
 from learning.icrl import ICRLRun
+from learning.report import LiveDisplay
 from verification.whitebox import explicit_mdp
 
 HOLES = [5, 7, 11, 12]  # map SFFF/FHFH/FFFH/HFFG; states 0..15, row by row; the goal is 15
@@ -28,12 +29,9 @@ lake = GymAdapter(name="frozen-lake", make=make, start=start, read_state=lambda 
                   observe_states=lambda states: np.asarray(states, dtype=np.int64),
                   failure=lambda states: np.isin(np.asarray(states), HOLES), mdp=lambda: mdp)
 config = ICRLConfig(threshold=0.6, n_train=4096, n_max=24576, confidence=0.95, seed=11,
+                    max_total_steps=200_000,  # the step limit (hlm-train --max-steps): status budget
                     ppo=PPOConfig(learning_rate=1e-3, ent_coef=0.01, train_horizon=None))
-run = ICRLRun.start("runs/frozen_lake", "models/frozen_lake.yaml", lake, config)
-run.run()
-last = run.history[-1]
-lo, hi = last.measured.ci99
-print(f"{run.status} after {last.iteration} iterations ({last.total_steps:,} steps): predicted "
-      f"{last.predicted:.4f}, measured {last.measured.rate:.4f} (99% interval {lo:.4f}-{hi:.4f})")
-assert last.certificate is not None  # with a confidence, every iteration has one
-print(f"certificate: {last.certificate.statement}; route {' -> '.join(last.certificate.route)}")
+display = LiveDisplay()  # hlm-train's progress on stderr: a bar while training, a line per iteration
+run = ICRLRun.start("runs/frozen_lake", "models/frozen_lake.yaml", lake, config, reporter=display)
+run.run(display)
+print("\n".join(run.summary()))  # hlm-train's closing lines; an infeasible end says why, last

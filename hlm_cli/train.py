@@ -2,11 +2,12 @@
 
 Usage::
 
-    hlm-train MODEL --out runs/NAME [--env labyrinth|small|MAP.txt|point-maze[:MAP.txt]]
+    hlm-train MODEL --out runs/NAME
+        [--env labyrinth|small|MAP.txt|point-maze[:MAP.txt]|FILE.py:NAME|module.path:NAME|gym:ID]
         [--threshold 0.95] [--seed S]
         [--n-train 50000] [--n-max 500000] [--rollouts 300] [--confidence C] [--resume] ...
-    hlm-train plot runs/NAME [--at STEPS,...]
-    hlm-train export runs/NAME --out LIB.yaml [--rollouts N]
+    hlm-train plot runs/NAME [--at STEPS,...] [--env SPEC]
+    hlm-train export runs/NAME --out LIB.yaml [--rollouts N] [--env SPEC]
 
 The first form starts a run in ``runs/NAME`` (or, with ``--resume``,
 continues a killed one from its last checkpoint with its saved settings)
@@ -16,7 +17,10 @@ The second writes PNGs beside the run's log (:mod:`learning.plots`). The
 third copies the run's subsystem library (``subsystems.yaml``, kept at
 every checkpoint; :mod:`learning.library`) with its files, for other tasks'
 model files (``library:``, ``{from: LIB}``); ``--reuse RUN|LIB`` starts a
-new task's run from such a library.
+new task's run from such a library. ``--env FILE.py:NAME``, ``module.path:NAME``
+and ``gym:ID`` train one's own environment (:mod:`learning.user_env`); the run
+folder records the spec, and a resume, plot or export imports recorded code only
+when the same ``--env`` is passed again.
 
 Defaults are this project's choices (one-hot observations, exact estimates on
 the known MDP, each subsystem's best snapshot); ``--paper`` selects the

@@ -154,6 +154,35 @@ def test_a_run_folder_never_imports_code_unasked(keydoor: dict[str, object], tmp
     assert not mark.exists()
 
 
+def test_a_run_started_from_python_exports_with_the_code_passed(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """A run started from Python records no spec: its export needs --env, and the adapter made must
+    have the recorded name."""
+    from examples.keydoor import adapter
+    from learning.config import ICRLConfig
+    from learning.icrl import ICRLRun
+
+    monkeypatch.chdir(ROOT)
+    run = ICRLRun.start(tmp_path / "py", "models/keydoor.yaml", adapter(), ICRLConfig(threshold=0.8))
+    assert run.env_spec is None and json.loads((run.out / "state.json").read_text())["env"] is None
+    lines = run.summary()
+    assert lines[0].startswith("running: after 0 iterations and 0 training steps")
+    assert lines[-1] == f"log: {run.out / 'log.jsonl'}"
+    capsys.readouterr()
+    assert main(["export", str(run.out), "--out", str(tmp_path / "a.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "was trained on 'keydoor', an environment passed from Python" in err
+    assert "pass --env FILE.py:NAME or module:NAME of the code that makes it" in err
+    other = tmp_path / "other.py"
+    other.write_text("from dataclasses import replace\n\nfrom examples.keydoor import adapter as kd\n\n\n"
+                     "def adapter():\n    return replace(kd(), name='keydoor-2')\n")
+    assert main(["export", str(run.out), "--env", f"{other}:adapter", "--out", str(tmp_path / "b")]) == 2
+    assert f"was trained on 'keydoor'; --env {other}:adapter makes 'keydoor-2'" in capsys.readouterr().err
+    assert main(["export", str(run.out), "--env", ENV, "--out", str(tmp_path / "c.yaml")]) == 0
+    assert (tmp_path / "c.yaml").is_file()
+
+
 def test_bad_specs_are_located_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                       capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.chdir(ROOT)

@@ -87,8 +87,16 @@ def test_frozen_lake_example_meets_its_threshold(tmp_path: Path, monkeypatch: py
     assert lo <= last.predicted <= hi, (last.predicted, last.measured)
     assert last.measured.trials == config.composite_rollouts
     assert (tmp_path / "runs" / "frozen_lake" / "state.json").exists()
-    printed = capsys.readouterr().out
-    assert printed.startswith("met after ") and "certificate: P(task) >= " in printed
+    captured = capsys.readouterr()
+    printed = captured.out  # run.summary(): hlm-train's closing lines
+    assert printed.startswith("met: after ") and printed.count("\n") >= 5
+    assert "\ncertificate: P(task) >= " in printed and "\nmet: certificate P(task) >= " in printed
+    assert printed.rstrip().endswith("log: runs/frozen_lake/log.jsonl")
+    # the live display (LiveDisplay on stderr): a line per iteration, 0 to the last
+    lines = [x for x in captured.err.replace("\r", "\n").splitlines()
+             if x.startswith("iteration ") and " | total " in x]
+    assert [int(x.split()[1]) for x in lines] == list(range(last.iteration + 1))
+    assert config.max_total_steps is not None and last.total_steps <= config.max_total_steps
 
     # every learned value lies below the optimum within its horizon, and the optima are the model's
     mdp = namespace["lake"].explicit_mdp()
