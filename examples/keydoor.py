@@ -58,27 +58,35 @@ def outcomes(state: tuple[int, int, int], action: int) -> dict[tuple[int, int, i
     return out
 
 
-class KeyDoorEnv(gym.Env[int, int]):
+Cell = tuple[int, int, int]
+
+
+def _as_state(state: Any) -> Cell:
+    """A state given as any sequence of three integers, as the tuple the tables use."""
+    x, y, key = (int(v) for v in state)
+    return x, y, key
+
+
+class KeyDoorEnv(gym.Env[np.int64, np.int64]):
     """The world as a Gymnasium environment: observation the state's index, reward 1 at the goal."""
 
-    observation_space = spaces.Discrete(len(STATES))
-    action_space = spaces.Discrete(4)
-
     def __init__(self) -> None:
+        self.observation_space = spaces.Discrete(len(STATES))
+        self.action_space = spaces.Discrete(4)
         self.state: tuple[int, int, int] = (*START, 0)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[int, dict[str, Any]]:
+              ) -> tuple[np.int64, dict[str, Any]]:
         super().reset(seed=seed)
         self.state = (*START, 0)
-        return INDEX[self.state], {}
+        return np.int64(INDEX[self.state]), {}
 
-    def step(self, action: int) -> tuple[int, float, bool, bool, dict[str, Any]]:
+    def step(self, action: np.int64) -> tuple[np.int64, float, bool, bool, dict[str, Any]]:
         dist = outcomes(self.state, int(action))
         nexts = list(dist)
         self.state = nexts[int(self.np_random.choice(len(nexts), p=list(dist.values())))]
         at = self.state[:2]
-        return INDEX[self.state], float(at == GOAL), at in (GOAL, LAVA), False, {}
+        return np.int64(INDEX[self.state]), float(at == GOAL), at in (GOAL, LAVA), False, {}
 
 
 def adapter() -> Any:
@@ -88,7 +96,7 @@ def adapter() -> Any:
 
     def start(env: Any, state: Any, seed: int | None) -> int:
         env.reset(seed=seed)
-        env.unwrapped.state = tuple(int(v) for v in state)
+        env.unwrapped.state = _as_state(state)
         return INDEX[env.unwrapped.state]
 
     def failure(states: Any) -> np.ndarray:
@@ -96,11 +104,12 @@ def adapter() -> Any:
 
     def mdp() -> Any:
         lava = [s for s in STATES if s[:2] == LAVA]
-        return explicit_mdp({s: {a: outcomes(s, a) for a in range(4)} for s in STATES if s[:2] != LAVA},
-                            failure=lava)
+        table: dict[Any, Any] = {s: {a: outcomes(s, a) for a in range(4)} for s in STATES
+                                 if s[:2] != LAVA}
+        return explicit_mdp(table, failure=lava)
 
     return GymAdapter(name="keydoor", make=KeyDoorEnv, start=start,
                       read_state=lambda env: env.unwrapped.state,
-                      observe_states=lambda states: np.array([INDEX[tuple(int(v) for v in s)]
-                                                              for s in states], dtype=np.int64),
+                      observe_states=lambda states: np.array([INDEX[_as_state(s)] for s in states],
+                                                             dtype=np.int64),
                       failure=failure, mdp=mdp)
