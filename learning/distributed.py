@@ -223,6 +223,10 @@ class RayPool:
             raise DistributedError("--workers needs Ray: pip install 'hlm-toolkit[distributed]'") from None
         self._ray = ray
         self.workers = workers
+        from learning.user_env import loaded_modules
+
+        for module in loaded_modules():  # --env FILE.py:NAME: workers cannot import the file's module
+            ray.cloudpickle.register_pickle_by_value(module)  # type: ignore[no-untyped-call]
         t0 = time.perf_counter()
         self.owned = not ray.is_initialized()
         if self.owned:

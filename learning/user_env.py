@@ -165,6 +165,17 @@ def _on_path(folder: str) -> Iterator[None]:
             sys.path.remove(folder)
 
 
+_LOADED: dict[str, Any] = {}
+"""The modules ``FILE.py:NAME`` and ``module.path:NAME`` specs loaded in this process, by name."""
+
+
+def loaded_modules() -> list[Any]:
+    """The modules environment specs loaded here (:func:`learning.distributed.RayPool` sends their
+    functions to Ray workers by value: a file's module, or one found in the driver's current
+    directory, cannot be imported on a worker)."""
+    return list(_LOADED.values())
+
+
 def _load_file(spec: EnvSpec) -> Any:
     """The module of a ``FILE.py:NAME`` spec's file, loaded under a name of its own."""
     path = Path(spec.target)
@@ -183,6 +194,7 @@ def _load_file(spec: EnvSpec) -> Any:
         sys.modules.pop(name, None)
         raise ParameterError(f"--env {spec.text}: loading {spec.target} raised {type(exc).__name__}: "
                              f"{exc}") from exc
+    _LOADED[name] = module
     return module
 
 
@@ -192,7 +204,9 @@ def _import_module(spec: EnvSpec) -> Any:
     if here not in sys.path and "" not in sys.path:
         sys.path.insert(0, here)  # as python -m does; kept, for the module's own later imports
     try:
-        return importlib.import_module(spec.target)
+        module = importlib.import_module(spec.target)
+        _LOADED[module.__name__] = module
+        return module
     except ModuleNotFoundError as exc:
         if exc.name is not None and spec.target.startswith(exc.name):
             raise ParameterError(f"--env {spec.text}: no module {spec.target} (looked in the current "

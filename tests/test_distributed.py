@@ -105,7 +105,7 @@ def test_ray_scenarios_in_a_loopback_only_namespace() -> None:
     out = subprocess.run(["unshare", "-n", "sh", "-c", cmd], capture_output=True, text=True, cwd=ROOT,
                          env=env, timeout=900)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
-    assert "5 passed" in out.stdout, out.stdout[-2000:]
+    assert "6 passed" in out.stdout, out.stdout[-2000:]
 
 
 inner = pytest.mark.skipif(not INNER, reason="runs inside test_ray_scenarios_in_a_loopback_only_namespace")
@@ -226,3 +226,19 @@ def test_inner_two_nodes_give_the_results_of_one(whole: list[dict[str, Any]], tm
     finally:
         ray.shutdown()
         cluster.shutdown()
+
+
+@inner
+def test_inner_ones_own_environment_from_a_file_trains_on_workers(ray_session: Path, tmp_path: Path) -> None:
+    """--env FILE.py:NAME with --workers: the workers cannot import the file's module, so its functions
+    travel by value (learning.user_env.loaded_modules); before, the first job failed with
+    "No module named 'hlm_env_keydoor'"."""
+    from hlm_cli.train import main
+    from learning.run_folder import read_log
+
+    out = tmp_path / "keydoor"
+    assert main([str(MODELS / "keydoor.yaml"), "--env", str(ROOT / "examples" / "keydoor.py") + ":adapter",
+                 "--workers", "2", "--n-train", "1024", "--max-iterations", "1", "--quiet", "--seed", "3",
+                 "--out", str(out)]) == 1
+    last = read_log(out)[-1]
+    assert last["total_steps"] == 2 * 1024 and len(last["trained_together"]) == 2
