@@ -111,6 +111,16 @@ def test_a_task_of_library_subsystems_is_met_without_training(
     assert "met: after 0 iterations and 0 training steps" in out
     assert out.startswith("reused: fetch_key (fetch_key of ")
     assert "certificate: P(task) >= " in out
+    # The same task on the world with slip 0.4 under the same name: the library's fingerprint
+    # (the SHA-256 of the MDP it was trained on) is not this one's, so the reuse is refused.
+    variant = tmp_path / "slippery.py"
+    variant.write_text("from tests.test_env_identity import slipped\n\n\ndef adapter():\n"
+                       "    return slipped(0.4)\n")
+    assert main([str(model), "--env", f"{variant}:adapter", "--out", str(tmp_path / "slip"),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "were trained on another environment" in err and "mdp_sha256" in err
+    assert not (tmp_path / "slip").exists()
 
 
 def test_a_run_folder_never_imports_code_unasked(keydoor: dict[str, object], tmp_path: Path,
