@@ -264,37 +264,13 @@ class HighLevelModel:
         return len(self.states)
 
     def params(self, values: ParamValues) -> np.ndarray:
-        """Success probabilities as a vector in subsystem order.
-
-        Args:
-            values: A mapping from every subsystem name to its probability, or
-                a sequence in subsystem order.
+        """Success probabilities as a vector in subsystem order (:func:`subsystem_params`).
 
         Raises:
             ParameterError: A subsystem is missing or unknown, or a value is
                 outside [0, 1].
         """
-        if isinstance(values, Mapping):
-            unknown = [k for k in values if k not in self.index]
-            if unknown:
-                raise ParameterError(
-                    f"unknown subsystem '{unknown[0]}'{did_you_mean(unknown[0], self.subsystems)}")
-            missing = [n for n in self.subsystems if n not in values]
-            if missing:
-                raise ParameterError(f"no success probability for {', '.join(missing)}")
-            p = np.array([float(values[n]) for n in self.subsystems], dtype=np.float64)
-        else:
-            p = np.array(values, dtype=np.float64).reshape(-1)
-            if p.shape[0] != len(self.subsystems):
-                raise ParameterError(
-                    f"expected {len(self.subsystems)} success probabilities, found {p.shape[0]}")
-        bad = np.flatnonzero(~((p >= 0.0) & (p <= 1.0)))
-        if bad.size:
-            i = int(bad[0])
-            raise ParameterError(
-                f"success probability of '{self.subsystems[i]}' must lie in [0, 1], found {p[i]}")
-        p.setflags(write=False)
-        return p
+        return subsystem_params(self.subsystems, self.index, values)
 
     def estimates(self) -> np.ndarray:
         """The model file's success estimates (success_prob, else pooled rollouts).
@@ -311,25 +287,13 @@ class HighLevelModel:
         return self.params({n: float(v) for n, v in values.items() if v is not None})
 
     def exact_params(self, values: ParamValues) -> tuple[Fraction, ...]:
-        """The success probabilities as exact rationals, in subsystem order, numbers as written.
-
-        A value given as an :class:`hlm.numbers.Exact` (the model file's figures, see
-        :meth:`written_estimates`; a number parsed from the command line), a Fraction or text
-        is taken as it denotes (``0.9`` is 9/10). Any other float (an array, a computed
-        bound or specification) is its binary value.
+        """The success probabilities as exact rationals, in subsystem order, numbers as written
+        (:func:`exact_subsystem_params`).
 
         Raises:
             ParameterError: As :meth:`params`.
         """
-        p = self.params(values)
-        if isinstance(values, Mapping):
-            given: list[object] = [values[n] for n in self.subsystems]
-        elif isinstance(values, np.ndarray):
-            given = [None] * len(self.subsystems)
-        else:
-            given = list(values)
-        return tuple(exact_of(raw) if isinstance(raw, Exact | Fraction | str) else Fraction(float(p[c]))
-                     for c, raw in enumerate(given))
+        return exact_subsystem_params(self.subsystems, self.index, values)
 
     def written_estimates(self) -> dict[str, float]:
         """The model file's success estimates by subsystem, as read (:class:`hlm.numbers.Exact`
@@ -359,6 +323,65 @@ class HighLevelModel:
             out.append(c)
             s = self.succ[c]
         return tuple(out)
+
+
+def subsystem_params(subsystems: tuple[str, ...], index: Mapping[str, int], values: ParamValues
+                     ) -> np.ndarray:
+    """Success probabilities as a read-only vector in the order of ``subsystems``.
+
+    Args:
+        subsystems: The subsystem names, in parameter order.
+        index: Each name's position.
+        values: A mapping from every subsystem name to its probability, or
+            a sequence in subsystem order.
+
+    Raises:
+        ParameterError: A subsystem is missing or unknown, or a value is
+            outside [0, 1].
+    """
+    if isinstance(values, Mapping):
+        unknown = [k for k in values if k not in index]
+        if unknown:
+            raise ParameterError(
+                f"unknown subsystem '{unknown[0]}'{did_you_mean(unknown[0], subsystems)}")
+        missing = [n for n in subsystems if n not in values]
+        if missing:
+            raise ParameterError(f"no success probability for {', '.join(missing)}")
+        p = np.array([float(values[n]) for n in subsystems], dtype=np.float64)
+    else:
+        p = np.array(values, dtype=np.float64).reshape(-1)
+        if p.shape[0] != len(subsystems):
+            raise ParameterError(
+                f"expected {len(subsystems)} success probabilities, found {p.shape[0]}")
+    bad = np.flatnonzero(~((p >= 0.0) & (p <= 1.0)))
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(
+            f"success probability of '{subsystems[i]}' must lie in [0, 1], found {p[i]}")
+    p.setflags(write=False)
+    return p
+
+
+def exact_subsystem_params(subsystems: tuple[str, ...], index: Mapping[str, int], values: ParamValues
+                           ) -> tuple[Fraction, ...]:
+    """The success probabilities as exact rationals, in the order of ``subsystems``, numbers as written.
+
+    A value given as an :class:`hlm.numbers.Exact` (the model file's figures; a number parsed
+    from the command line), a Fraction or text is taken as it denotes (``0.9`` is 9/10). Any
+    other float (an array, a computed bound or specification) is its binary value.
+
+    Raises:
+        ParameterError: As :func:`subsystem_params`.
+    """
+    p = subsystem_params(subsystems, index, values)
+    if isinstance(values, Mapping):
+        given: list[object] = [values[n] for n in subsystems]
+    elif isinstance(values, np.ndarray):
+        given = [None] * len(subsystems)
+    else:
+        given = list(values)
+    return tuple(exact_of(raw) if isinstance(raw, Exact | Fraction | str) else Fraction(float(p[c]))
+                 for c, raw in enumerate(given))
 
 
 # choice_state, choice_subsystem, succ_array, index (see HighLevelModel).
@@ -506,6 +529,11 @@ def build_hlm(spec: Model) -> HighLevelModel:
         ModelValidationError: Every violated check, each naming the subsystems
             and a state involved.
     """
+    if spec.task is not None:
+        raise ModelValidationError([AssumptionError(
+            "this model's task is a formula (task:), checked on the product of its labelled HLM with the "
+            "formula's automaton (hlm-check without --synthesize and --confidence); this step needs a model "
+            "with target:", file=spec.source, path="task", line=spec.line_of("task"))])
     if spec.coordinates is not None and spec.has_regions:
         return _build_region_hlm(spec)
     with _gc_paused():

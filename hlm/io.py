@@ -66,15 +66,16 @@ from hlm.library import (
     subsystem_of,
 )
 from hlm.model import Condition, Model, Origin, Subsystem
+from hlm.task import Task, parse_task
 
 __all__ = ["FORMAT_VERSION", "dump_model", "format_state", "load_model", "model_data", "parse_model"]
 
 FORMAT_VERSION = 1
 
-_TOP_KEYS = {"version": True, "name": False, "state": False, "initial": True, "target": True,
-             "threshold": False, "conditions": False, "subsystems": True, "library": False}
+_TOP_KEYS = {"version": True, "name": False, "state": False, "initial": True, "target": False,
+             "task": False, "threshold": False, "conditions": False, "subsystems": True, "library": False}
 """The top-level keys, each with whether it is required; ``conditions`` is, unless every subsystem
-is taken from a library (:func:`_conditions_raw`)."""
+is taken from a library (:func:`_conditions_raw`), and exactly one of ``target`` and ``task`` is."""
 _SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "success_prob": False,
                    "rollouts": False, "max_success_prob": False, "exact_values": False}
 _FROM_KEYS = {"from": True, "name": False}
@@ -212,6 +213,33 @@ def _conditions_raw(doc: Doc, raw: dict[str, Any]) -> Any:
                     "a model whose every subsystem is {from: LIB} may leave conditions out)", "")
 
 
+def _task(doc: Doc, raw: dict[str, Any], conditions: Mapping[str, Condition]) -> Task | None:
+    """The ``task:`` formula (:func:`hlm.task.parse_task`), or None where the model gives ``target:``.
+
+    Raises:
+        ModelSchemaError: Both or neither of ``target`` and ``task`` are given, or ``task`` is no
+            text.
+        TaskError: The formula is unreadable, not co-safe, or names an unknown condition.
+    """
+    if "target" not in raw and "task" not in raw:
+        raise doc.error("missing required key 'target' (or 'task'): a model gives either target: NAME (reach "
+                        "that condition) or task: FORMULA (a co-safe LTL formula over condition names)", "")
+    if "target" in raw and "task" in raw:
+        raise doc.error("a model gives either target: NAME (reach that condition) or task: FORMULA "
+                        "(a co-safe LTL formula over condition names), not both", "task")
+    if "task" not in raw:
+        return None
+    text = raw["task"]
+    if not isinstance(text, str):
+        raise doc.error(f"expected an LTL formula over condition names (text), found {describe(text)}",
+                        "task")
+    try:
+        return parse_task(text, conditions, file=doc.file, path="task", line=doc.lines.get("task"),
+                          did_you_mean=lambda name: did_you_mean(name, conditions))
+    except ImportError as exc:
+        raise doc.error(str(exc), "task") from None
+
+
 def _resolve(doc: Doc, spec: Model) -> None:
     """Collect the problems that need the whole model, and raise them together."""
     problems: list[ModelFileError] = []
@@ -224,7 +252,8 @@ def _resolve(doc: Doc, spec: Model) -> None:
             f"unknown condition '{name}'{did_you_mean(name, known)}", path, UnknownNameError))
         return False
 
-    ref(spec.target, "target")
+    if spec.task is None:
+        ref(spec.target, "target")
     for s in spec.subsystems:
         base = f"subsystems.{s.name}"
         entry_ok = all([ref(n, f"{base}.entry" if len(s.entry) == 1 else f"{base}.entry[{i}]")
@@ -290,12 +319,13 @@ def parse_model(text: str, file: str = "<string>") -> Model:
         if _from_library_entry(v) else _subsystem(doc, name, v, f"subsystems.{name}", coords)
         for name, v in subsystems_raw.items())
 
+    task = _task(doc, raw, conditions)
     name = raw.get("name", as_name(Path(file).stem) if file != "<string>" else "model")
     envs = [lib.environment for lib in libraries.values()]
     spec = Model(
         name=identifier(doc, name, "name", "model name"),
         initial=any_state(doc, raw["initial"], "initial", coords),
-        target=name_field(doc, raw["target"], "target"),
+        target=name_field(doc, raw["target"], "target") if task is None else "",
         conditions=conditions,
         subsystems=subsystems,
         threshold=probability(doc, raw["threshold"], "threshold") if "threshold" in raw else None,
@@ -304,6 +334,7 @@ def parse_model(text: str, file: str = "<string>") -> Model:
         coordinates=coords,
         libraries={n: lib.file for n, lib in libraries.items()},
         environment=dict(envs[0]) if envs else None,
+        task=task,
     )
     _resolve(doc, spec)
     return spec
@@ -342,7 +373,10 @@ def model_data(model: Model) -> dict[str, Any]:
     if model.coordinates is not None:
         out["state"] = list(model.coordinates)
     out["initial"] = state_data(model.initial)
-    out["target"] = model.target
+    if model.task is not None:
+        out["task"] = model.task.text
+    else:
+        out["target"] = model.target
     if model.threshold is not None:
         out["threshold"] = model.threshold
     out["conditions"] = {n: condition_data(c) for n, c in model.conditions.items()}

@@ -29,6 +29,7 @@ import numpy as np
 from hlm.errors import UndecidableRelationError
 from hlm.numbers import exact_ratio
 from hlm.regions import Region, Relation
+from hlm.task import Task
 
 Scalar = int | float | str | bool
 State = Scalar | tuple[Scalar, ...]
@@ -258,7 +259,8 @@ class Model:
     Attributes:
         name: The model's name.
         initial: The environment's initial state.
-        target: Name of the condition that is the task's target set.
+        target: Name of the condition that is the task's target set; ``""`` in a model whose task
+            is a formula (``task``).
         conditions: Conditions by name, in file order.
         subsystems: Subsystems in file order.
         threshold: The task's required probability, if the file gives one.
@@ -270,6 +272,8 @@ class Model:
         libraries: The subsystem libraries the file names (``library:``), name to file.
         environment: The environment the libraries' subsystems were trained on (their
             ``environment`` record, equal across libraries), or None without libraries.
+        task: The task as a co-safe LTL formula over condition names (the file's ``task:``,
+            :mod:`hlm.task`), or None in a model with ``target:``.
     """
 
     name: str
@@ -283,6 +287,7 @@ class Model:
     coordinates: tuple[str, ...] | None = None
     libraries: Mapping[str, str] = field(default_factory=dict)
     environment: Mapping[str, object] | None = None
+    task: Task | None = None
     subsystem_index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -29,6 +29,7 @@ from hlm.io import load_model
 from hlm.model import State
 from hlm_cli.check_render import print_text, report_json
 from hlm_cli.check_report import AGREEMENT_TOL, CheckReport, StormComparison
+from hlm_cli.check_task import task_report
 from hlm_cli.common import (
     EXIT_STATUSES,
     Parser,
@@ -224,8 +225,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         args = build_parser().parse_args(args_list)
-        hlm = build_hlm(load_model(args.model))
-        return _report(args, hlm, sys.stdout)
+        model = load_model(args.model)
+        if model.task is not None:
+            return task_report(args, model, sys.stdout)
+        return _report(args, build_hlm(model), sys.stdout)
 
     return guarded("hlm-check", args_list, body, each_problem=True)
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from hlm.build import HighLevelModel, ParamValues
 from hlm.io import format_state
+from hlm.labelled import LabelledHLM
 
 STATE_VARIABLE = "hlm_s"
 MODULE_NAME = "hlm"
@@ -228,3 +229,82 @@ def instantiation(export: PrismExport, hlm: HighLevelModel,
     """Constant name -> value for instantiating a parametric export."""
     p: np.ndarray = hlm.params(params)
     return {export.constant(n): float(p[c]) for c, n in enumerate(hlm.subsystems)}
+
+
+LABEL_RESERVED = frozenset({"init", "deadlock", "fail"})
+"""Labels PRISM and Storm define themselves, and the export's own."""
+
+
+def label_identifiers(atoms: tuple[str, ...]) -> dict[str, str]:
+    """An injective map from the task's condition names to PRISM label names (as
+    :func:`prism_identifiers`, also avoiding ``init``, ``deadlock`` and ``fail``)."""
+    ids = prism_identifiers(atoms)
+    taken = set(ids.values())
+    for a, i in list(ids.items()):
+        if i in LABEL_RESERVED:
+            k, new = 0, "_" + i
+            while new in taken:
+                k += 1
+                new = f"_{i}_{k}"
+            ids[a] = new
+            taken.add(new)
+    return ids
+
+
+def labelled_to_prism(hlm: LabelledHLM, params: ParamValues | None = None, *,
+                      threshold: float | None = None) -> PrismExport:
+    """Export the labelled HLM of a ``task:`` model as a PRISM MDP, its task as an LTL property.
+
+    As :func:`to_prism`, with: a self-loop on every absorbing state (``end`` classes and the
+    failure state), one label per condition the formula names (true in the states that satisfy
+    it; mapping comments ``// condition "NAME" = LABEL`` where the label is not the name), the
+    label ``"fail"``, and the properties ``Pmax=? [ FORMULA ]`` (:meth:`hlm.task.Task.prism`)
+    and, given a threshold, ``Pmax>=T [ FORMULA ]``.
+    """
+    ids = prism_identifiers(hlm.subsystems)
+    labels = label_identifiers(hlm.task.atoms)
+    p = None if params is None else hlm.params(params)
+    v = STATE_VARIABLE
+    spec = hlm.model
+    lines = [
+        f"// hlm-toolkit: labelled high-level model of '{comment_text(spec.name)}' "
+        f"({comment_text(spec.source)})",
+        f"// task: {comment_text(hlm.task.text)}",
+        f"// {hlm.n_states} HLM states, {len(hlm.subsystems)} subsystems; {v} numbers the HLM states:",
+    ]
+    for st in hlm.states:
+        made = ", ".join(st.sets[:4]) + (f", ... ({len(st.sets) - 4} more)" if len(st.sets) > 4 else "")
+        lines.append(comment_text(f"//   {v}={st.index}: {st.label}" + (f"  ({made})" if made else "")))
+    renamed = [(n, i) for n, i in ids.items() if n != i]
+    if renamed:
+        lines.append("// subsystem names mapped to PRISM identifiers:")
+        lines.extend(f"// subsystem {json.dumps(n)} = {i}" for n, i in renamed)
+    relabelled = [(n, i) for n, i in labels.items() if n != i]
+    if relabelled:
+        lines.append("// condition names mapped to PRISM labels:")
+        lines.extend(f"// condition {json.dumps(n)} = {i}" for n, i in relabelled)
+    lines += ["", "mdp", ""]
+    for c, name in enumerate(hlm.subsystems):
+        const = "p_" + ids[name]
+        lines.append(f"const double {const};" if p is None
+                     else f"const double {const} = {_fmt_prob(p[c])};")
+    lines += ["", f"module {MODULE_NAME}", f"  {v} : [0..{hlm.n_states - 1}] init {hlm.initial};", ""]
+    for st in hlm.states:
+        if st.kind != "inner":
+            lines.append(f"  [] {v}={st.index} -> 1 : ({v}'={st.index});")
+            continue
+        for c in st.available:
+            const = "p_" + ids[hlm.subsystems[c]]
+            lines.append(f"  [{ids[hlm.subsystems[c]]}] {v}={st.index} -> {const} : ({v}'={hlm.succ[c]}) + "
+                         f"(1 - {const}) : ({v}'={hlm.fail});")
+    lines += ["endmodule", ""]
+    for atom in hlm.task.atoms:
+        where = " | ".join(f"{v}={st.index}" for st in hlm.states if atom in st.labels) or "false"
+        lines.append(f'label "{labels[atom]}" = {where};')
+    lines += [f'label "fail" = {v}={hlm.fail};', ""]
+    formula = hlm.task.prism(labels)
+    props = [f"// properties of the labelled HLM of '{comment_text(spec.name)}'", f"Pmax=? [ {formula} ];"]
+    if threshold is not None:
+        props.append(f"Pmax>={_fmt_prob(threshold)} [ {formula} ];")
+    return PrismExport(model="\n".join(lines), properties="\n".join(props) + "\n",
+                       identifiers=ids, parametric=p is None)

@@ -30,8 +30,9 @@ import numpy as np
 
 from hlm.build import HighLevelModel, ParamValues
 from hlm.errors import BackendError, MissingDependencyError
+from hlm.labelled import LabelledHLM
 from verification.mdp import SparseMDP
-from verification.prism import STATE_VARIABLE, properties_path, read_identifiers, to_prism
+from verification.prism import STATE_VARIABLE, labelled_to_prism, properties_path, read_identifiers, to_prism
 
 DEFAULT_PROPERTY = 'Pmax=? [ F "goal" ]'
 
@@ -242,3 +243,81 @@ def check_sparse_mdp(mdp: SparseMDP, target: np.ndarray, initial: int, *,
     values = np.array(result.get_value_vector(), dtype=np.float64)
     t2 = time.perf_counter()
     return values, t1 - t0, t2 - t1
+
+
+@dataclass(frozen=True)
+class StormTaskResult:
+    """Storm's answer for an exported labelled HLM (:func:`verification.prism.labelled_to_prism`).
+
+    Attributes:
+        value: ``Pmax=? [ FORMULA ]`` from the initial state (Storm's LTL engine: its own
+            product with a deterministic automaton from its bundled Spot).
+        holds: Storm's verdict on ``Pmax>=T [ FORMULA ]`` if the properties hold such a bound.
+        exact: Whether exact rational arithmetic was used.
+        n_states: States of the built model (the labelled HLM's reachable states).
+        build_seconds: Time to parse and build.
+        check_seconds: Time to model-check.
+    """
+
+    value: float
+    holds: bool | None
+    exact: bool
+    n_states: int
+    build_seconds: float
+    check_seconds: float
+    exact_value: Fraction | None = None
+
+
+def check_task_prism(model_path: str | os.PathLike[str], constants: Mapping[str, float] | None = None,
+                     *, exact: bool = False) -> StormTaskResult:
+    """Model-check an exported labelled HLM's LTL properties with Storm.
+
+    Raises:
+        BackendError: Storm fails, or constants remain undefined.
+    """
+    stormpy = import_stormpy()
+    path = Path(model_path)
+    props_text = properties_path(path).read_text(encoding="utf-8")
+    t0 = time.perf_counter()
+    try:
+        program = stormpy.parse_prism_program(str(path))
+        properties = stormpy.parse_properties(props_text, program)
+        undefined = sorted(c.name for c in program.constants if not c.defined)
+        given = dict(constants or {})
+        missing = [c for c in undefined if c not in given]
+        if missing:
+            raise BackendError(f"{path}: no values for the parameters {', '.join(missing)}")
+        if undefined:
+            program, properties = stormpy.instantiate_constants(
+                program, {c: given[c] for c in undefined}, properties)
+        model = stormpy.build_model[stormpy.Rational if exact else float](
+            program, options=stormpy.BuilderOptions(properties))
+        t1 = time.perf_counter()
+        env = _environment(stormpy, exact)
+        init = model.initial_states[0]
+        values = []
+        for prop in properties:
+            res = stormpy.model_checking(model, prop, only_initial_states=True, environment=env)
+            values.append(res.get_value(init) if res.is_quantitative() else bool(res[init]))
+    except BackendError:
+        raise
+    except Exception as exc:  # stormpy raises its own C++-derived exceptions
+        raise BackendError(f"{path}: Storm could not check the task: {exc}") from None
+    t2 = time.perf_counter()
+    raw = values[0]
+    exact_value = Fraction(str(raw)) if exact else None
+    holds = bool(values[1]) if len(values) > 1 else None
+    return StormTaskResult(value=float(exact_value) if exact_value is not None else float(raw), holds=holds,
+                           exact=exact, n_states=model.nr_states, build_seconds=t1 - t0,
+                           check_seconds=t2 - t1, exact_value=exact_value)
+
+
+def check_labelled(hlm: LabelledHLM, params: ParamValues, *, exact: bool = False,
+                   threshold: float | None = None) -> StormTaskResult:
+    """Export the labelled HLM (parametric), instantiate it with ``params`` and check its task with Storm."""
+    export = labelled_to_prism(hlm, None, threshold=threshold)
+    p = hlm.params(params)
+    constants = {export.constant(n): float(p[c]) for c, n in enumerate(hlm.subsystems)}
+    with tempfile.TemporaryDirectory(prefix="hlm-storm-") as tmp:
+        model_path, _ = export.write(Path(tmp) / "hlm.prism")
+        return check_task_prism(model_path, constants, exact=exact)

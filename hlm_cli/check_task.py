@@ -1,0 +1,171 @@
+"""``hlm-check`` on a model whose task is a formula (``task:``): the product with its automaton.
+
+The labelled HLM (:mod:`hlm.labelled`) and its product with the formula's automaton
+(:mod:`verification.product`) give the task's maximum probability and an optimal meta-policy,
+which has memory (the automaton state): printed as a table of (HLM state, automaton state) ->
+subsystem over the product states the policy can visit, and as the route it takes while every
+subsystem succeeds. ``--export-prism`` writes the labelled HLM with the formula's atoms as labels
+and ``Pmax=? [ FORMULA ]``; ``--storm`` checks that export with Storm's LTL engine and fails
+(exit 2) where the values differ by more than :data:`hlm_cli.check_report.AGREEMENT_TOL`.
+
+Decomposition (``--synthesize``) and certification (``--confidence``) on the product are not
+built yet; asking for them is a usage error that says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, TextIO
+
+from hlm.errors import ParameterError, did_you_mean
+from hlm.labelled import LabelledHLM, build_labelled_hlm
+from hlm.model import Model
+from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOLDS
+from hlm_cli.common import UsageError
+from verification.prism import labelled_to_prism
+from verification.product import TaskResult, build_product, check_task
+from verification.rounding import nearest_fixed
+from verification.storm import StormTaskResult, check_labelled
+
+
+def _values(hlm: LabelledHLM, overrides: dict[str, float] | None) -> dict[str, float | None]:
+    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
+    for name in overrides or {}:
+        if name not in hlm.index:
+            raise UsageError(f"--instantiate: unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
+    values.update(overrides or {})
+    return values
+
+
+def _report_doc(model: Model, hlm: LabelledHLM, result: TaskResult | None, missing: list[str],
+                threshold: float | None, storm: StormTaskResult | None,
+                export: tuple[str, str] | None) -> dict[str, Any]:
+    task = hlm.task
+    prod = result.product if result is not None else None
+    doc: dict[str, Any] = {
+        "model": model.name, "file": model.source,
+        "task": {"text": task.text, "formula": task.formula, "atoms": list(task.atoms),
+                 "class": "guarantee" if task.mp_class == "G" else "guarantee and safety",
+                 "automaton_states": task.automaton.n_states},
+        "hlm": {"states": hlm.n_states, "inner_states": sum(s.kind == "inner" for s in hlm.states),
+                "absorbing_states": sum(s.kind == "end" for s in hlm.states),
+                "subsystems": len(hlm.subsystems)},
+        "product_states": prod.n_states if prod is not None else None,
+        "threshold": threshold, "not_checked": missing, "check": None, "storm": None,
+        "export": None if export is None else {"model": export[0], "properties": export[1]},
+    }
+    if result is not None and prod is not None:
+        route = [hlm.subsystems[c] for c in result.route()]
+        step: dict[str, int] = {}
+        for k, name in enumerate(route, 1):
+            step.setdefault(name, k)
+        doc["check"] = {
+            "max_probability": result.value, "lower": float(result.lower[0]), "upper": float(result.upper[0]),
+            "method": "interval iteration on the product",
+            "subsystems": [{"name": s.name, "entry": list(s.entry), "exit": s.exit,
+                            "p": float(result.params[c]), "used": s.name in step,
+                            "route_step": step.get(s.name)} for c, s in enumerate(model.subsystems)],
+            "policy": [{"hlm_state": hlm.states[s].label, "hlm_index": s, "automaton_state": q,
+                        "subsystem": hlm.subsystems[c]} for s, q, c in result.policy_table()],
+            "route": route,
+            "holds": None if threshold is None else result.holds(threshold),
+        }
+    if storm is not None and result is not None:
+        diff = abs(storm.value - result.value)
+        doc["storm"] = {"max_probability": storm.value, "difference": diff, "agrees": diff <= AGREEMENT_TOL,
+                        "holds": storm.holds, "states_built": storm.n_states,
+                        "arithmetic": "exact" if storm.exact else "sound floating point"}
+    return doc
+
+
+def _print(doc: dict[str, Any], out: TextIO) -> None:
+    w = out.write
+    t, h = doc["task"], doc["hlm"]
+    w(f"model {doc['model']} ({doc['file']}): {h['subsystems']} subsystems, task {t['formula']} "
+      f"(co-safe: {t['class']}; automaton of {t['automaton_states']} states)\n")
+    product = f"; product of {doc['product_states']} states" if doc["product_states"] is not None else ""
+    w(f"labelled HLM of {h['states']} states ({h['inner_states']} inner, {h['absorbing_states']} absorbing, "
+      f"fail){product}\n\n")
+    check = doc["check"]
+    if check is None:
+        w(f"not checked: no success estimate for {', '.join(doc['not_checked'])}\n")
+    else:
+        rows = check["subsystems"]
+        cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
+        nw = max(9, *(len(r["name"]) for r in rows))
+        cw = max(12, *(len(c) for c in cond))
+        w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
+        for r, c in zip(rows, cond, strict=True):
+            used = f"used (step {r['route_step']})" if r["used"] else ""
+            w(f"{r['name']:<{nw}}  {c:<{cw}}  {nearest_fixed(r['p']):>8}  {used}".rstrip() + "\n")
+        w(f"\nmaximum probability of the task: {check['max_probability']:.10g} ({check['method']}; "
+          f"sound bounds [{check['lower']:.12g}, {check['upper']:.12g}])\n")
+        if check["policy"]:
+            w("meta-policy with memory, on the product states it can visit:\n")
+            hw = max(9, *(len(p["hlm_state"]) for p in check["policy"]))
+            w(f"  {'HLM state':<{hw}}  automaton  subsystem\n")
+            for p in check["policy"]:
+                w(f"  {p['hlm_state']:<{hw}}  {'q' + str(p['automaton_state']):>9}  {p['subsystem']}\n")
+        route = " -> ".join(check["route"]) if check["route"] else "none"
+        if check["max_probability"] == 0:
+            route = "none (no composition satisfies the task)"
+        w(f"route (while every subsystem succeeds): {route}\n")
+        s = doc["storm"]
+        if s is not None:
+            verdict = "agrees" if s["agrees"] else "DISAGREES"
+            w(f"storm ({s['arithmetic']}, LTL on the exported model, {s['states_built']} states): "
+              f"{s['max_probability']:.10g}, difference {s['difference']:.2g}: {verdict}\n")
+    if doc["export"] is not None:
+        w(f"wrote {doc['export']['model']} and {doc['export']['properties']}\n")
+    if doc["threshold"] is None:
+        w("no threshold given (use --threshold P): nothing to decide\n")
+    elif check is not None:
+        verdict = "holds" if check["holds"] else "does not hold"
+        w(f"specification P(task) >= {float(doc['threshold'])!r} with these estimates: {verdict}\n")
+
+
+def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
+    """``hlm-check`` on a ``task:`` model; returns the exit status."""
+    if args.synthesize or args.confidence is not None:
+        flag = "--synthesize" if args.synthesize else "--confidence"
+        raise UsageError(f"{flag} is not available yet for a model whose task is a formula (task:); "
+                         "without it, hlm-check checks the task on the product with its automaton")
+    hlm = build_labelled_hlm(model)
+    threshold = args.threshold if args.threshold is not None else model.threshold
+    values = _values(hlm, args.instantiate)
+    missing = [k for k, v in values.items() if v is None]
+    export = None
+    if args.export_prism:
+        if args.instantiate is not None and missing:
+            raise UsageError(f"--instantiate: no success estimate for {', '.join(missing)}; give NAME=P")
+        params = None if args.instantiate is None else {k: v for k, v in values.items() if v is not None}
+        try:
+            paths = labelled_to_prism(hlm, params, threshold=threshold).write(args.export_prism)
+        except OSError as exc:
+            raise UsageError(f"cannot write {args.export_prism}: {exc.strerror or exc}") from None
+        export = (str(paths[0]), str(paths[1]))
+    result = storm = None
+    if not missing:
+        complete = {k: v for k, v in values.items() if v is not None}
+        result = check_task(build_product(hlm), complete)
+        if args.storm:
+            storm = check_labelled(hlm, complete, threshold=threshold)
+    elif args.storm or export is None:
+        raise ParameterError(f"{model.source}: no success_prob, exact_values or rollouts for "
+                             f"{', '.join(missing)}; give them in the file or with --instantiate NAME=P")
+    doc = _report_doc(model, hlm, result, missing, threshold, storm, export)
+    if args.json:
+        out.write(json.dumps(doc, indent=2) + "\n")
+    else:
+        _print(doc, out)
+    if doc["storm"] is not None and not doc["storm"]["agrees"]:
+        print(f"hlm-check: error: Storm disagrees: ours {doc['check']['max_probability']!r}, Storm "
+              f"{doc['storm']['max_probability']!r} (difference {doc['storm']['difference']:.3g} > "
+              f"{AGREEMENT_TOL:g})", file=sys.stderr)
+        return EXIT_ERROR
+    check = doc["check"]
+    if check is not None and check["holds"] is False:
+        return EXIT_FAILS
+    return EXIT_HOLDS

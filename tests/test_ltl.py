@@ -1,0 +1,218 @@
+"""Temporal-logic tasks (issue 23): formulas, their automata, the labelled HLM, the product, Storm.
+
+The product's value is compared with Storm's LTL engine (its own product, from its bundled Spot)
+on 500 random pairs of a model and a co-safe formula; the automaton of good prefixes with Spot's
+own acceptance on random words; ``task: F goal`` with the plain reachability check.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from hlm.build import build_hlm
+from hlm.errors import ModelFileError, ModelValidationError, UnknownNameError
+from hlm.io import load_model, parse_model
+from hlm.labelled import build_labelled_hlm
+from hlm.task import TaskError, parse_task
+from hlm_cli.check import main as check_main
+from verification.product import build_product, check_task, exact_optimum
+from verification.reachability import max_reach_graph
+
+spot = pytest.importorskip("spot")
+
+ROOT = Path(__file__).resolve().parent.parent
+ATOMS = ("a", "b", "c")
+
+
+def _co_safe_formulas(n: int, seed: int) -> list[str]:
+    out = []
+    for raw in spot.randltl(list(ATOMS), -1, seed=seed, tree_size=12):
+        f = spot.simplify(raw)
+        if str(spot.mp_class(f)) in ("B", "G") and not f.is_boolean():  # temporal, not constant
+            out.append(str(f))
+            if len(out) == n:
+                return out
+    raise AssertionError("unreachable")
+
+
+def _random_model(rng: random.Random, formula: str) -> str:
+    """A listed model: positions 0..k-1, one condition per position, atoms a, b, c over them."""
+    k = rng.randint(2, 7)
+    lines = ["version: 1", "name: random_task", "initial: 0", f"task: '{formula}'", "conditions:"]
+    lines += [f"  s{i}: [{i}]" for i in range(k)]
+    for a in ATOMS:  # mostly away from the initial state, so that the first letter rarely decides
+        members = [i for i in range(k) if rng.random() < (0.4 if i else 0.15)] or [rng.randrange(1, k)]
+        lines.append(f"  {a}: {members}")
+    lines.append("subsystems:")
+    for j in range(rng.randint(1, 2 * k)):
+        src = 0 if j == 0 else rng.randrange(k)
+        dst = rng.randrange(k)
+        p = rng.choice(["0", "1", "0.5", "0.9", "0.99"] + [f"0.{rng.randint(1, 999):03d}"] * 5)
+        lines.append(f"  c{j}: {{entry: s{src}, exit: s{dst}, horizon: 5, success_prob: {p}}}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.storm
+def test_the_product_agrees_with_storm_on_500_random_models_and_formulas() -> None:
+    pytest.importorskip("stormpy")
+    from verification.storm import check_labelled
+    rng = random.Random(23)
+    formulas = _co_safe_formulas(100, seed=23)
+    pairs = 0
+    nonzero = 0
+    for f in formulas:
+        for _ in range(5):
+            model = parse_model(_random_model(rng, f))
+            hlm = build_labelled_hlm(model)
+            values = hlm.written_estimates()
+            ours = check_task(build_product(hlm), values)
+            storm = check_labelled(hlm, values)
+            assert abs(ours.value - storm.value) <= 1e-9, (f, ours.value, storm.value)
+            assert ours.upper[0] - ours.lower[0] <= 1e-12
+            pairs += 1
+            nonzero += 0 < storm.value < 1
+    assert pairs == 500
+    assert nonzero >= 100  # the pairs are not all trivial
+
+
+def test_the_automaton_accepts_exactly_the_words_spot_accepts() -> None:
+    rng = random.Random(5)
+    letters = [frozenset(s) for s in ([], ["a"], ["b"], ["c"], ["a", "b"], ["a", "c"], ["b", "c"],
+                                      ["a", "b", "c"])]
+    for f in _co_safe_formulas(60, seed=5):
+        task = parse_task(f, ATOMS)
+        aut = spot.translate(spot.formula(f))
+        for _ in range(10):
+            word = [rng.choice(letters) for _ in range(rng.randint(1, 6))]
+
+            def letter(s: frozenset[str]) -> str:
+                return " & ".join(a if a in s else f"!{a}" for a in ATOMS)
+
+            text = "; ".join(letter(w) for w in word[:-1])
+            text = (text + "; " if text else "") + f"cycle{{{letter(word[-1])}}}"
+            expected = aut.intersects(spot.parse_word(text, aut.get_dict()).as_automaton())
+            assert task.automaton.accepts(word) == expected, (f, text)
+
+
+@pytest.mark.parametrize("name", ["labyrinth.yaml", "labyrinth_lava.yaml", "shared_entry.yaml",
+                                  "two_rooms_cycle.yaml"])
+def test_task_f_target_is_the_plain_reachability_check(name: str, tmp_path: Path) -> None:
+    text = (ROOT / "models" / name).read_text()
+    plain = build_hlm(parse_model(text, str(ROOT / "models" / name)))
+    target = plain.model.target
+    as_task = text.replace(f"target: {target}\n", f"task: 'F \"{target}\"'\n")
+    assert as_task != text
+    hlm = build_labelled_hlm(parse_model(as_task, str(ROOT / "models" / name)))
+    values = plain.written_estimates()
+    ours = check_task(build_product(hlm), values)
+    assert abs(ours.value - max_reach_graph(plain, values).value) <= 1e-12
+    assert exact_optimum(ours) == Fraction(max_reach_graph(plain, values).value) or \
+        abs(float(exact_optimum(ours)) - ours.value) <= 1e-12
+
+
+def test_task_f_target_on_the_continuous_labyrinth_regions() -> None:
+    text = (ROOT / "models" / "continuous_labyrinth.yaml").read_text()
+    plain = build_hlm(parse_model(text, "c.yaml"))
+    as_task = text.replace(f"target: {plain.model.target}\n", f"task: 'F {plain.model.target}'\n")
+    hlm = build_labelled_hlm(parse_model(as_task, "c.yaml"))
+    assert hlm.n_states == plain.n_states  # the same classes: regions related exactly in both
+    values = {n: 0.5 + 0.04 * i for i, n in enumerate(plain.subsystems)}
+    assert abs(check_task(build_product(hlm), values).value - max_reach_graph(plain, values).value) <= 1e-12
+
+
+SEQUENCE = """version: 1
+name: two_steps
+initial: 0
+task: 'F (door & F goal)'
+threshold: 0.81
+conditions:
+  start: [0]
+  door: [1]
+  side: [2]
+  goal: [3]
+subsystems:
+  to_door: {entry: start, exit: door, horizon: 5, success_prob: 0.9}
+  to_goal: {entry: door, exit: goal, horizon: 5, success_prob: 0.9}
+  short_cut: {entry: start, exit: goal, horizon: 5, success_prob: 0.99}
+"""
+
+
+def test_the_verdict_flips_exactly_at_the_value(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """0.9 x 0.9 meets 0.81 as written (the short cut to the goal skips the door: it does not count)."""
+    model = tmp_path / "m.yaml"
+    model.write_text(SEQUENCE)
+    hlm = build_labelled_hlm(load_model(model))
+    result = check_task(build_product(hlm), hlm.written_estimates())
+    assert exact_optimum(result) == Fraction(81, 100)
+    assert result.holds(hlm.model.threshold or 0)
+    assert check_main([str(model)]) == 0
+    assert check_main([str(model), "--threshold", "0.8100000000001"]) == 1
+    out = capsys.readouterr().out
+    assert "route (while every subsystem succeeds): to_door -> to_goal" in out
+    assert check_main([str(model), "--threshold", "0.81", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["check"]["holds"] is True and doc["check"]["route"] == ["to_door", "to_goal"]
+    assert [p["subsystem"] for p in doc["check"]["policy"]] == ["to_door", "to_goal"]
+
+
+@pytest.mark.storm
+def test_storm_exact_mode_agrees_and_the_export_names_the_atoms(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("stormpy")
+    from verification.storm import check_labelled, check_task_prism
+    model = tmp_path / "m.yaml"
+    model.write_text(SEQUENCE)
+    hlm = build_labelled_hlm(load_model(model))
+    assert check_labelled(hlm, hlm.written_estimates(), exact=True, threshold=0.81).exact_value == \
+        Fraction(81, 100)
+    out = tmp_path / "m.prism"
+    assert check_main([str(model), "--export-prism", str(out), "--storm"]) == 0
+    text = capsys.readouterr().out
+    assert "storm (sound floating point, LTL on the exported model" in text and "agrees" in text
+    props = out.with_suffix(".props").read_text()
+    assert 'Pmax=? [ (F ("door" & (F "goal"))) ];' in props
+    assert 'label "door" = hlm_s=1;' in out.read_text()
+    res = check_task_prism(out, {"p_to_door": 0.9, "p_to_goal": 0.9, "p_short_cut": 0.99}, exact=True)
+    assert res.exact_value == Fraction(81, 100) and res.holds is True
+
+
+def test_an_accepting_failure_counts(tmp_path: Path) -> None:
+    """``F !door``: the failure state lies in no condition, so a failure satisfies it; the labelled
+    HLM's semantics (README) say so, and Storm agrees (the 500 random pairs)."""
+    text = SEQUENCE.replace("task: 'F (door & F goal)'", "task: 'F (!start & !door)'")
+    hlm = build_labelled_hlm(parse_model(text))
+    # to_goal from the door: goal (not door) or fail (no condition): always satisfied after the door.
+    assert check_task(build_product(hlm), hlm.written_estimates()).value == pytest.approx(1.0, abs=1e-12)
+
+
+def test_errors_are_located(tmp_path: Path) -> None:
+    with pytest.raises(TaskError, match=r"not co-safe \(Spot classes it as safety\).*'!side U goal'"):
+        parse_model(SEQUENCE.replace("'F (door & F goal)'", "'!side W goal'"))
+    with pytest.raises(TaskError, match="recurrence"):
+        parse_model(SEQUENCE.replace("'F (door & F goal)'", "'G F goal'"))
+    with pytest.raises(UnknownNameError, match=r"unknown condition 'gaol' in the task.*did you mean 'goal'"):
+        parse_model(SEQUENCE.replace("'F (door & F goal)'", "'F gaol'"))
+    with pytest.raises(TaskError, match=r"<string>:4: task: not an LTL formula in Spot's syntax"):
+        parse_model(SEQUENCE.replace("'F (door & F goal)'", "'F (door &'"))
+    with pytest.raises(ModelFileError, match="not both"):
+        parse_model(SEQUENCE.replace("threshold: 0.81", "target: goal"))
+    with pytest.raises(TaskError, match="at most 1000"):
+        parse_model(SEQUENCE.replace("'F (door & F goal)'", "'" + " | ".join(["F goal"] * 200) + "'"))
+    # An exit set partly inside a condition the formula names.
+    overlap = SEQUENCE.replace("  goal: [3]\n", "  goal: [3]\n  wide: [3, 4]\n  half: [4]\n").replace(
+        "F (door & F goal)", "F (door & F half)").replace("exit: goal, horizon: 5, success_prob: 0.99",
+                                                          "exit: wide, horizon: 5, success_prob: 0.99")
+    with pytest.raises(ModelValidationError, match=r"subsystems.short_cut.exit: the exit set of 'short_cut' "
+                       r"\('wide'\) partly overlaps the condition 'half' that the task names"):
+        build_labelled_hlm(parse_model(overlap))
+    # The steps not built for formulas yet say so.
+    with pytest.raises(ModelValidationError, match=r"task: .*this step needs a model with target:"):
+        build_hlm(parse_model(SEQUENCE))
+    model = tmp_path / "m.yaml"
+    model.write_text(SEQUENCE)
+    assert check_main([str(model), "--synthesize"]) == 2

@@ -1,0 +1,332 @@
+"""The product of a labelled HLM with its task's automaton, and the task's maximum probability.
+
+The product (:func:`build_product`) pairs an HLM state with an automaton state. It starts in
+``(initial, step(q0, L(initial)))``: the automaton reads the initial state's labels first. From
+``(s, q)`` with ``q`` not accepting, every subsystem ``c`` available in ``s`` is a choice that moves
+to ``(succ(c), step(q, L(succ(c))))`` with probability ``p_c`` and to ``(fail, step(q, {}))``
+otherwise; an absorbing state (``end`` or ``fail``) has one choice, reading its own labels again.
+States whose automaton state is accepting are the target: every continuation satisfies the
+formula there. The task's maximum probability is the maximum probability of reaching the target,
+Storm's ``Pmax=? [ FORMULA ]`` on the labelled HLM (:mod:`hlm.labelled`), and an optimal
+meta-policy has memory: the automaton state.
+
+The product is a *parametric* MDP in which subsystem ``c``'s parameter ``p_c`` is shared by every
+product state where ``c`` may start (its low-level behaviour does not depend on the automaton
+state): :class:`Product` keeps the rows' subsystems, and :meth:`Product.mdp` instantiates them.
+
+:func:`check_task` computes sound lower and upper bounds by interval iteration
+(:func:`verification.mdp.max_reach_interval_iteration`); a verdict against a threshold within
+:data:`verification.decide.NEAR` of the value is decided in exact rational arithmetic
+(:meth:`TaskResult.holds`): the optimal value is that of a deterministic policy whose exact value
+is a fixed point of the Bellman operator (a fixed point is at least the least one, which is the
+optimum), found by exact policy improvement from the iteration's policy.
+
+Size is bounded: a product of more than :data:`MAX_PRODUCT_STATES` states is refused.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import numpy as np
+import scipy.sparse as sp
+
+from hlm.build import ParamValues
+from hlm.errors import ConvergenceError, ParameterError
+from hlm.labelled import LabelledHLM
+from verification.decide import Number, at_least
+from verification.mdp import SparseMDP, max_reach_interval_iteration
+
+MAX_PRODUCT_STATES = 20_000_000
+"""Most product states built."""
+EXACT_ROUNDS = 100
+"""Most rounds of exact policy improvement at a threshold's edge."""
+
+
+@dataclass(frozen=True)
+class Product:
+    """The product MDP of a labelled HLM and its task's automaton (module docstring).
+
+    Attributes:
+        hlm: The labelled HLM.
+        pairs: Per product state, its (HLM state, automaton state); the initial one first.
+        accepting: Per product state, whether its automaton state is accepting (the target).
+        row_group: The rows of product state x are ``row_group[x]`` to ``row_group[x + 1] - 1``.
+        row_subsystem: Per row, its subsystem, or -1 for an absorbing state's row.
+        row_succ: Per row, where success (or the absorbing state's step) leads.
+        row_fail: Per row, where failure leads, or -1 for an absorbing state's row.
+    """
+
+    hlm: LabelledHLM
+    pairs: tuple[tuple[int, int], ...]
+    accepting: np.ndarray
+    row_group: np.ndarray
+    row_subsystem: np.ndarray
+    row_succ: np.ndarray
+    row_fail: np.ndarray
+    _index: dict[tuple[int, int], int] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n_states(self) -> int:
+        """Number of product states."""
+        return len(self.pairs)
+
+    @property
+    def initial(self) -> int:
+        """The initial product state (always 0)."""
+        return 0
+
+    def index_of(self, pair: tuple[int, int]) -> int | None:
+        """The product state of an (HLM state, automaton state) pair, or None if it is unreachable."""
+        if not self._index:
+            self._index.update((p, i) for i, p in enumerate(self.pairs))
+        return self._index.get(pair)
+
+    def mdp(self, p: np.ndarray) -> SparseMDP:
+        """The product instantiated at the success probabilities ``p`` (subsystem order)."""
+        rows = np.arange(self.row_subsystem.size)
+        stutter = self.row_subsystem < 0
+        prob = np.where(stutter, 1.0, p[np.maximum(self.row_subsystem, 0)])
+        r = np.concatenate([rows, rows[~stutter]])
+        c = np.concatenate([self.row_succ, self.row_fail[~stutter]])
+        v = np.concatenate([prob, 1.0 - prob[~stutter]])
+        nz = v > 0
+        matrix = sp.csr_matrix((v[nz], (r[nz], c[nz])), shape=(rows.size, self.n_states))
+        return SparseMDP(matrix=matrix, row_group=self.row_group)
+
+
+def build_product(hlm: LabelledHLM) -> Product:
+    """The product of a labelled HLM with its task's automaton, states in breadth-first order.
+
+    Raises:
+        ParameterError: The product would have more than :data:`MAX_PRODUCT_STATES` states.
+    """
+    aut = hlm.task.automaton
+    states = hlm.states
+    labels = [s.labels for s in states]
+    fail_label = labels[hlm.fail]
+    start = (hlm.initial, aut.step(aut.initial, labels[hlm.initial]))
+    index: dict[tuple[int, int], int] = {start: 0}
+    pairs: list[tuple[int, int]] = [start]
+    queue = deque([start])
+    group = [0]
+    row_sub: list[int] = []
+    row_succ: list[int] = []
+    row_fail: list[int] = []
+    accepting = aut.accepting
+    succ = hlm.succ
+
+    def visit(pair: tuple[int, int]) -> int:
+        k = index.get(pair)
+        if k is None:
+            k = index[pair] = len(pairs)
+            if k >= MAX_PRODUCT_STATES:
+                raise ParameterError(f"the product of the HLM with the task's automaton has more than "
+                                     f"{MAX_PRODUCT_STATES:,} states")
+            pairs.append(pair)
+            queue.append(pair)
+        return k
+
+    while queue:
+        s, q = queue.popleft()
+        if q not in accepting:
+            st = states[s]
+            if st.kind == "inner":
+                on_fail = visit((hlm.fail, aut.step(q, fail_label)))
+                for c in st.available:
+                    t = succ[c]
+                    row_sub.append(c)
+                    row_succ.append(visit((t, aut.step(q, labels[t]))))
+                    row_fail.append(on_fail)
+            else:
+                row_sub.append(-1)
+                row_succ.append(visit((s, aut.step(q, labels[s]))))
+                row_fail.append(-1)
+        group.append(len(row_sub))
+    arrays = [np.array(a, dtype=np.int64) for a in (group, row_sub, row_succ, row_fail)]
+    acc = np.fromiter((q in accepting for _, q in pairs), dtype=bool, count=len(pairs))
+    for a in (*arrays, acc):
+        a.setflags(write=False)
+    return Product(hlm=hlm, pairs=tuple(pairs), accepting=acc, row_group=arrays[0],
+                   row_subsystem=arrays[1], row_succ=arrays[2], row_fail=arrays[3], _index=index)
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """The task's maximum probability on the product and an optimal meta-policy with memory.
+
+    Attributes:
+        product: The product.
+        params: The success probabilities used, in subsystem order.
+        given: The success probabilities as given (numbers as written, for exact verdicts).
+        lower: Sound lower bounds per product state.
+        upper: Sound upper bounds per product state.
+        choice: Per product state, the row an optimal policy takes (-1 where none is needed).
+        iterations: Interval-iteration sweeps.
+    """
+
+    product: Product
+    params: np.ndarray
+    given: ParamValues
+    lower: np.ndarray
+    upper: np.ndarray
+    choice: np.ndarray
+    iterations: int
+
+    @property
+    def value(self) -> float:
+        """The maximum probability of the task from the initial state (the bounds' midpoint; the
+        bounds are at most 1e-12 apart)."""
+        return float((self.lower[0] + self.upper[0]) / 2)
+
+    def subsystem_at(self, x: int) -> int | None:
+        """The subsystem the policy runs in product state ``x`` (None: no choice needed there)."""
+        r = int(self.choice[x])
+        if r < 0:
+            return None
+        c = int(self.product.row_subsystem[r])
+        return c if c >= 0 else None
+
+    def route(self) -> tuple[int, ...]:
+        """The subsystems the policy runs from the initial state while every one succeeds."""
+        out: list[int] = []
+        seen: set[int] = set()
+        x = 0
+        while x not in seen:
+            seen.add(x)
+            c = self.subsystem_at(x)
+            if c is None:
+                break
+            out.append(c)
+            x = int(self.product.row_succ[self.choice[x]])
+        return tuple(out)
+
+    def policy_table(self) -> list[tuple[int, int, int]]:
+        """(HLM state, automaton state, subsystem) for each product state the policy can visit from
+        the initial one (after successes and failures alike), in visiting order."""
+        out: list[tuple[int, int, int]] = []
+        seen = {0}
+        queue = deque([0])
+        prod = self.product
+        while queue:
+            x = queue.popleft()
+            r = int(self.choice[x])
+            if r < 0:
+                continue
+            c = int(prod.row_subsystem[r])
+            if c >= 0:
+                out.append((*prod.pairs[x], c))
+            for y in (int(prod.row_succ[r]), int(prod.row_fail[r])):
+                if y >= 0 and y not in seen:
+                    seen.add(y)
+                    queue.append(y)
+        return out
+
+    def holds(self, threshold: Number) -> bool:
+        """Whether the maximum probability is at least ``threshold``, decided exactly at the edge."""
+        return at_least(self.value, threshold, lambda: exact_optimum(self))
+
+
+def check_task(product: Product, params: ParamValues, *, tol: float = 1e-12) -> TaskResult:
+    """The task's maximum probability on the product at the success probabilities ``params``."""
+    p = product.hlm.params(params)
+    res = max_reach_interval_iteration(product.mdp(p), product.accepting, tol=tol)
+    for a in (res.lower, res.upper, res.choice):
+        a.setflags(write=False)
+    return TaskResult(product=product, params=p, given=params, lower=res.lower, upper=res.upper,
+                      choice=res.choice, iterations=res.iterations)
+
+
+def _exact_values(prod: Product, p: Sequence[Fraction], rows: np.ndarray) -> list[Fraction]:
+    """The exact probability of reaching the target under the deterministic policy ``rows``
+    (a row per product state, -1 where there is none; a state without a row that is not
+    accepting has value 0).
+
+    Under the policy every state has one success successor, so the states form a functional
+    graph; a chain is followed to a known value or a cycle, whose values solve
+    ``V = A V + B`` (``A`` the product of the cycle's probabilities; 0 where ``A = 1``: the
+    cycle is never left, and the target is not on it).
+    """
+    n = prod.n_states
+    value: list[Fraction | None] = [None] * n
+    one, zero = Fraction(1), Fraction(0)
+    for x in range(n):
+        if prod.accepting[x]:
+            value[x] = one
+        elif rows[x] < 0:
+            value[x] = zero
+
+    def coeffs(x: int) -> tuple[Fraction, Fraction, int]:
+        """V(x) = a V(next) + b, with b from the failure successor (whose value is known first)."""
+        r = int(rows[x])
+        c = int(prod.row_subsystem[r])
+        nxt = int(prod.row_succ[r])
+        if c < 0:
+            return one, zero, nxt
+        f = int(prod.row_fail[r])
+        vf = resolve(f)
+        return p[c], (one - p[c]) * vf, nxt
+
+    def resolve(x0: int) -> Fraction:
+        """The value of x0, following its chain of successes."""
+        path: list[int] = []
+        on_path: dict[int, int] = {}
+        x = x0
+        while value[x] is None and x not in on_path:
+            on_path[x] = len(path)
+            path.append(x)
+            x = int(prod.row_succ[rows[x]])
+        if value[x] is None:  # a cycle path[k:] back to x
+            k = on_path[x]
+            a_tot, b_tot = one, zero
+            for y in path[k:]:
+                a, b, _ = coeffs(y)
+                b_tot += a_tot * b
+                a_tot *= a
+            value[x] = zero if a_tot == one else b_tot / (one - a_tot)
+        for y in reversed(path):
+            if value[y] is None:
+                a, b, nxt = coeffs(y)
+                value[y] = a * value[nxt] + b  # type: ignore[operator]
+        out = value[x0]
+        assert out is not None
+        return out
+
+    for x in range(n):
+        if value[x] is None:
+            resolve(x)
+    return [v if v is not None else zero for v in value]
+
+
+def exact_optimum(result: TaskResult) -> Fraction:
+    """The task's exact maximum probability from the initial state at the given numbers.
+
+    Raises:
+        ConvergenceError: Exact policy improvement did not settle in :data:`EXACT_ROUNDS` rounds.
+    """
+    prod = result.product
+    p = prod.hlm.exact_params(result.given)
+    rows = np.array(result.choice, dtype=np.int64)
+    one = Fraction(1)
+    for _ in range(EXACT_ROUNDS):
+        v = _exact_values(prod, p, rows)
+        changed = False
+        for x in range(prod.n_states):
+            if prod.accepting[x]:
+                continue
+            best, best_row = v[x], -1
+            for r in range(int(prod.row_group[x]), int(prod.row_group[x + 1])):
+                c = int(prod.row_subsystem[r])
+                q = v[int(prod.row_succ[r])] if c < 0 else \
+                    p[c] * v[int(prod.row_succ[r])] + (one - p[c]) * v[int(prod.row_fail[r])]
+                if q > best:
+                    best, best_row = q, r
+            if best_row >= 0:
+                rows[x] = best_row
+                changed = True
+        if not changed:
+            return v[0]
+    raise ConvergenceError(f"exact policy improvement on the product did not settle in {EXACT_ROUNDS} rounds")
