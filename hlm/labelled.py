@@ -143,10 +143,20 @@ def _listed_keys(spec: Model, task: Task, exits: Sequence[str]
         for x in spec.conditions[e].states:
             if x in relevant:
                 inside.setdefault(x, []).append(e)
+    mask: dict[State, int] = {}
+    for bit, a in enumerate(task.atoms):
+        for x in spec.conditions[a].states:
+            if x in relevant:
+                mask[x] = mask.get(x, 0) | (1 << bit)
+    made: dict[tuple[tuple[str, ...], int], tuple[frozenset[int], frozenset[str]]] = {}
 
     def key(x: State) -> tuple[frozenset[int], frozenset[str]]:
-        m = frozenset(c for e in inside.get(x, ()) for c in entry_subs[e])
-        return m, frozenset(a for a in task.atoms if x in spec.conditions[a].state_set)
+        raw = (tuple(inside.get(x, ())), mask.get(x, 0))
+        out = made.get(raw)
+        if out is None:
+            out = made[raw] = (frozenset(c for e in raw[0] for c in entry_subs[e]),
+                               frozenset(a for bit, a in enumerate(task.atoms) if raw[1] >> bit & 1))
+        return out
 
     keys: dict[str, tuple[frozenset[int], frozenset[str]]] = {"": key(spec.initial)}
     problems: list[ModelFileError] = []

@@ -63,7 +63,8 @@ def _report_doc(model: Model, hlm: LabelledHLM, result: TaskResult | None, missi
             step.setdefault(name, k)
         doc["check"] = {
             "max_probability": result.value, "lower": float(result.lower[0]), "upper": float(result.upper[0]),
-            "method": "interval iteration on the product",
+            "method": ("graph method on the product (Dijkstra: no failure satisfies the task)"
+                       if result.method == "graph" else "sound interval iteration on the product"),
             "subsystems": [{"name": s.name, "entry": list(s.entry), "exit": s.exit,
                             "p": float(result.params[c]), "used": s.name in step,
                             "route_step": step.get(s.name)} for c, s in enumerate(model.subsystems)],
@@ -100,8 +101,9 @@ def _print(doc: dict[str, Any], out: TextIO) -> None:
         for r, c in zip(rows, cond, strict=True):
             used = f"used (step {r['route_step']})" if r["used"] else ""
             w(f"{r['name']:<{nw}}  {c:<{cw}}  {nearest_fixed(r['p']):>8}  {used}".rstrip() + "\n")
-        w(f"\nmaximum probability of the task: {check['max_probability']:.10g} ({check['method']}; "
-          f"sound bounds [{check['lower']:.12g}, {check['upper']:.12g}])\n")
+        bounds = "" if check["lower"] == check["upper"] else \
+            f"; sound bounds [{check['lower']:.12g}, {check['upper']:.12g}]"
+        w(f"\nmaximum probability of the task: {check['max_probability']:.10g} ({check['method']}{bounds})\n")
         if check["policy"]:
             w("meta-policy with memory, on the product states it can visit:\n")
             hw = max(9, *(len(p["hlm_state"]) for p in check["policy"]))

@@ -65,6 +65,7 @@ def test_the_product_agrees_with_storm_on_500_random_models_and_formulas() -> No
     formulas = _co_safe_formulas(100, seed=23)
     pairs = 0
     nonzero = 0
+    methods = {"graph": 0, "interval": 0}
     for f in formulas:
         for _ in range(5):
             model = parse_model(_random_model(rng, f))
@@ -76,8 +77,10 @@ def test_the_product_agrees_with_storm_on_500_random_models_and_formulas() -> No
             assert ours.upper[0] - ours.lower[0] <= 1e-12
             pairs += 1
             nonzero += 0 < storm.value < 1
+            methods[ours.method] += 1
     assert pairs == 500
     assert nonzero >= 100  # the pairs are not all trivial
+    assert min(methods.values()) >= 50, methods  # both methods: failures that satisfy the task, and not
 
 
 def test_the_automaton_accepts_exactly_the_words_spot_accepts() -> None:

@@ -33,6 +33,7 @@ from fractions import Fraction
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 from hlm.build import ParamValues
 from hlm.errors import ConvergenceError, ParameterError
@@ -42,6 +43,10 @@ from verification.mdp import SparseMDP, max_reach_interval_iteration
 
 MAX_PRODUCT_STATES = 20_000_000
 """Most product states built."""
+DENSE_PAIRS = 20_000_000
+"""Most (HLM state, automaton state) pairs for which the product is made with arrays."""
+DENSE_STEPS = 1_000_000
+"""Most (automaton state, letter) pairs whose steps are tabled for it."""
 EXACT_ROUNDS = 100
 """Most rounds of exact policy improvement at a threshold's edge."""
 
@@ -52,7 +57,8 @@ class Product:
 
     Attributes:
         hlm: The labelled HLM.
-        pairs: Per product state, its (HLM state, automaton state); the initial one first.
+        hlm_state: Per product state, its HLM state; the initial product state first.
+        aut_state: Per product state, its automaton state.
         accepting: Per product state, whether its automaton state is accepting (the target).
         row_group: The rows of product state x are ``row_group[x]`` to ``row_group[x + 1] - 1``.
         row_subsystem: Per row, its subsystem, or -1 for an absorbing state's row.
@@ -61,7 +67,8 @@ class Product:
     """
 
     hlm: LabelledHLM
-    pairs: tuple[tuple[int, int], ...]
+    hlm_state: np.ndarray
+    aut_state: np.ndarray
     accepting: np.ndarray
     row_group: np.ndarray
     row_subsystem: np.ndarray
@@ -72,7 +79,16 @@ class Product:
     @property
     def n_states(self) -> int:
         """Number of product states."""
-        return len(self.pairs)
+        return int(self.hlm_state.size)
+
+    @property
+    def pairs(self) -> tuple[tuple[int, int], ...]:
+        """Per product state, its (HLM state, automaton state) (made on first use)."""
+        kept: tuple[tuple[int, int], ...] | None = self.__dict__.get("_pairs")
+        if kept is None:
+            kept = tuple(zip(self.hlm_state.tolist(), self.aut_state.tolist(), strict=True))
+            self.__dict__["_pairs"] = kept  # a cache, not a field
+        return kept
 
     @property
     def initial(self) -> int:
@@ -82,7 +98,7 @@ class Product:
     def index_of(self, pair: tuple[int, int]) -> int | None:
         """The product state of an (HLM state, automaton state) pair, or None if it is unreachable."""
         if not self._index:
-            self._index.update((p, i) for i, p in enumerate(self.pairs))
+            self._index.update((pr, i) for i, pr in enumerate(self.pairs))
         return self._index.get(pair)
 
     def mdp(self, p: np.ndarray) -> SparseMDP:
@@ -99,11 +115,91 @@ class Product:
 
 
 def build_product(hlm: LabelledHLM) -> Product:
-    """The product of a labelled HLM with its task's automaton, states in breadth-first order.
+    """The product of a labelled HLM with its task's automaton, its reachable states in
+    breadth-first order from the initial one.
+
+    With at most :data:`DENSE_PAIRS` (HLM state, automaton state) pairs and
+    :data:`DENSE_STEPS` (automaton state, letter) pairs, every pair's rows are made with arrays
+    and the reachable ones kept (:func:`_build_dense`); otherwise the reachable pairs are
+    explored one by one (:func:`_build_explored`). Both give the same product up to the order of
+    states.
 
     Raises:
         ParameterError: The product would have more than :data:`MAX_PRODUCT_STATES` states.
     """
+    letters = list(dict.fromkeys(st.labels for st in hlm.states))
+    n_aut = hlm.task.automaton.n_states
+    if hlm.n_states * n_aut <= DENSE_PAIRS and n_aut * len(letters) <= DENSE_STEPS:
+        return _build_dense(hlm, letters)
+    return _build_explored(hlm)
+
+
+def _frozen(hlm: LabelledHLM, s_of: np.ndarray, q_of: np.ndarray, accepting: np.ndarray,
+            arrays: Sequence[np.ndarray]) -> Product:
+    for a in (*arrays, accepting, s_of, q_of):
+        a.setflags(write=False)
+    if s_of.size > MAX_PRODUCT_STATES:
+        raise ParameterError(f"the product of the HLM with the task's automaton has more than "
+                             f"{MAX_PRODUCT_STATES:,} states")
+    return Product(hlm=hlm, hlm_state=s_of, aut_state=q_of, accepting=accepting, row_group=arrays[0],
+                   row_subsystem=arrays[1], row_succ=arrays[2], row_fail=arrays[3])
+
+
+def _build_dense(hlm: LabelledHLM, letters: list[frozenset[str]]) -> Product:
+    """:func:`build_product` with arrays: rows of every pair, then the reachable pairs."""
+    aut = hlm.task.automaton
+    nq, ns = aut.n_states, hlm.n_states
+    letter = {lab: i for i, lab in enumerate(letters)}
+    lab = np.array([letter[st.labels] for st in hlm.states], dtype=np.int64)
+    step = np.array([[aut.step(q, lt) for lt in letters] for q in range(nq)], dtype=np.int64).reshape(nq, -1)
+    acc_q = np.zeros(nq, dtype=bool)
+    acc_q[list(aut.accepting)] = True
+    open_q = np.flatnonzero(~acc_q)
+    kinds = [st.kind for st in hlm.states]
+    inner = np.array([k == "inner" for k in kinds], dtype=bool)
+    avail = [st.available for st in hlm.states]
+    n_avail = np.array([len(a) for a in avail], dtype=np.int64)
+    choice_s = np.repeat(np.arange(ns, dtype=np.int64), n_avail)
+    choice_c = np.fromiter((c for a in avail for c in a), dtype=np.int64, count=int(n_avail.sum()))
+    succ = np.asarray(hlm.succ, dtype=np.int64)
+    # Subsystem rows for every (choice, open q): codes s * nq + q.
+    q_rep = np.tile(open_q, choice_s.size)
+    s_rep = np.repeat(choice_s, open_q.size)
+    c_rep = np.repeat(choice_c, open_q.size)
+    t = succ[c_rep]
+    r_src = s_rep * nq + q_rep
+    r_succ = t * nq + step[q_rep, lab[t]]
+    r_fail = hlm.fail * nq + step[q_rep, lab[hlm.fail]]
+    # Absorbing rows: every (absorbing s, open q).
+    ab = np.flatnonzero(~inner)
+    aq = np.tile(open_q, ab.size)
+    a_s = np.repeat(ab, open_q.size)
+    src = np.concatenate([r_src, a_s * nq + aq])
+    dst = np.concatenate([r_succ, a_s * nq + step[aq, lab[a_s]]])
+    fail = np.concatenate([r_fail, np.full(aq.size, -1, dtype=np.int64)])
+    sub = np.concatenate([c_rep, np.full(aq.size, -1, dtype=np.int64)])
+    start = hlm.initial * nq + int(step[aut.initial, lab[hlm.initial]])
+    size = ns * nq
+    edges = np.concatenate([dst, fail[fail >= 0]])
+    heads = np.concatenate([src, src[fail >= 0]])
+    graph = sp.csr_matrix((np.ones(edges.size, dtype=np.int8), (heads, edges)), shape=(size, size))
+    order = breadth_first_order(graph, start, directed=True, return_predecessors=False)
+    new = np.full(size, -1, dtype=np.int64)
+    new[order] = np.arange(order.size)
+    keep = new[src] >= 0
+    src_n, dst_n, sub_k, fail_k = new[src[keep]], new[dst[keep]], sub[keep], fail[keep]
+    fail_n = np.where(fail_k >= 0, new[np.maximum(fail_k, 0)], -1)
+    # Rows by product state; within a state its subsystems in file order (a stable sort).
+    by = np.argsort(src_n, kind="stable")
+    src_n, dst_n, sub_k, fail_n = src_n[by], dst_n[by], sub_k[by], fail_n[by]
+    group = np.zeros(order.size + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src_n, minlength=order.size), out=group[1:])
+    s_of, q_of = np.divmod(order, nq)
+    return _frozen(hlm, s_of, q_of, acc_q[q_of], (group, sub_k, dst_n, fail_n))
+
+
+def _build_explored(hlm: LabelledHLM) -> Product:
+    """:func:`build_product` one reachable pair at a time (breadth-first, rows as they are met)."""
     aut = hlm.task.automaton
     states = hlm.states
     labels = [s.labels for s in states]
@@ -148,10 +244,8 @@ def build_product(hlm: LabelledHLM) -> Product:
         group.append(len(row_sub))
     arrays = [np.array(a, dtype=np.int64) for a in (group, row_sub, row_succ, row_fail)]
     acc = np.fromiter((q in accepting for _, q in pairs), dtype=bool, count=len(pairs))
-    for a in (*arrays, acc):
-        a.setflags(write=False)
-    return Product(hlm=hlm, pairs=tuple(pairs), accepting=acc, row_group=arrays[0],
-                   row_subsystem=arrays[1], row_succ=arrays[2], row_fail=arrays[3], _index=index)
+    both = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    return _frozen(hlm, both[:, 0].copy(), both[:, 1].copy(), acc, arrays)
 
 
 @dataclass(frozen=True)
@@ -165,7 +259,9 @@ class TaskResult:
         lower: Sound lower bounds per product state.
         upper: Sound upper bounds per product state.
         choice: Per product state, the row an optimal policy takes (-1 where none is needed).
-        iterations: Interval-iteration sweeps.
+        iterations: Interval-iteration sweeps (0 for the graph method).
+        method: ``graph`` (Dijkstra on the product: values are exact floating-point products
+            along the chosen paths) or ``interval`` (sound interval iteration).
     """
 
     product: Product
@@ -175,11 +271,12 @@ class TaskResult:
     upper: np.ndarray
     choice: np.ndarray
     iterations: int
+    method: str = "interval"
 
     @property
     def value(self) -> float:
-        """The maximum probability of the task from the initial state (the bounds' midpoint; the
-        bounds are at most 1e-12 apart)."""
+        """The maximum probability of the task from the initial state (for ``interval``, the
+        bounds' midpoint; they are at most 1e-12 apart)."""
         return float((self.lower[0] + self.upper[0]) / 2)
 
     def subsystem_at(self, x: int) -> int | None:
@@ -230,14 +327,92 @@ class TaskResult:
         return at_least(self.value, threshold, lambda: exact_optimum(self))
 
 
+def _absorbing_values(prod: Product) -> np.ndarray:
+    """Per product state: 1 where it is accepting or an absorbing state whose own letter, read
+    for ever, reaches an accepting one; 0 at other absorbing states; -1 at inner ones."""
+    out = np.full(prod.n_states, -1, dtype=np.int8)
+    out[prod.accepting] = 1
+    rows = prod.row_group
+    has_row = rows[1:] > rows[:-1]
+    stutter = np.zeros(prod.n_states, dtype=bool)
+    stutter[has_row] = prod.row_subsystem[rows[:-1][has_row]] < 0
+    for x in np.flatnonzero(stutter & (out < 0)).tolist():
+        if out[x] >= 0:
+            continue
+        chain = []
+        y = x
+        while out[y] < 0 and y not in chain:
+            chain.append(y)
+            y = int(prod.row_succ[rows[y]])
+        v = 1 if out[y] == 1 else 0
+        out[chain] = v
+    return out
+
+
+def _graph_check(prod: Product, p: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Values and choices by Dijkstra on -log p_c, where no failure can satisfy the task.
+
+    Then a deterministic policy's value is the product of p_c along its path of successes to a
+    state of value 1 (:func:`verification.reachability.max_reach_graph`'s argument, on the
+    product): the values are the exact floating-point products along a shortest-path tree.
+    """
+    n = prod.n_states
+    inner = prod.row_subsystem >= 0
+    rows = np.flatnonzero(inner & (p[np.maximum(prod.row_subsystem, 0)] > 0))
+    row_state = np.repeat(np.arange(n), np.diff(prod.row_group))
+    src, dst, sub = row_state[rows], prod.row_succ[rows], prod.row_subsystem[rows]
+    keep = known[dst] != 0
+    rows, src, dst, sub = rows[keep], src[keep], dst[keep], sub[keep]
+    # Per (state, successor) pair the row of the largest p (the first on ties).
+    order = np.lexsort((rows, -p[sub], dst, src))
+    rows, src, dst, sub = rows[order], src[order], dst[order], sub[order]
+    first = np.append(True, (src[1:] != src[:-1]) | (dst[1:] != dst[:-1]))[:rows.size]
+    rows, src, dst, sub = rows[first], src[first], dst[first], sub[first]
+    with np.errstate(divide="ignore"):
+        weight = -np.log(p[sub])
+    good = np.flatnonzero(known == 1)
+    values = np.where(known == 1, 1.0, 0.0)
+    choice = np.full(n, -1, dtype=np.int64)
+    # Absorbing states of value 1 keep their own row (they need no choice, as accepting ones).
+    if good.size and rows.size:
+        rev = sp.csr_matrix((weight, (dst, src)), shape=(n, n))
+        _, pred, _ = dijkstra(rev, directed=True, indices=good, return_predecessors=True, min_only=True)
+        reached = np.flatnonzero((pred >= 0) & (known != 1))
+        edge = np.searchsorted(src * n + dst, reached * n + pred[reached])
+        choice[reached] = rows[edge]
+        tree = sp.csr_matrix((np.ones(reached.size), (pred[reached], reached)), shape=(n, n))
+        frontier = good
+        while frontier.size:
+            children = tree[frontier].indices
+            values[children] = p[prod.row_subsystem[choice[children]]] * values[pred[children]]
+            frontier = children
+    absorbing_good = np.flatnonzero((known == 1) & ~prod.accepting)
+    choice[absorbing_good] = prod.row_group[absorbing_good]
+    return values, choice
+
+
 def check_task(product: Product, params: ParamValues, *, tol: float = 1e-12) -> TaskResult:
-    """The task's maximum probability on the product at the success probabilities ``params``."""
+    """The task's maximum probability on the product at the success probabilities ``params``.
+
+    Where no failure satisfies the task (the failure state's empty letter, read for ever from
+    where a failure leads, reaches no accepting state: the usual case), Dijkstra on -log p_c
+    over the product gives it as in the plain check (``method`` ``graph``); otherwise sound
+    interval iteration does (``interval``).
+    """
     p = product.hlm.params(params)
+    known = _absorbing_values(product)
+    fails = product.row_fail[product.row_subsystem >= 0]
+    if not (fails.size and (known[fails] == 1).any()):
+        values, choice = _graph_check(product, p, known)
+        for a in (values, choice):
+            a.setflags(write=False)
+        return TaskResult(product=product, params=p, given=params, lower=values, upper=values,
+                          choice=choice, iterations=0, method="graph")
     res = max_reach_interval_iteration(product.mdp(p), product.accepting, tol=tol)
     for a in (res.lower, res.upper, res.choice):
         a.setflags(write=False)
     return TaskResult(product=product, params=p, given=params, lower=res.lower, upper=res.upper,
-                      choice=res.choice, iterations=res.iterations)
+                      choice=res.choice, iterations=res.iterations, method="interval")
 
 
 def _exact_values(prod: Product, p: Sequence[Fraction], rows: np.ndarray) -> list[Fraction]:
