@@ -8,8 +8,10 @@ subsystem succeeds. ``--export-prism`` writes the labelled HLM with the formula'
 and ``Pmax=? [ FORMULA ]``; ``--storm`` checks that export with Storm's LTL engine and fails
 (exit 2) where the values differ by more than :data:`hlm_cli.check_report.AGREEMENT_TOL`.
 
-Decomposition (``--synthesize``) and certification (``--confidence``) on the product are not
-built yet; asking for them is a usage error that says so.
+``--synthesize`` decomposes the task on the product with shared parameters
+(:mod:`verification.task_synthesis`, McCormick branch-and-bound; the structural exact solver
+handles ``target:`` models only). Certification (``--confidence``) on the product is not built
+yet; asking for it is a usage error that says so.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import json
 import sys
 from typing import Any, TextIO
 
+import numpy as np
+
 from hlm.errors import ParameterError, did_you_mean
 from hlm.labelled import LabelledHLM, build_labelled_hlm
 from hlm.model import Model
@@ -26,8 +30,10 @@ from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOL
 from hlm_cli.common import UsageError
 from verification.prism import labelled_to_prism
 from verification.product import TaskResult, build_product, check_task
-from verification.rounding import nearest_fixed
+from verification.rounding import nearest_fixed, upper_fixed
 from verification.storm import StormTaskResult, check_labelled
+from verification.synthesis_problem import model_bounds
+from verification.task_synthesis import TaskSynthesisResult, synthesize_task
 
 
 def _values(hlm: LabelledHLM, overrides: dict[str, float] | None) -> dict[str, float | None]:
@@ -121,21 +127,24 @@ def _print(doc: dict[str, Any], out: TextIO) -> None:
               f"{s['max_probability']:.10g}, difference {s['difference']:.2g}: {verdict}\n")
     if doc["export"] is not None:
         w(f"wrote {doc['export']['model']} and {doc['export']['properties']}\n")
+    if doc.get("synthesis") is not None:
+        _print_synthesis(doc["synthesis"], w)
     if doc["threshold"] is None:
         w("no threshold given (use --threshold P): nothing to decide\n")
-    elif check is not None:
+    elif check is not None and doc.get("synthesis") is None:
         verdict = "holds" if check["holds"] else "does not hold"
         w(f"specification P(task) >= {float(doc['threshold'])!r} with these estimates: {verdict}\n")
 
 
 def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
     """``hlm-check`` on a ``task:`` model; returns the exit status."""
-    if args.synthesize or args.confidence is not None:
-        flag = "--synthesize" if args.synthesize else "--confidence"
-        raise UsageError(f"{flag} is not available yet for a model whose task is a formula (task:); "
+    if args.confidence is not None:
+        raise UsageError("--confidence is not available yet for a model whose task is a formula (task:); "
                          "without it, hlm-check checks the task on the product with its automaton")
     hlm = build_labelled_hlm(model)
     threshold = args.threshold if args.threshold is not None else model.threshold
+    if args.synthesize and threshold is None:
+        raise UsageError("--synthesize needs a threshold: give --threshold P or threshold: in the file")
     values = _values(hlm, args.instantiate)
     missing = [k for k, v in values.items() if v is None]
     export = None
@@ -148,16 +157,22 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write {args.export_prism}: {exc.strerror or exc}") from None
         export = (str(paths[0]), str(paths[1]))
+    synthesis = None
+    if args.synthesize and threshold is not None:
+        lower, upper, capped, estimated = model_bounds(model, hlm.subsystems, estimates=args.instantiate)
+        synthesis = synthesize_task(build_product(hlm), float(threshold), lower, upper, capped,
+                                    time_limit=args.time_limit)
     result = storm = None
     if not missing:
         complete = {k: v for k, v in values.items() if v is not None}
         result = check_task(build_product(hlm), complete)
         if args.storm:
             storm = check_labelled(hlm, complete, threshold=threshold)
-    elif args.storm or export is None:
+    elif args.storm or (export is None and synthesis is None):
         raise ParameterError(f"{model.source}: no success_prob, exact_values or rollouts for "
                              f"{', '.join(missing)}; give them in the file or with --instantiate NAME=P")
     doc = _report_doc(model, hlm, result, missing, threshold, storm, export)
+    doc["synthesis"] = None if synthesis is None else _synthesis_doc(hlm, synthesis, estimated)
     if args.json:
         out.write(json.dumps(doc, indent=2) + "\n")
     else:
@@ -167,7 +182,50 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
               f"{doc['storm']['max_probability']!r} (difference {doc['storm']['difference']:.3g} > "
               f"{AGREEMENT_TOL:g})", file=sys.stderr)
         return EXIT_ERROR
+    if synthesis is not None:
+        return EXIT_FAILS if synthesis.status == "infeasible" else EXIT_HOLDS
     check = doc["check"]
     if check is not None and check["holds"] is False:
         return EXIT_FAILS
     return EXIT_HOLDS
+
+
+def _synthesis_doc(hlm: LabelledHLM, r: TaskSynthesisResult, estimated: np.ndarray) -> dict[str, Any]:
+    route = [hlm.subsystems[c] for c in r.check.route()]
+    spec = r.spec
+    return {
+        "status": r.status, "solver": "minlp on the product (shared parameters)",
+        "objective": r.objective, "bound": r.bound, "gap": r.gap, "seconds": r.seconds, "nodes": r.nodes,
+        "threshold": r.threshold, "route": route, "predicted": r.check.value,
+        "binding_caps": list(r.binding_caps),
+        "subsystems": [{"name": n, "estimate": float(r.lower[c]) if estimated[c] else None,
+                        "cap": float(r.upper[c]) if r.capped[c] else None,
+                        "required": None if spec is None else float(spec[c]),
+                        "used": n in route} for c, n in enumerate(hlm.subsystems)],
+    }
+
+
+def _print_synthesis(syn: dict[str, Any], w: Any) -> None:
+    head = (f"\nsubtask specifications for P(task) >= {float(syn['threshold'])!r} ({syn['solver']}, "
+            f"{syn['seconds']:.3g} s, {syn['nodes']} nodes): ")
+    if syn["status"] == "infeasible":
+        caps = ", ".join(syn["binding_caps"]) or "none"
+        w(head + f"infeasible: under the caps the best is {syn['predicted']:.10g}; binding caps: {caps}\n")
+        return
+    proven = "optimal" if syn["status"] == "optimal" else "not proven optimal (time or node limit)"
+    w(head + f"{proven}: objective {syn['objective']:.8g}, gap {syn['gap']:.2g}\n\n")
+    rows = syn["subsystems"]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    w(f"{'subsystem':<{nw}}  {'estimate':>8}  {'cap':>8}  {'required':>8}\n")
+    for r in rows:
+        est = _fmt(r["estimate"])
+        cap = "-" if r["cap"] is None else upper_fixed(r["cap"])
+        req = "-" if r["required"] is None else upper_fixed(r["required"])
+        w(f"{r['name']:<{nw}}  {est:>8}  {cap:>8}  {req:>8}" + ("  used" if r["used"] else "") + "\n")
+    w("\nestimate: to nearest; cap, required: rounded up\n")
+    w(f"route: {' -> '.join(syn['route'])}\n")
+    w(f"predicted probability of the task with the specifications met: {syn['predicted']:.10g}\n")
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else nearest_fixed(x)

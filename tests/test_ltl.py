@@ -12,10 +12,11 @@ import random
 from fractions import Fraction
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hlm.build import build_hlm
-from hlm.errors import ModelFileError, ModelValidationError, UnknownNameError
+from hlm.errors import ModelFileError, ModelValidationError, ParameterError, UnknownNameError
 from hlm.io import load_model, parse_model
 from hlm.labelled import build_labelled_hlm
 from hlm.task import TaskError, parse_task
@@ -218,4 +219,111 @@ def test_errors_are_located(tmp_path: Path) -> None:
         build_hlm(parse_model(SEQUENCE))
     model = tmp_path / "m.yaml"
     model.write_text(SEQUENCE)
+    assert check_main([str(model), "--confidence", "0.95"]) == 2
+
+
+def _brute_force_objective(product: object, threshold: float, lower: np.ndarray, upper: np.ndarray) -> float:
+    """The decomposition's optimum by enumerating every simple path of the product to a state of
+    value 1 (small products only)."""
+    from verification.product import absorbing_values
+    from verification.task_synthesis import weighted_specification
+    prod = product
+    known = absorbing_values(prod)  # type: ignore[arg-type]
+    best = np.inf
+    n_sub = len(prod.hlm.subsystems)  # type: ignore[attr-defined]
+
+    def walk(x: int, seen: set[int], counts: np.ndarray) -> None:
+        nonlocal best
+        if known[x] == 1:
+            used = np.flatnonzero(counts)
+            spec = weighted_specification(lower[used], upper[used], counts[used], threshold) \
+                if used.size else np.zeros(0)
+            if spec is not None:
+                best = min(best, float(np.sum(spec - lower[used])))
+            return
+        if known[x] == 0:
+            return
+        for r in range(int(prod.row_group[x]), int(prod.row_group[x + 1])):  # type: ignore[attr-defined]
+            c = int(prod.row_subsystem[r])  # type: ignore[attr-defined]
+            y = int(prod.row_succ[r])  # type: ignore[attr-defined]
+            if c < 0 or y in seen:
+                continue
+            counts[c] += 1
+            walk(y, seen | {y}, counts)
+            counts[c] -= 1
+
+    walk(0, {0}, np.zeros(n_sub, dtype=np.int64))
+    return best
+
+
+def test_task_synthesis_is_the_global_optimum_of_small_random_cases() -> None:
+    """Against enumeration of every simple product path, with shared parameters (a route through
+    a subsystem twice needs p^2): random models and formulas that no failure satisfies, until 25
+    of them needed a search (the rest are trivial or infeasible, checked too)."""
+    from verification.task_synthesis import synthesize_task
+    rng = random.Random(7)
+    solved = searched = 0
+    for f in _co_safe_formulas(600, seed=7):
+        if searched == 25:
+            break
+        model = parse_model(_random_model(rng, f))
+        hlm = build_labelled_hlm(model)
+        prod = build_product(hlm)
+        n = len(hlm.subsystems)
+        lower = np.array([rng.choice([0.0, 0.0, 0.0, 0.3, 0.6]) for _ in range(n)])
+        upper = np.array([rng.choice([1.0, 1.0, 1.0, 0.99, 0.9]) for _ in range(n)])
+        upper = np.maximum(upper, lower)
+        threshold = rng.choice([0.3, 0.5, 0.7])
+        try:
+            res = synthesize_task(prod, threshold, lower, upper, upper < 1.0, time_limit=30)
+        except ParameterError:  # a failure satisfies this formula
+            continue
+        solved += 1
+        expected = _brute_force_objective(prod, threshold, lower, upper)
+        if res.status == "infeasible":
+            assert expected == np.inf
+            continue
+        assert res.status == "optimal"
+        assert res.check.holds(threshold)
+        assert expected - 1e-9 <= res.objective <= expected + 1e-5 * max(1.0, expected)
+        assert res.bound <= expected + 1e-9
+        searched += res.nodes > 0
+    assert searched == 25 and solved > searched
+
+
+def test_a_route_through_a_subsystem_twice_needs_its_square() -> None:
+    """Back and forth: go, come back, go again; the same subsystem 'go' runs twice, so it must
+    reach sqrt(T / p_back) on its own."""
+    text = """version: 1
+name: twice
+initial: 0
+task: 'F (b & X F (a & X F b))'
+conditions:
+  a: [0]
+  b: [1]
+subsystems:
+  go: {entry: a, exit: b, horizon: 5}
+  back: {entry: b, exit: a, horizon: 5, success_prob: 1}
+"""
+    from verification.synthesis_problem import model_bounds
+    from verification.task_synthesis import synthesize_task
+    model = parse_model(text)
+    hlm = build_labelled_hlm(model)
+    lower, upper, capped, _ = model_bounds(model, hlm.subsystems)
+    res = synthesize_task(build_product(hlm), 0.81, lower, upper, capped)
+    assert res.status == "optimal" and res.spec is not None
+    assert res.spec[hlm.index["go"]] == pytest.approx(0.9, abs=1e-9)
+    assert [hlm.subsystems[c] for c in res.check.route()] == ["go", "back", "go"]
+
+
+def test_synthesis_refuses_a_task_a_failure_satisfies(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    model = tmp_path / "m.yaml"
+    model.write_text(SEQUENCE.replace("task: 'F (door & F goal)'", "task: 'F (!start & !door)'"))
     assert check_main([str(model), "--synthesize"]) == 2
+    assert "a failure can satisfy this task" in capsys.readouterr().err
+    model.write_text(SEQUENCE)
+    assert check_main([str(model), "--synthesize", "--threshold", "0.9", "--json"]) == 0
+    syn = json.loads(capsys.readouterr().out)["synthesis"]
+    assert syn["status"] == "optimal" and syn["route"] == ["to_door", "to_goal"]
+    assert syn["predicted"] >= 0.9

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import heapq
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +42,7 @@ from hlm.errors import MissingDependencyError
 from verification.exact_synthesis import solve_exact
 from verification.reachability import max_reach_graph
 from verification.synthesis_problem import (
+    ProgramRows,
     SynthesisProblem,
     SynthesisResult,
     infeasible_result,
@@ -168,7 +170,15 @@ def bilinear_form(problem: SynthesisProblem) -> tuple[BilinearForm, np.ndarray]:
     Returns:
         The form and the columns of ``P``.
     """
-    rows = program_rows(problem)
+    return form_from_rows(program_rows(problem), np.asarray(problem.lower, dtype=float),
+                          np.asarray(problem.upper, dtype=float), float(problem.threshold))
+
+
+def form_from_rows(rows: ProgramRows, lower: np.ndarray, upper: np.ndarray, threshold: float
+                   ) -> tuple[BilinearForm, np.ndarray]:
+    """The bilinear form of a decomposition program's rows (:class:`ProgramRows`): flow rows,
+    then the task row ``sum P X >= threshold``; ``lower <= P <= upper``, ``0 <= X <= 1``; the
+    objective ``sum (P - lower)``. Returns the form and the columns of ``P``."""
     n_sub, cc = rows.n_sub, rows.choice_subsystem
     n = n_sub + len(cc)
     pair_col: dict[int, int] = {}  # choice -> product column (offset by n)
@@ -195,7 +205,7 @@ def bilinear_form(problem: SynthesisProblem) -> tuple[BilinearForm, np.ndarray]:
         row_upper.append(rhs)
     for k in rows.task:
         product(len(rows.flow), k, 1.0)
-    row_lower.append(float(problem.threshold))
+    row_lower.append(float(threshold))
     row_upper.append(np.inf)
     n_cols = n + len(pair_col)
     pairs = np.array([(cc[k], n_sub + k) for k in sorted(pair_col, key=pair_col.__getitem__)],
@@ -204,12 +214,12 @@ def bilinear_form(problem: SynthesisProblem) -> tuple[BilinearForm, np.ndarray]:
     cost[:n_sub] = 1.0
     form = BilinearForm(
         variables=tuple([f"P[{c}]" for c in range(n_sub)] + [f"X[{k}]" for k in range(len(cc))]),
-        lower=np.concatenate([np.asarray(problem.lower, dtype=float), np.zeros(len(cc))]),
-        upper=np.concatenate([np.asarray(problem.upper, dtype=float), np.ones(len(cc))]),
+        lower=np.concatenate([lower, np.zeros(len(cc))]),
+        upper=np.concatenate([upper, np.ones(len(cc))]),
         pairs=pairs,
         matrix=sp.csr_matrix((vals, (r_idx, c_idx)), shape=(len(row_lower), n_cols)),
         row_lower=np.array(row_lower), row_upper=np.array(row_upper), cost=cost,
-        offset=-float(np.sum(np.asarray(problem.lower, dtype=float))))
+        offset=-float(np.sum(lower)))
     return form, np.arange(n_sub)
 
 
@@ -373,30 +383,80 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
         return trivial
     hlm = problem.hlm
     form, p_cols = bilinear_form(problem)
-    lp = _LP(form)
-    tighten = Propagator(form)
-
-    best_obj, best_spec = np.inf, None
+    seed = None
     if seed_incumbent:
-        seed = solve_exact(problem)
-        if seed.spec is not None:
-            best_obj, best_spec = seed.objective, np.array(seed.spec)
+        exact = solve_exact(problem)
+        if exact.spec is not None:
+            seed = (exact.objective, np.array(exact.spec))
 
-    def incumbent_from(p: np.ndarray) -> None:
-        nonlocal best_obj, best_spec
+    def incumbent_from(p: np.ndarray) -> tuple[float, np.ndarray] | None:
         p = np.clip(p, problem.lower, problem.upper)
         route = hlm.route(max_reach_graph(hlm, p).policy)
         if not route or hlm.succ[route[-1]] != hlm.goal:
-            return
+            return None
         idx = np.array(route)
         sol = path_specification(problem.lower[idx], problem.upper[idx], problem.threshold)
         if sol is None:
-            return
+            return None
         spec = problem.lower.copy()
         spec[idx] = sol[1]
-        obj = problem.objective(spec)
-        if obj < best_obj:
-            best_obj, best_spec = obj, spec
+        return problem.objective(spec), spec
+
+    out = branch_and_bound(form, p_cols, incumbent_from, problem.upper, seed=seed, rel_gap=rel_gap,
+                           time_limit=time_limit, node_limit=node_limit, branch_x=branch_x, t0=t0)
+    spec = np.array(out.spec)
+    spec.setflags(write=False)
+    check = verify_spec(problem, spec)
+    return SynthesisResult(problem=problem, status=out.status, spec=spec,  # type: ignore[arg-type]
+                           objective=problem.objective(spec), bound=out.bound,
+                           policy=check.policy, predicted=check.value,
+                           solver="minlp (seeded by exact)" if seed_incumbent else "minlp",
+                           seconds=time.perf_counter() - t0, iterations=out.nodes)
+
+
+@dataclass(frozen=True)
+class Search:
+    """What :func:`branch_and_bound` found: ``status`` (``optimal`` or ``limit``), the best
+    specification and its objective, the certified lower bound and the nodes solved."""
+
+    status: str
+    objective: float
+    spec: np.ndarray
+    bound: float
+    nodes: int
+
+
+def branch_and_bound(form: BilinearForm, p_cols: np.ndarray,
+                     incumbent_from: Callable[[np.ndarray], tuple[float, np.ndarray] | None],
+                     caps: np.ndarray, *, seed: tuple[float, np.ndarray] | None = None,
+                     rel_gap: float = 1e-6, time_limit: float | None = 60.0, node_limit: int = 100_000,
+                     branch_x: bool = True, t0: float | None = None) -> Search:
+    """McCormick spatial branch-and-bound over a decomposition program's bilinear form.
+
+    Args:
+        form: The program; its columns ``p_cols`` are the success probabilities.
+        p_cols: The columns of the success probabilities.
+        incumbent_from: Turns a point of the p box into a feasible specification and its
+            objective (the path it prefers, priced exactly), or None.
+        caps: The p box's upper ends: the specification tried first (the best route under the
+            caps is feasible whenever the problem is).
+        seed: A specification to start from, with its objective.
+        rel_gap, time_limit, node_limit, branch_x: As :func:`solve_branch_and_bound`.
+        t0: When the solve started (``time.perf_counter``), for the time limit.
+
+    Raises:
+        ValueError: No feasible specification was found (the caller checks feasibility first).
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    lp = _LP(form)
+    tighten = Propagator(form)
+    best_obj, best_spec = (np.inf, None) if seed is None else seed
+
+    def offer(p: np.ndarray) -> None:
+        nonlocal best_obj, best_spec
+        found = incumbent_from(p)
+        if found is not None and found[0] < best_obj:
+            best_obj, best_spec = found
 
     def gap_ok(bound: float) -> bool:
         return best_obj - bound <= rel_gap * max(1.0, abs(best_obj))
@@ -404,16 +464,15 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
     nodes = 0
     pruned = np.inf  # smallest lower bound among nodes fathomed within the gap
     heap: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []
-    incumbent_from(problem.upper)  # the best route under the caps is always feasible
+    offer(caps)  # the best route under the caps is always feasible
     root = tighten(form.lower, form.upper, cutoff=best_obj)
     status = "optimal"
-    bound = np.inf
     if root is not None:
         res = lp.solve(*root)
         nodes += 1
         if res is not None:
             heapq.heappush(heap, (res[0], nodes, root[0], root[1], res[1]))
-            incumbent_from(res[1][p_cols])
+            offer(res[1][p_cols])
     while heap:
         lb, _, lo, hi, x = heap[0]
         if gap_ok(lb):
@@ -436,7 +495,7 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
             # unless every p box is a point (then the LP is exact on this box).
             widths = hi[p_cols] - lo[p_cols]
             if widths.max() <= 1e-12:
-                incumbent_from(x[p_cols])
+                offer(x[p_cols])
                 continue
             var = int(p_cols[int(np.argmax(widths))])
         width = hi[var] - lo[var]
@@ -457,15 +516,9 @@ def solve_branch_and_bound(problem: SynthesisProblem, *, rel_gap: float = 1e-6,
             if child[0] >= best_obj - rel_gap * max(1.0, abs(best_obj)):
                 pruned = min(pruned, child[0])  # fathomed by bound: still part of the certificate
                 continue
-            incumbent_from(child[1][p_cols])
+            offer(child[1][p_cols])
             heapq.heappush(heap, (child[0], nodes, box[0], box[1], child[1]))
     bound = min(heap[0][0] if heap else np.inf, pruned, best_obj)
-    assert best_spec is not None  # the caps' best route is feasible
-    spec = np.array(best_spec)
-    spec.setflags(write=False)
-    check = verify_spec(problem, spec)
-    return SynthesisResult(problem=problem, status=status, spec=spec,  # type: ignore[arg-type]
-                           objective=problem.objective(spec), bound=float(bound),
-                           policy=check.policy, predicted=check.value,
-                           solver="minlp (seeded by exact)" if seed_incumbent else "minlp",
-                           seconds=time.perf_counter() - t0, iterations=nodes)
+    if best_spec is None:
+        raise ValueError("no feasible specification found (is the problem feasible under its caps?)")
+    return Search(status=status, objective=float(best_obj), spec=best_spec, bound=float(bound), nodes=nodes)

@@ -327,7 +327,7 @@ class TaskResult:
         return at_least(self.value, threshold, lambda: exact_optimum(self))
 
 
-def _absorbing_values(prod: Product) -> np.ndarray:
+def absorbing_values(prod: Product) -> np.ndarray:
     """Per product state: 1 where it is accepting or an absorbing state whose own letter, read
     for ever, reaches an accepting one; 0 at other absorbing states; -1 at inner ones."""
     out = np.full(prod.n_states, -1, dtype=np.int8)
@@ -400,7 +400,7 @@ def check_task(product: Product, params: ParamValues, *, tol: float = 1e-12) -> 
     interval iteration does (``interval``).
     """
     p = product.hlm.params(params)
-    known = _absorbing_values(product)
+    known = absorbing_values(product)
     fails = product.row_fail[product.row_subsystem >= 0]
     if not (fails.size and (known[fails] == 1).any()):
         values, choice = _graph_check(product, p, known)

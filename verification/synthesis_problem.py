@@ -41,6 +41,7 @@ import numpy as np
 
 from hlm.build import HighLevelModel
 from hlm.errors import MissingDependencyError, ParameterError, did_you_mean
+from hlm.model import Model
 from hlm.numbers import as_float
 from verification.decide import product_at_least
 from verification.reachability import ReachabilityResult, max_reach_graph
@@ -95,21 +96,7 @@ class SynthesisProblem:
         Raises:
             ParameterError: An unknown subsystem name or a value outside [0, 1].
         """
-        values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
-        cap_values: dict[str, float | None] = {s.name: s.max_success_prob for s in hlm.model.subsystems}
-        for given, into in ((estimates, values), (caps, cap_values)):
-            for name, v in (given or {}).items():
-                if name not in hlm.index:
-                    raise ParameterError(f"unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
-                if not 0.0 <= float(v) <= 1.0:
-                    raise ParameterError(f"'{name}': expected a probability in [0, 1], found {v}")
-                into[name] = float(v)
-        order = hlm.subsystems
-        estimated = np.array([values[n] is not None for n in order])
-        lower = np.array([values[n] or 0.0 for n in order], dtype=np.float64)
-        capped = np.array([cap_values[n] is not None for n in order])
-        upper = np.array([1.0 if cap_values[n] is None else cap_values[n] for n in order],
-                         dtype=np.float64)
+        lower, upper, capped, estimated = model_bounds(hlm.model, hlm.subsystems, estimates, caps)
         return cls(hlm=hlm, threshold=as_float(threshold), lower=lower, upper=upper, capped=capped,
                    estimated=estimated)
 
@@ -331,6 +318,32 @@ class ProgramRows:
     choice_subsystem: list[int]
     flow: list[tuple[list[int], list[int], float]]
     task: list[int]
+
+
+def model_bounds(model: Model, order: tuple[str, ...], estimates: Mapping[str, float] | None = None,
+                 caps: Mapping[str, float] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A model file's bounds on every p_c in ``order``: (lower, upper, capped, estimated), its
+    estimates (0 where none) as lower bounds and its caps (1 where none) as upper ones, with
+    ``estimates`` and ``caps`` by name replacing or adding to the file's.
+
+    Raises:
+        ParameterError: An unknown subsystem name or a value outside [0, 1].
+    """
+    values: dict[str, float | None] = {s.name: s.estimate for s in model.subsystems}
+    cap_values: dict[str, float | None] = {s.name: s.max_success_prob for s in model.subsystems}
+    for given, into in ((estimates, values), (caps, cap_values)):
+        for name, v in (given or {}).items():
+            if name not in values:
+                raise ParameterError(f"unknown subsystem '{name}'{did_you_mean(name, order)}")
+            if not 0.0 <= float(v) <= 1.0:
+                raise ParameterError(f"'{name}': expected a probability in [0, 1], found {v}")
+            into[name] = float(v)
+    estimated = np.array([values[n] is not None for n in order])
+    lower = np.array([values[n] or 0.0 for n in order], dtype=np.float64)
+    capped = np.array([cap_values[n] is not None for n in order])
+    upper = np.array([1.0 if cap_values[n] is None else cap_values[n] for n in order], dtype=np.float64)
+    return lower, upper, capped, estimated
 
 
 def program_rows(problem: SynthesisProblem) -> ProgramRows:
