@@ -30,7 +30,7 @@ from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOL
 from hlm_cli.common import UsageError
 from verification.prism import labelled_to_prism
 from verification.product import TaskResult, build_product, check_task
-from verification.rounding import nearest_fixed, upper_fixed
+from verification.rounding import beside_fixed, nearest_fixed, upper_fixed
 from verification.storm import StormTaskResult, check_labelled
 from verification.synthesis_problem import model_bounds
 from verification.task_synthesis import TaskSynthesisResult, synthesize_task
@@ -219,12 +219,16 @@ def _print_synthesis(syn: dict[str, Any], w: Any) -> None:
     w(f"{'subsystem':<{nw}}  {'estimate':>8}  {'cap':>8}  {'required':>8}\n")
     for r in rows:
         est = _fmt(r["estimate"])
-        cap = "-" if r["cap"] is None else upper_fixed(r["cap"])
-        req = "-" if r["required"] is None else upper_fixed(r["required"])
+        cap = "-" if r["cap"] is None else _up(r["cap"], r["estimate"])
+        req = "-" if r["required"] is None else _up(r["required"], r["estimate"])
         w(f"{r['name']:<{nw}}  {est:>8}  {cap:>8}  {req:>8}" + ("  used" if r["used"] else "") + "\n")
-    w("\nestimate: to nearest; cap, required: rounded up\n")
+    w("\nestimate: to nearest; cap, required: rounded up, and printed as the estimate where equal to it\n")
     w(f"route: {' -> '.join(syn['route'])}\n")
     w(f"predicted probability of the task with the specifications met: {syn['predicted']:.10g}\n")
+
+
+def _up(x: float, estimate: float | None) -> str:
+    return upper_fixed(x) if estimate is None else beside_fixed(x, "up", estimate, "nearest")
 
 
 def _fmt(x: float | None) -> str:
