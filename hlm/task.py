@@ -308,6 +308,114 @@ def _universal_states(edges: Sequence[Sequence[tuple[int, bool]]]) -> frozenset[
     return frozenset(q for q in range(n) if not bad[q])
 
 
+SMALL_FORMULA = 6
+"""Formulas with at most this many temporal operators are classified and translated in-process;
+larger ones in a child process bounded by :data:`TRANSLATE_CPU_SECONDS` and
+:data:`TRANSLATE_MEMORY_BYTES` (their automata can grow exponentially: ``F a1 & ... & F a12``
+takes Spot 25 s and 0.9 GB, ``F a1 & ... & F a10`` 2 s)."""
+TRANSLATE_CPU_SECONDS = 3
+TRANSLATE_MEMORY_BYTES = 512 << 20
+
+
+class _TooCostly(Exception):
+    """The bounded child ran out of time or memory."""
+
+
+def _temporal_operators(tree: Tree) -> int:
+    if tree[0] in ("ap", "true", "false"):
+        return 0
+    return int(tree[0] in ("X", "F", "G", "U", "R", "W", "M")) + sum(_temporal_operators(t) for t in tree[1:])
+
+
+def _untuple(x: Any) -> Any:
+    """JSON lists back to the tuples of a :data:`Tree`."""
+    return tuple(_untuple(v) for v in x) if isinstance(x, list) else x
+
+
+def _classify_and_translate(text: str) -> dict[str, Any]:
+    """Spot's class of a formula (already read and checked) and, if co-safe, its automaton as plain
+    data: ``class``, ``stronger`` (a co-safe strengthening, or None), ``initial`` and per state the
+    edges ``[guard, destination, accepting]``; or ``problem``, a message."""
+    spot = _import_spot()
+    f = spot.formula(text)
+    cls = str(spot.mp_class(f))
+    out: dict[str, Any] = {"class": cls, "stronger": None}
+    if cls not in CO_SAFE_CLASSES:
+        tree = _tree(spot, f)
+        stronger = _strengthen(tree)
+        if stronger != tree:
+            g = spot.formula(_text(stronger))
+            if str(spot.mp_class(g)) in CO_SAFE_CLASSES:
+                out["stronger"] = str(g)
+        return out
+    aut = spot.translate(f, "Buchi", "deterministic", "complete", "state-based")
+    if aut.num_states() > MAX_AUTOMATON_STATES:
+        out["problem"] = (f"the formula's automaton has {aut.num_states()} states; at most "
+                          f"{MAX_AUTOMATON_STATES} are allowed")
+        return out
+    acc = aut.acc()
+    all_accepting = bool(acc.is_t())
+    if not (spot.is_deterministic(aut) and spot.is_complete(aut)) or not (
+            all_accepting or acc.is_f() or acc.is_buchi()):  # pragma: no cover - Spot's duty
+        out["problem"] = "Spot gave no deterministic complete Büchi automaton for the formula"
+        return out
+    bdict = aut.get_dict()
+    edges: list[list[list[Any]]] = [[] for _ in range(aut.num_states())]
+    for e in aut.edges():
+        guard = _tree(spot, spot.bdd_to_formula(e.cond, bdict))
+        edges[e.src].append([guard, int(e.dst), all_accepting or (not acc.is_f() and bool(e.acc.count()))])
+    out["initial"] = int(aut.get_init_state_number())
+    out["edges"] = edges
+    return out
+
+
+def _bounded(fn: Callable[[str], dict[str, Any]], arg: str) -> dict[str, Any]:
+    """``fn(arg)`` in a forked child limited to :data:`TRANSLATE_CPU_SECONDS` of CPU and
+    :data:`TRANSLATE_MEMORY_BYTES` more address space; its answer comes back as JSON.
+
+    Raises:
+        _TooCostly: The child hit a limit (or died).
+    """
+    import json
+    import os
+    import resource
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child (coverage does not follow it)
+        code = 0
+        try:
+            os.close(read_end)
+            resource.setrlimit(resource.RLIMIT_CPU, (TRANSLATE_CPU_SECONDS, TRANSLATE_CPU_SECONDS + 1))
+            with open("/proc/self/statm") as fh:
+                size = int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+            limit = size + TRANSLATE_MEMORY_BYTES
+            hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+            if hard != resource.RLIM_INFINITY:
+                limit = min(limit, hard)
+            resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+            data = json.dumps(fn(arg)).encode()
+            view = memoryview(data)
+            while view:
+                view = view[os.write(write_end, view):]
+        except BaseException:
+            code = 3
+        finally:
+            os._exit(code)
+    os.close(write_end)
+    chunks = []
+    with os.fdopen(read_end, "rb") as fh:
+        while True:
+            chunk = fh.read(1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    _, status = os.waitpid(pid, 0)
+    if not os.WIFEXITED(status) or os.WEXITSTATUS(status) != 0:
+        raise _TooCostly(f"{TRANSLATE_CPU_SECONDS} s of CPU and {TRANSLATE_MEMORY_BYTES >> 20} MiB")
+    result: dict[str, Any] = json.loads(b"".join(chunks))
+    return result
+
+
 def parse_task(text: str, conditions: Collection[str], *, file: str = "<string>", path: str = "task",
                line: int | None = None, did_you_mean: Callable[[str], str] | None = None) -> Task:
     """Read a ``task:`` formula and build its automaton.
@@ -351,35 +459,27 @@ def parse_task(text: str, conditions: Collection[str], *, file: str = "<string>"
                                line=line)
     if len(atoms) > MAX_ATOMS:
         raise error(f"the formula names {len(atoms)} conditions; at most {MAX_ATOMS} are allowed")
-    cls = str(spot.mp_class(f))
+    temporal = _temporal_operators(tree)
+    try:
+        if temporal <= SMALL_FORMULA:
+            work = _classify_and_translate(str(f))
+        else:
+            work = _bounded(_classify_and_translate, str(f))
+    except _TooCostly as exc:
+        raise error(f"Spot did not classify and translate the formula within {exc}; a task's formula "
+                    f"must be smaller (this one has {temporal} temporal operators)") from None
+    cls = work["class"]
     if cls not in CO_SAFE_CLASSES:
-        hint = ""
-        stronger = _strengthen(tree)
-        if stronger != tree:
-            g = spot.formula(_text(stronger))
-            if str(spot.mp_class(g)) in CO_SAFE_CLASSES:
-                hint = (f"; a co-safe formula that asks more (W made U, R made M): '{g}'")
+        hint = f"; a co-safe formula that asks more (W made U, R made M): '{work['stronger']}'" \
+            if work.get("stronger") else ""
         raise error(f"the task '{f}' is not co-safe (Spot classes it as {_CLASSES.get(cls, cls)}): a run "
                     "can satisfy it without a finite prefix that settles it, and only co-safe formulas "
                     f"(the guarantee class, such as F, U and M over conditions) are tasks{hint}")
-    aut = spot.translate(f, "Buchi", "deterministic", "complete", "state-based")
-    if aut.num_states() > MAX_AUTOMATON_STATES:
-        raise error(f"the formula's automaton has {aut.num_states()} states; at most "
-                    f"{MAX_AUTOMATON_STATES} are allowed")
-    if not (spot.is_deterministic(aut) and spot.is_complete(aut)):  # pragma: no cover - Spot's duty
-        raise error("Spot gave no deterministic complete automaton for the formula")
-    acc = aut.acc()
-    all_accepting = bool(acc.is_t())
-    if not (all_accepting or acc.is_f() or acc.is_buchi()):  # pragma: no cover - asked for Büchi
-        raise error(f"Spot gave an automaton with acceptance {aut.get_acceptance()}, not Büchi")
-    bdict = aut.get_dict()
-    raw: list[list[tuple[Tree, int, bool]]] = [[] for _ in range(aut.num_states())]
-    for e in aut.edges():
-        guard = _tree(spot, spot.bdd_to_formula(e.cond, bdict))
-        accepting = all_accepting or (not acc.is_f() and bool(e.acc.count()))
-        raw[e.src].append((guard, int(e.dst), accepting))
+    if "problem" in work:
+        raise error(work["problem"])
+    raw = [[(_untuple(g), d, a) for g, d, a in row] for row in work["edges"]]
     universal = _universal_states([[(d, a) for _, d, a in row] for row in raw])
     automaton = CoSafeAutomaton(
-        atoms=atoms, initial=int(aut.get_init_state_number()),
+        atoms=atoms, initial=int(work["initial"]),
         edges=tuple(tuple((g, d) for g, d, _ in row) for row in raw), accepting=universal)
     return Task(text=text, formula=str(f), tree=tree, atoms=atoms, automaton=automaton, mp_class=cls)

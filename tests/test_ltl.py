@@ -327,3 +327,13 @@ def test_synthesis_refuses_a_task_a_failure_satisfies(tmp_path: Path,
     syn = json.loads(capsys.readouterr().out)["synthesis"]
     assert syn["status"] == "optimal" and syn["route"] == ["to_door", "to_goal"]
     assert syn["predicted"] >= 0.9
+
+
+def test_a_formula_whose_automaton_explodes_is_refused_within_its_budget() -> None:
+    """``F a1 & ... & F a14``: 2^14 automaton states, a minute and 0.7 GB of Spot's time unbounded."""
+    import time
+    atoms = tuple(f"a{i}" for i in range(14))
+    t0 = time.perf_counter()
+    with pytest.raises(TaskError, match=r"Spot did not classify and translate the formula within 3 s of CPU"):
+        parse_task(" & ".join(f"F {a}" for a in atoms), atoms)
+    assert time.perf_counter() - t0 < 30  # the child's CPU limit, however loaded the machine
