@@ -172,6 +172,16 @@ def _parent(data: Any, path: tuple[Any, ...]) -> Any:
     return data
 
 
+def _nudges(node: int | float) -> tuple[int | float, ...]:
+    """A number's nudges; one a float cannot hold (a huge integer divided by 3) stays the number."""
+    def safe(f: Any) -> int | float:
+        try:
+            return f()  # type: ignore[no-any-return]
+        except OverflowError:
+            return node
+    return (node + 1, node - 1, -node, node * 2, safe(lambda: node / 3), 0, 1, safe(lambda: node + 1e-16))
+
+
 def _mutate_structure(data: Any, rng: random.Random, extra: dict[str, str]) -> Any:
     nodes = _nodes(data)
     path, node = rng.choice(nodes)
@@ -194,7 +204,7 @@ def _mutate_structure(data: Any, rng: random.Random, extra: dict[str, str]) -> A
     elif op == 6 and isinstance(parent, list):  # repeat an element many times
         parent.extend([parent[key]] * rng.choice((1, 100, 10_000)))
     elif op == 7 and isinstance(node, int | float) and not isinstance(node, bool):  # nudge a number
-        parent[key] = rng.choice((node + 1, node - 1, -node, node * 2, node / 3, 0, 1, node + 1e-16))
+        parent[key] = rng.choice(_nudges(node))
     elif op == 8 and key == "file":  # a library file reference that leaves its folder or is no file
         parent[key] = rng.choice(tuple(extra.values()))
     elif op == 8 and key == "sha256":
