@@ -531,8 +531,8 @@ def build_hlm(spec: Model) -> HighLevelModel:
     """
     if spec.task is not None:
         raise ModelValidationError([AssumptionError(
-            "this model's task is a formula (task:), checked on the product of its labelled HLM with the "
-            "formula's automaton (hlm-check without --synthesize and --confidence); this step needs a model "
+            "this model's task is a formula (task:), checked and decomposed on the product of its labelled "
+            "HLM with the formula's automaton (hlm-check, also with --synthesize); this step needs a model "
             "with target:", file=spec.source, path="task", line=spec.line_of("task"))])
     if spec.coordinates is not None and spec.has_regions:
         return _build_region_hlm(spec)

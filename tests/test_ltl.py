@@ -337,3 +337,13 @@ def test_a_formula_whose_automaton_explodes_is_refused_within_its_budget() -> No
     with pytest.raises(TaskError, match=r"Spot did not classify and translate the formula within 3 s of CPU"):
         parse_task(" & ".join(f"F {a}" for a in atoms), atoms)
     assert time.perf_counter() - t0 < 30  # the child's CPU limit, however loaded the machine
+
+
+def test_hlm_train_refuses_a_task_model_before_writing_anything(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from hlm_cli.train import main as train_main
+    out = tmp_path / "run"
+    assert train_main([str(ROOT / "models" / "labyrinth_tasks" / "sequence.yaml"), "--env", "labyrinth",
+                       "--out", str(out)]) == 2
+    assert "sequence.yaml:9: task: hlm-train takes a model with target: for now" in capsys.readouterr().err
+    assert not out.exists()
