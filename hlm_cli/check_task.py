@@ -10,8 +10,8 @@ and ``Pmax=? [ FORMULA ]``; ``--storm`` checks that export with Storm's LTL engi
 
 ``--synthesize`` decomposes the task on the product with shared parameters
 (:mod:`verification.task_synthesis`, McCormick branch-and-bound; the structural exact solver
-handles ``target:`` models only). Certification (``--confidence``) on the product is not built
-yet; asking for it is a usage error that says so.
+handles ``target:`` models only); ``--confidence`` certifies it from the file's counts and exact
+values on the product (:mod:`verification.task_certify`).
 """
 
 from __future__ import annotations
@@ -28,11 +28,13 @@ from hlm.labelled import LabelledHLM, build_labelled_hlm
 from hlm.model import Model
 from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOLDS
 from hlm_cli.common import UsageError
+from verification.certify import Certificate
 from verification.prism import labelled_to_prism
 from verification.product import TaskResult, build_product, check_task
-from verification.rounding import beside_fixed, nearest_fixed, upper_fixed
+from verification.rounding import beside_fixed, lower_fixed, nearest_fixed, upper_fixed
 from verification.storm import StormTaskResult, check_labelled
 from verification.synthesis_problem import model_bounds
+from verification.task_certify import certify_task
 from verification.task_synthesis import TaskSynthesisResult, synthesize_task
 
 
@@ -129,18 +131,17 @@ def _print(doc: dict[str, Any], out: TextIO) -> None:
         w(f"wrote {doc['export']['model']} and {doc['export']['properties']}\n")
     if doc.get("synthesis") is not None:
         _print_synthesis(doc["synthesis"], w)
+    if doc.get("certificate") is not None:
+        _print_certificate(doc["certificate"], w)
     if doc["threshold"] is None:
         w("no threshold given (use --threshold P): nothing to decide\n")
-    elif check is not None and doc.get("synthesis") is None:
+    elif check is not None and doc.get("synthesis") is None and doc.get("certificate") is None:
         verdict = "holds" if check["holds"] else "does not hold"
         w(f"specification P(task) >= {float(doc['threshold'])!r} with these estimates: {verdict}\n")
 
 
 def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
     """``hlm-check`` on a ``task:`` model; returns the exit status."""
-    if args.confidence is not None:
-        raise UsageError("--confidence is not available yet for a model whose task is a formula (task:); "
-                         "without it, hlm-check checks the task on the product with its automaton")
     hlm = build_labelled_hlm(model)
     threshold = args.threshold if args.threshold is not None else model.threshold
     if args.synthesize and threshold is None:
@@ -162,17 +163,21 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
         lower, upper, capped, estimated = model_bounds(model, hlm.subsystems, estimates=args.instantiate)
         synthesis = synthesize_task(build_product(hlm), float(threshold), lower, upper, capped,
                                     time_limit=args.time_limit)
+    cert = None
+    if args.confidence is not None:
+        cert = certify_task(build_product(hlm), args.confidence, args.bound, accept_pooled=args.accept_pooled)
     result = storm = None
     if not missing:
         complete = {k: v for k, v in values.items() if v is not None}
         result = check_task(build_product(hlm), complete)
         if args.storm:
             storm = check_labelled(hlm, complete, threshold=threshold)
-    elif args.storm or (export is None and synthesis is None):
+    elif args.storm or (export is None and synthesis is None and cert is None):
         raise ParameterError(f"{model.source}: no success_prob, exact_values or rollouts for "
                              f"{', '.join(missing)}; give them in the file or with --instantiate NAME=P")
     doc = _report_doc(model, hlm, result, missing, threshold, storm, export)
     doc["synthesis"] = None if synthesis is None else _synthesis_doc(hlm, synthesis, estimated)
+    doc["certificate"] = None if cert is None else _certificate_doc(cert, threshold)
     if args.json:
         out.write(json.dumps(doc, indent=2) + "\n")
     else:
@@ -182,6 +187,8 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
               f"{doc['storm']['max_probability']!r} (difference {doc['storm']['difference']:.3g} > "
               f"{AGREEMENT_TOL:g})", file=sys.stderr)
         return EXIT_ERROR
+    if cert is not None and threshold is not None and not cert.holds(threshold):
+        return EXIT_FAILS
     if synthesis is not None:
         return EXIT_FAILS if synthesis.status == "infeasible" else EXIT_HOLDS
     check = doc["check"]
@@ -225,6 +232,42 @@ def _print_synthesis(syn: dict[str, Any], w: Any) -> None:
     w("\nestimate: to nearest; cap, required: rounded up, and printed as the estimate where equal to it\n")
     w(f"route: {' -> '.join(syn['route'])}\n")
     w(f"predicted probability of the task with the specifications met: {syn['predicted']:.10g}\n")
+
+
+def _certificate_doc(cert: Certificate, threshold: float | None) -> dict[str, Any]:
+    return {
+        "value": cert.value, "kind": cert.kind, "statement": cert.statement, "confidence": cert.confidence,
+        "bound": cert.bound_method, "split": cert.split, "covered": list(cert.covered),
+        "alpha_share": cert.alpha_share, "route": list(cert.route), "notes": list(cert.notes),
+        "value_with_pooled": cert.value_with_pooled,
+        "threshold": threshold, "holds": None if threshold is None else cert.holds(threshold),
+        "subsystems": [{"name": b.name, "successes": b.successes, "trials": b.trials, "lower": b.lower,
+                        "scope": b.scope, "note": b.note} for b in cert.subsystems],
+    }
+
+
+def _print_certificate(cert: dict[str, Any], w: Any) -> None:
+    share = f", {cert['alpha_share']:.3g} of error each" if cert["covered"] else ""
+    w(f"\ncertificate on the product ({cert['bound']}, {cert['split']} over {len(cert['covered'])} "
+      f"subsystems{share}):\n")
+    rows = cert["subsystems"]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    w(f"{'subsystem':<{nw}}  {'counts':>11}  {'lower':>8}  scope\n")
+    for r in rows:
+        counts = f"{r['successes']}/{r['trials']}" if r["trials"] else "-"
+        note = f" ({r['note']})" if r["note"] else ""
+        w(f"{r['name']:<{nw}}  {counts:>11}  {lower_fixed(r['lower']):>8}  {r['scope']}{note}\n")
+    w("\nlower: rounded down\n")
+    for note in cert["notes"]:
+        w(f"note: {note}\n")
+    route = " -> ".join(cert["route"]) or "none"
+    w(f"certificate: {cert['statement']}; route {route}\n")
+    if cert["value_with_pooled"] is not None:
+        w("with pooled counts accepted (--accept-pooled, a weaker statement): "
+          f"{cert['value_with_pooled']:.6g}\n")
+    if cert["threshold"] is not None:
+        verdict = "meets" if cert["holds"] else "does not meet"
+        w(f"certificate {verdict} T = {float(cert['threshold'])!r}\n")
 
 
 def _up(x: float, estimate: float | None) -> str:

@@ -219,7 +219,7 @@ def test_errors_are_located(tmp_path: Path) -> None:
         build_hlm(parse_model(SEQUENCE))
     model = tmp_path / "m.yaml"
     model.write_text(SEQUENCE)
-    assert check_main([str(model), "--confidence", "0.95"]) == 2
+    assert check_main([str(model), "--confidence", "0.95"]) == 1  # no counts: lower bounds 0
 
 
 def _brute_force_objective(product: object, threshold: float, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -347,3 +347,50 @@ def test_hlm_train_refuses_a_task_model_before_writing_anything(tmp_path: Path,
                        "--out", str(out)]) == 2
     assert "sequence.yaml:9: task: hlm-train takes a model with target: for now" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_task_certificate_of_f_goal_is_the_plain_one() -> None:
+    """``task: F goal`` on the labyrinth with rollout counts: the same relevant subsystems, the same
+    union bound and the same certified value as the plain certificate."""
+    from verification.certify import certify_hlm
+    from verification.task_certify import certify_task
+    text = (ROOT / "models" / "labyrinth_rollouts.yaml").read_text()
+    plain = certify_hlm(build_hlm(parse_model(text)), 0.99)
+    hlm = build_labelled_hlm(parse_model(text.replace("target: goal\n", "task: 'F goal'\n")))
+    cert = certify_task(build_product(hlm), 0.99)
+    assert cert.covered == plain.covered and cert.alpha_share == plain.alpha_share
+    assert cert.value == pytest.approx(plain.value, abs=1e-15) and cert.route == plain.route
+    assert cert.holds(0.95) and not cert.holds(cert.value + 1e-12)
+    assert cert.kind == "rollouts" and "with confidence >= 0.99" in cert.statement
+
+
+def test_a_task_certificate_counts_a_subsystem_run_twice_twice(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """The route go -> back -> go: one bound for go (one share of alpha), squared in the value."""
+    from verification.task_certify import certify_task
+    text = """version: 1
+name: twice
+initial: 0
+task: 'F (b & X F (a & X F b))'
+threshold: 0.9
+conditions:
+  a: [0]
+  b: [1]
+subsystems:
+  go: {entry: a, exit: b, horizon: 5, rollouts: {successes: 2990, trials: 3000}}
+  back: {entry: b, exit: a, horizon: 5, exact_values: [{state: 1, value: 1.0}]}
+"""
+    hlm = build_labelled_hlm(parse_model(text))
+    cert = certify_task(build_product(hlm), 0.95)
+    go = cert.bound_of("go")
+    assert cert.covered == ("go",) and cert.alpha_share == pytest.approx(0.05)
+    assert cert.route == ("go", "back", "go")
+    assert cert.value == pytest.approx(go.lower ** 2, rel=1e-15)
+    model = tmp_path / "twice.yaml"
+    model.write_text(text)
+    assert check_main([str(model), "--confidence", "0.95"]) == 0
+    out = capsys.readouterr().out
+    assert "route go -> back -> go" in out and "certificate meets T = 0.9" in out
+    model.write_text(text.replace("task: 'F (b & X F (a & X F b))'", "task: 'F !a'"))
+    assert check_main([str(model), "--confidence", "0.95"]) == 2
+    assert "a failure can satisfy this task" in capsys.readouterr().err

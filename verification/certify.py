@@ -62,6 +62,7 @@ from hlm.errors import ParameterError
 from hlm.model import Model, RolloutCounts, State
 from verification.bounds import BoundMethod, check_bound, confidence_delta, consecutive_successes_needed
 from verification.decide import product_at_least
+from verification.product import TaskResult
 from verification.reachability import ReachabilityResult, max_reach_graph, policy_value
 from verification.rounding import lower_sig
 from verification.subsystem_bounds import SubsystemBound, shown_states, start_states, subsystem_bound
@@ -101,6 +102,9 @@ class Certificate:
             weaker statement (``accept_pooled``) would give; else None.
         reachability: The HLM solved at the lower bounds (None for a fixed policy).
         hlm: The HLM certified.
+        task_check: For a temporal-logic task (:mod:`verification.task_certify`), the product
+            checked at the lower bounds; ``policy`` is then empty and ``route`` the product
+            policy's route (a subsystem may repeat).
     """
 
     value: float
@@ -121,6 +125,7 @@ class Certificate:
     value_with_pooled: float | None = None
     reachability: ReachabilityResult | None = field(default=None, repr=False, compare=False)
     hlm: HighLevelModel | None = field(default=None, repr=False, compare=False)
+    task_check: TaskResult | None = field(default=None, repr=False, compare=False)
 
     @property
     def lower(self) -> np.ndarray:
@@ -142,6 +147,8 @@ class Certificate:
         """
         if self.reachability is not None:
             return self.reachability.meets(threshold)
+        if self.task_check is not None:
+            return self.task_check.holds(threshold)
         if self.value <= 0.0 or self.hlm is None:
             return threshold <= 0.0
         return product_at_least([self.bound_of(n).lower for n in self.route], threshold)
@@ -223,7 +230,7 @@ def relevant_subsystems(hlm: HighLevelModel) -> tuple[int, ...]:
     return tuple(sorted(out))
 
 
-def _share(alpha: float, m: int, split: Split) -> float:
+def split_alpha(alpha: float, m: int, split: Split) -> float:
     if m == 0:
         return 0.0
     if split == "bonferroni":
@@ -292,33 +299,10 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
         raise ParameterError(f"unknown cover '{cover}'; expected relevant or all")
     covered = tuple(hlm.subsystems[c] for c in candidates
                     if hlm.subsystems[c] in has_counts and hlm.subsystems[c] not in exact)
-    share = _share(alpha, len(covered), split)
-    spec = hlm.model
-    starts = start_states(spec)
-    bounds: list[SubsystemBound] = []
-    for i, sub in enumerate(spec.subsystems):
-        if sub.name in exact:
-            v = float(exact[sub.name])
-            bounds.append(SubsystemBound(sub.name, i, v, v, 0, 0, "exact", 0.0, bound,
-                                         note="exact white-box value"))
-            continue
-        rs = tuple(rollouts.get(sub.name, ()))
-        regions = tuple(c for c in sub.entry if spec.conditions[c].region is not None)
-        if sub.name not in covered:
-            n = sum(r.trials for r in rs)
-            if n == 0:
-                why = "no rollouts: lower bound 0"
-            elif policy is not None:
-                why = "not on the fixed policy's route, so not in the union bound: lower bound 0"
-            else:
-                why = "cannot lie on a route to the goal, so not in the union bound: lower bound 0"
-            bounds.append(SubsystemBound(sub.name, i, 0.0, 1.0, sum(r.successes for r in rs), n,
-                                         "none", 0.0, bound, note=why, entry_regions=regions))
-            continue
-        ordered = list(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
-        bounds.append(subsystem_bound(sub.name, rs, share, bound, entry_states=ordered,
-                                      start_states=[x for x in ordered if x in starts], index=i,
-                                      accept_pooled=accept_pooled, entry_regions=regions))
+    share = split_alpha(alpha, len(covered), split)
+    why = ("not on the fixed policy's route, so not in the union bound: lower bound 0" if policy is not None
+           else "cannot lie on a route to the goal, so not in the union bound: lower bound 0")
+    bounds = subsystem_bounds(hlm.model, rollouts, covered, share, bound, exact, accept_pooled, why)
     lower = np.array([b.lower for b in bounds])
     value, pol, result = _solve(hlm, lower, policy)
     route = tuple(hlm.subsystems[c] for c in hlm.route(pol))
@@ -341,6 +325,35 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
                        policy=tuple(pol), route=route, fixed_policy=policy is not None,
                        notes=tuple(notes), accept_pooled=accept_pooled, pooled=pooled,
                        value_with_pooled=value_with_pooled, reachability=result, hlm=hlm)
+
+
+def subsystem_bounds(spec: Model, rollouts: Mapping[str, Sequence[RolloutCounts]], covered: Sequence[str],
+                     share: float, bound: BoundMethod, exact: Mapping[str, float], accept_pooled: bool,
+                     why_uncovered: str) -> list[SubsystemBound]:
+    """Every subsystem's bounds, in file order: exact values as they are, each covered subsystem's
+    one-sided bound at error ``share`` (its minimum over the start states in its entry set), and
+    lower bound 0 for the rest (``why_uncovered`` says why, for those with counts)."""
+    starts = start_states(spec)
+    bounds: list[SubsystemBound] = []
+    for i, sub in enumerate(spec.subsystems):
+        if sub.name in exact:
+            v = float(exact[sub.name])
+            bounds.append(SubsystemBound(sub.name, i, v, v, 0, 0, "exact", 0.0, bound,
+                                         note="exact white-box value"))
+            continue
+        rs = tuple(rollouts.get(sub.name, ()))
+        regions = tuple(c for c in sub.entry if spec.conditions[c].region is not None)
+        if sub.name not in covered:
+            n = sum(r.trials for r in rs)
+            why = "no rollouts: lower bound 0" if n == 0 else why_uncovered
+            bounds.append(SubsystemBound(sub.name, i, 0.0, 1.0, sum(r.successes for r in rs), n,
+                                         "none", 0.0, bound, note=why, entry_regions=regions))
+            continue
+        ordered = list(dict.fromkeys(x for c in sub.entry for x in spec.conditions[c].states))
+        bounds.append(subsystem_bound(sub.name, rs, share, bound, entry_states=ordered,
+                                      start_states=[x for x in ordered if x in starts], index=i,
+                                      accept_pooled=accept_pooled, entry_regions=regions))
+    return bounds
 
 
 def _solve(hlm: HighLevelModel, lower: np.ndarray, policy: Sequence[int | None] | None
@@ -453,7 +466,7 @@ def successes_needed(cert: Certificate, name: str, spec: float, *, cap: float | 
     b = cert.bound_of(name)
     if b.scope == "exact":
         return ((None, 0 if b.lower >= spec else None),)
-    level = 1.0 - _share(cert.alpha, max(1, len(cert.candidates)), cert.split)
+    level = 1.0 - split_alpha(cert.alpha, max(1, len(cert.candidates)), cert.split)
 
     def need(k: int, n: int) -> int | None:
         return consecutive_successes_needed(k, n, spec, level, cert.bound_method, cap=cap,
