@@ -96,7 +96,10 @@ class LabelledHLM:
     index: Mapping[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "index", {n: i for i, n in enumerate(self.subsystems)})
+        known = self.model.subsystem_index  # the model's own index, when the names are its own
+        index = known if len(known) == len(self.subsystems) and tuple(known) == self.subsystems else \
+            {n: i for i, n in enumerate(self.subsystems)}
+        object.__setattr__(self, "index", index)
 
     @property
     def n_states(self) -> int:
@@ -149,13 +152,21 @@ def _listed_keys(spec: Model, task: Task, exits: Sequence[str]
             if x in relevant:
                 mask[x] = mask.get(x, 0) | (1 << bit)
     made: dict[tuple[tuple[str, ...], int], tuple[frozenset[int], frozenset[str]]] = {}
+    atom_sets: dict[int, frozenset[str]] = {}
+    no_entry: tuple[str, ...] = ()
 
     def key(x: State) -> tuple[frozenset[int], frozenset[str]]:
-        raw = (tuple(inside.get(x, ())), mask.get(x, 0))
+        raw = (tuple(inside.get(x, no_entry)), mask.get(x, 0))
         out = made.get(raw)
         if out is None:
-            out = made[raw] = (frozenset(c for e in raw[0] for c in entry_subs[e]),
-                               frozenset(a for bit, a in enumerate(task.atoms) if raw[1] >> bit & 1))
+            m = raw[1]
+            atoms = atom_sets.get(m)
+            if atoms is None:
+                atoms = atom_sets[m] = frozenset(a for bit, a in enumerate(task.atoms) if m >> bit & 1)
+            where = raw[0]
+            subs_in = frozenset(entry_subs[where[0]]) if len(where) == 1 else \
+                frozenset(c for e in where for c in entry_subs[e])
+            out = made[raw] = (subs_in, atoms)
         return out
 
     keys: dict[str, tuple[frozenset[int], frozenset[str]]] = {"": key(spec.initial)}
@@ -251,6 +262,7 @@ def build_labelled_hlm(spec: Model) -> LabelledHLM:
               for i, k in enumerate(inner + end)]
     fail = len(states)
     states.append(LabelledState(fail, "fail", (), frozenset(), (), names))
+    class_of_exit = {e: number[keys[e]] for e in exits}
     return LabelledHLM(model=spec, task=task, subsystems=names, states=tuple(states),
                        initial=number[keys[""]], fail=fail,
-                       succ=tuple(number[keys[s.exit]] for s in subs))
+                       succ=tuple(map(class_of_exit.__getitem__, (s.exit for s in subs))))
