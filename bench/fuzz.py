@@ -22,7 +22,8 @@ killed after ``--time-limit`` seconds of CPU per run (user and system time of
 all its threads: a figure that does not depend on what else the machine runs),
 or after :data:`WALL_FACTOR` times as many seconds of wall time (a run that
 blocks without computing, on a FIFO say). A model mutant is run
-through ``build_hlm(load_model(...))`` and through ``hlm-check`` in every
+through ``build_hlm(load_model(...))`` (``build_labelled_hlm`` for a ``task:`` model) and through
+``hlm-check`` in every
 mode of :data:`MODES`; a library mutant through ``load_library`` as well,
 and the model is the bundled task that takes subsystems from it. Where
 ``build_hlm(load_model(...))`` refuses the file (exit 2), ``hlm-check`` runs
@@ -99,10 +100,16 @@ LIBRARY_TASKS = {"lab.yaml": "corner.yaml", "maze.yaml": "corridor.yaml"}
 """A bundled task that takes subsystems from each bundled library (same folder)."""
 
 
+ONLY: str | None = None
+"""``--only GLOB``: the seed files whose path (relative to ``models/``) matches, else all."""
+
+
 def seed_files() -> list[Path]:
-    """The bundled model and library files, relative to ``models/``."""
+    """The bundled model and library files, relative to ``models/`` (those ``--only`` matches)."""
     base = ROOT / "models"
-    return sorted(p.relative_to(base) for p in base.rglob("*.yaml"))
+    files = sorted(p.relative_to(base) for p in base.rglob("*.yaml"))
+    pattern = ONLY or os.environ.get("HLM_FUZZ_ONLY")
+    return [f for f in files if f.match(pattern)] if pattern else files
 
 
 def _is_library(text: str) -> bool:
@@ -182,7 +189,40 @@ def _nudges(node: int | float) -> tuple[int | float, ...]:
     return (node + 1, node - 1, -node, node * 2, safe(lambda: node / 3), 0, 1, safe(lambda: node + 1e-16))
 
 
+def _hostile_formula(rng: random.Random, formula: str) -> str:
+    """A formula that is deep, exponential to translate, long, unbalanced, not co-safe or odd."""
+    atoms = re.findall(r"[A-Za-z_][A-Za-z0-9_]*", formula) or ["goal"]
+    atoms = [a for a in atoms if a not in ("F", "G", "X", "U", "R", "W", "M", "true", "false")] or ["goal"]
+    pick = rng.randrange(10)
+    if pick == 0:  # deep nesting
+        return "F (" * 300 + atoms[0] + ")" * 300
+    if pick == 1:  # many eventualities: an automaton of 2^k states
+        k = rng.choice((8, 14, 40))
+        return " & ".join(f"F ({atoms[i % len(atoms)]} & X {atoms[(i + 1) % len(atoms)]})" for i in range(k))
+    if pick == 2:  # long
+        return " | ".join([formula] * rng.choice((20, 200)))
+    if pick == 3:  # unbalanced
+        return formula + " & (" * rng.choice((1, 50))
+    if pick == 4:  # not co-safe
+        return rng.choice(("G " + formula, "G F " + atoms[0], "(" + formula + ") W " + atoms[-1]))
+    if pick == 5:  # quoted names, escapes, control characters
+        return rng.choice(('F "a\\"b"', 'F "\x00"', "F \"" + "x" * 5000 + "\"", "F \"goal\n\"", "F 'goal'"))
+    if pick == 6:  # nested X
+        return "X " * rng.choice((50, 500)) + atoms[0]
+    if pick == 7:  # PSL, SERE
+        return rng.choice(("{a;b}<>-> F goal", "F[2..9999999] " + atoms[0], "{" + atoms[0] + "[*]}"))
+    if pick == 8:  # alternations of until and release
+        f = atoms[0]
+        for i in range(rng.choice((10, 60))):
+            f = f"({atoms[i % len(atoms)]} {'UM'[i % 2]} {f})"
+        return f
+    return rng.choice(("", " ", "true", "false", "!" * 1000 + atoms[0], formula[::-1]))
+
+
 def _mutate_structure(data: Any, rng: random.Random, extra: dict[str, str]) -> Any:
+    if isinstance(data, dict) and isinstance(data.get("task"), str) and rng.random() < 0.4:
+        data["task"] = _hostile_formula(rng, data["task"])  # a model's formula, more often than its share
+        return data
     nodes = _nodes(data)
     path, node = rng.choice(nodes)
     op = rng.randrange(10)
@@ -207,6 +247,8 @@ def _mutate_structure(data: Any, rng: random.Random, extra: dict[str, str]) -> A
         parent[key] = rng.choice(_nudges(node))
     elif op == 8 and key == "file":  # a library file reference that leaves its folder or is no file
         parent[key] = rng.choice(tuple(extra.values()))
+    elif op == 8 and key == "task":  # a hostile formula
+        parent[key] = _hostile_formula(rng, parent[key])
     elif op == 8 and key == "sha256":
         parent[key] = rng.choice(("0" * 64, "g" * 64, "ab", parent[key].upper(), parent[key][::-1]))
     elif op == 9:
@@ -357,6 +399,7 @@ def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_li
     """Run in a forked child: every loader and mode on ``file``; write the results to ``out``."""
     from hlm.build import build_hlm
     from hlm.io import load_model
+    from hlm.labelled import build_labelled_hlm
     from hlm.library import load_library
     from hlm_cli.check import main as check_main
 
@@ -366,7 +409,12 @@ def _child(file: Path, task: Path | None, scratch: Path, memory_mb: int, time_li
     rss0 = _status_kb("VmRSS")
     runs: list[dict[str, Any]] = []
     target = task if task is not None else file
-    loaders: list[tuple[str, Any]] = [("build_hlm(load_model)", lambda: build_hlm(load_model(target)))]
+
+    def build(path: Path) -> Any:
+        model = load_model(path)  # a task: model has its labelled HLM, a target: model its HLM
+        return build_labelled_hlm(model) if model.task is not None else build_hlm(model)
+
+    loaders: list[tuple[str, Any]] = [("build_hlm(load_model)", lambda: build(target))]
     if task is not None:
         loaders.append(("load_library", lambda: load_library(file)))
     for name, load in loaders:
@@ -582,12 +630,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-mb", type=int, default=MEMORY_MB, help="memory per mutant above its start")
     p.add_argument("--out", help="write every mutant's result here (JSON lines) and the summary beside it")
     p.add_argument("--show", type=int, metavar="I", help="print mutant I and what each mode printed")
+    p.add_argument("--only", metavar="GLOB", help="mutate only the seed files matching GLOB (relative to "
+                   "models/, e.g. 'labyrinth_tasks/*')")
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     p.add_argument("--results", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.show is not None:
         show(args)
         return 0
+    if args.only:
+        os.environ["HLM_FUZZ_ONLY"] = args.only  # the workers inherit it
     if args.worker is not None:
         worker(args)
         return 0

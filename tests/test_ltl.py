@@ -394,3 +394,16 @@ subsystems:
     model.write_text(text.replace("task: 'F (b & X F (a & X F b))'", "task: 'F !a'"))
     assert check_main([str(model), "--confidence", "0.95"]) == 2
     assert "a failure can satisfy this task" in capsys.readouterr().err
+
+
+def test_a_formula_too_long_for_prism_is_a_located_error(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """Nested <-> doubles its operands in PRISM's syntax (found by the fuzz: an internal error before)."""
+    formula = "goal"
+    for _ in range(24):
+        formula = f"(door <-> {formula})"
+    model = tmp_path / "m.yaml"
+    model.write_text(SEQUENCE.replace("'F (door & F goal)'", f"'F {formula}'"))
+    assert check_main([str(model), "--export-prism", str(tmp_path / "m.prism")]) == 2
+    err = capsys.readouterr().err
+    assert "m.yaml:4: task: the formula in PRISM's syntax has more than 1,000,000 characters" in err

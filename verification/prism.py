@@ -35,6 +35,7 @@ import numpy as np
 from hlm.build import HighLevelModel, ParamValues
 from hlm.io import format_state
 from hlm.labelled import LabelledHLM
+from hlm.task import TaskError
 
 STATE_VARIABLE = "hlm_s"
 MODULE_NAME = "hlm"
@@ -302,7 +303,11 @@ def labelled_to_prism(hlm: LabelledHLM, params: ParamValues | None = None, *,
         where = " | ".join(f"{v}={st.index}" for st in hlm.states if atom in st.labels) or "false"
         lines.append(f'label "{labels[atom]}" = {where};')
     lines += [f'label "fail" = {v}={hlm.fail};', ""]
-    formula = hlm.task.prism(labels)
+    try:
+        formula = hlm.task.prism(labels)
+    except ValueError as exc:  # the rendering's size limit: <-> and xor double their operands
+        raise TaskError(f"{exc}; --export-prism and --storm need a smaller formula", file=spec.source,
+                        path="task", line=spec.line_of("task")) from None
     props = [f"// properties of the labelled HLM of '{comment_text(spec.name)}'", f"Pmax=? [ {formula} ];"]
     if threshold is not None:
         props.append(f"Pmax>={_fmt_prob(threshold)} [ {formula} ];")
