@@ -635,11 +635,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     p.add_argument("--results", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.only:
+        os.environ["HLM_FUZZ_ONLY"] = args.only  # the workers inherit it
     if args.show is not None:
         show(args)
         return 0
-    if args.only:
-        os.environ["HLM_FUZZ_ONLY"] = args.only  # the workers inherit it
     if args.worker is not None:
         worker(args)
         return 0
