@@ -163,6 +163,26 @@ def _fmt_prob(x: float) -> str:
     return repr(float(x))
 
 
+def _renaming_comments(kind: str, heading: str, ids: Mapping[str, str]) -> list[str]:
+    """Comments ``// KIND "NAME" = IDENT`` for every name written as another identifier."""
+    renamed = [(n, i) for n, i in ids.items() if n != i]
+    if not renamed:
+        return []
+    return [f"// {heading}:", *(f"// {kind} {json.dumps(n)} = {i}" for n, i in renamed)]
+
+
+def _constants(names: tuple[str, ...], ids: Mapping[str, str], p: np.ndarray | None) -> list[str]:
+    """One ``const double p_<ident>`` per subsystem: undefined (parametric) or with its value."""
+    return [f"const double p_{ids[n]};" if p is None else f"const double p_{ids[n]} = {_fmt_prob(p[c])};"
+            for c, n in enumerate(names)]
+
+
+def _choice(ident: str, state: int, succ: int, fail: int) -> str:
+    """Subsystem ``ident``'s command in HLM state ``state``: succ(c) with p_c, else the failure state."""
+    v, const = STATE_VARIABLE, "p_" + ident
+    return f"  [{ident}] {v}={state} -> {const} : ({v}'={succ}) + (1 - {const}) : ({v}'={fail});"
+
+
 def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
              threshold: float | None = None, max_listed_states: int = 4) -> PrismExport:
     """Export the HLM as a PRISM MDP.
@@ -196,23 +216,12 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
             shown = "; ".join(filter(None, [shown, f"conditions {regions}"]))
         line = f"//   {v}={st.index}: {st.label}" + (f"  {shown}" if shown else "")
         lines.append(comment_text(line))
-    renamed = [(n, i) for n, i in ids.items() if n != i]
-    if renamed:
-        lines.append("// subsystem names mapped to PRISM identifiers:")
-        lines.extend(f"// subsystem {json.dumps(n)} = {i}" for n, i in renamed)
-    lines += ["", "mdp", ""]
-    for c, name in enumerate(hlm.subsystems):
-        const = "p_" + ids[name]
-        lines.append(f"const double {const};" if p is None
-                     else f"const double {const} = {_fmt_prob(p[c])};")
+    lines += _renaming_comments("subsystem", "subsystem names mapped to PRISM identifiers", ids)
+    lines += ["", "mdp", "", *_constants(hlm.subsystems, ids, p)]
     lines += ["", f"module {MODULE_NAME}", f"  {v} : [0..{hlm.n_states - 1}] init {hlm.initial};", ""]
     fail = hlm.fail
     for st in hlm.states:
-        for c in st.available:
-            const = "p_" + ids[hlm.subsystems[c]]
-            t = hlm.succ[c]
-            lines.append(f"  [{ids[hlm.subsystems[c]]}] {v}={st.index} -> {const} : ({v}'={t}) + "
-                         f"(1 - {const}) : ({v}'={fail});")
+        lines.extend(_choice(ids[hlm.subsystems[c]], st.index, hlm.succ[c], fail) for c in st.available)
     lines += [f"  [] {v}={hlm.goal} -> 1 : ({v}'={hlm.goal});",
               f"  [] {v}={fail} -> 1 : ({v}'={fail});",
               "endmodule", "",
@@ -225,7 +234,7 @@ def to_prism(hlm: HighLevelModel, params: ParamValues | None = None, *,
                        identifiers=ids, parametric=p is None)
 
 
-def instantiation(export: PrismExport, hlm: HighLevelModel,
+def instantiation(export: PrismExport, hlm: HighLevelModel | LabelledHLM,
                   params: ParamValues) -> dict[str, float]:
     """Constant name -> value for instantiating a parametric export."""
     p: np.ndarray = hlm.params(params)
@@ -276,28 +285,15 @@ def labelled_to_prism(hlm: LabelledHLM, params: ParamValues | None = None, *,
     for st in hlm.states:
         made = ", ".join(st.sets[:4]) + (f", ... ({len(st.sets) - 4} more)" if len(st.sets) > 4 else "")
         lines.append(comment_text(f"//   {v}={st.index}: {st.label}" + (f"  ({made})" if made else "")))
-    renamed = [(n, i) for n, i in ids.items() if n != i]
-    if renamed:
-        lines.append("// subsystem names mapped to PRISM identifiers:")
-        lines.extend(f"// subsystem {json.dumps(n)} = {i}" for n, i in renamed)
-    relabelled = [(n, i) for n, i in labels.items() if n != i]
-    if relabelled:
-        lines.append("// condition names mapped to PRISM labels:")
-        lines.extend(f"// condition {json.dumps(n)} = {i}" for n, i in relabelled)
-    lines += ["", "mdp", ""]
-    for c, name in enumerate(hlm.subsystems):
-        const = "p_" + ids[name]
-        lines.append(f"const double {const};" if p is None
-                     else f"const double {const} = {_fmt_prob(p[c])};")
+    lines += _renaming_comments("subsystem", "subsystem names mapped to PRISM identifiers", ids)
+    lines += _renaming_comments("condition", "condition names mapped to PRISM labels", labels)
+    lines += ["", "mdp", "", *_constants(hlm.subsystems, ids, p)]
     lines += ["", f"module {MODULE_NAME}", f"  {v} : [0..{hlm.n_states - 1}] init {hlm.initial};", ""]
     for st in hlm.states:
         if st.kind != "inner":
             lines.append(f"  [] {v}={st.index} -> 1 : ({v}'={st.index});")
             continue
-        for c in st.available:
-            const = "p_" + ids[hlm.subsystems[c]]
-            lines.append(f"  [{ids[hlm.subsystems[c]]}] {v}={st.index} -> {const} : ({v}'={hlm.succ[c]}) + "
-                         f"(1 - {const}) : ({v}'={hlm.fail});")
+        lines.extend(_choice(ids[hlm.subsystems[c]], st.index, hlm.succ[c], hlm.fail) for c in st.available)
     lines += ["endmodule", ""]
     for atom in hlm.task.atoms:
         where = " | ".join(f"{v}={st.index}" for st in hlm.states if atom in st.labels) or "false"

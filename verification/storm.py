@@ -32,7 +32,14 @@ from hlm.build import HighLevelModel, ParamValues
 from hlm.errors import BackendError, MissingDependencyError
 from hlm.labelled import LabelledHLM
 from verification.mdp import SparseMDP
-from verification.prism import STATE_VARIABLE, labelled_to_prism, properties_path, read_identifiers, to_prism
+from verification.prism import (
+    STATE_VARIABLE,
+    instantiation,
+    labelled_to_prism,
+    properties_path,
+    read_identifiers,
+    to_prism,
+)
 
 DEFAULT_PROPERTY = 'Pmax=? [ F "goal" ]'
 
@@ -93,6 +100,26 @@ def _environment(stormpy: ModuleType, exact: bool) -> Any:
     return env
 
 
+def _instantiated(stormpy: ModuleType, path: Path, props_text: str,
+                  constants: Mapping[str, float] | None) -> tuple[Any, Any]:
+    """The PRISM program at ``path`` and its properties, every undefined constant given a value.
+
+    Raises:
+        BackendError: Some undefined constant has no value in ``constants``.
+    """
+    program = stormpy.parse_prism_program(str(path))
+    properties = stormpy.parse_properties(props_text, program)
+    undefined = sorted(c.name for c in program.constants if not c.defined)
+    given = dict(constants or {})
+    missing = [c for c in undefined if c not in given]
+    if missing:
+        raise BackendError(f"{path}: no values for the parameters {', '.join(missing)}")
+    if undefined:
+        program, properties = stormpy.instantiate_constants(
+            program, {c: given[c] for c in undefined}, properties)
+    return program, properties
+
+
 def check_prism(model_path: str | os.PathLike[str], constants: Mapping[str, float] | None = None,
                 *, exact: bool = False) -> StormResult:
     """Model-check an exported HLM with Storm.
@@ -115,16 +142,7 @@ def check_prism(model_path: str | os.PathLike[str], constants: Mapping[str, floa
                   else DEFAULT_PROPERTY)
     t0 = time.perf_counter()
     try:
-        program = stormpy.parse_prism_program(str(path))
-        properties = stormpy.parse_properties(props_text, program)
-        undefined = sorted(c.name for c in program.constants if not c.defined)
-        given = dict(constants or {})
-        missing = [c for c in undefined if c not in given]
-        if missing:
-            raise BackendError(f"{path}: no values for the parameters {', '.join(missing)}")
-        if undefined:
-            program, properties = stormpy.instantiate_constants(
-                program, {c: given[c] for c in undefined}, properties)
+        program, properties = _instantiated(stormpy, path, props_text, constants)
         options = stormpy.BuilderOptions(properties)
         options.set_build_choice_labels(True)
         options.set_build_state_valuations(True)
@@ -174,11 +192,9 @@ def check_hlm(hlm: HighLevelModel, params: ParamValues, *, exact: bool = False,
               threshold: float | None = None) -> StormResult:
     """Export the HLM (parametric), instantiate it with ``params`` and check it with Storm."""
     export = to_prism(hlm, None, threshold=threshold)
-    p = hlm.params(params)
-    constants = {export.constant(n): float(p[c]) for c, n in enumerate(hlm.subsystems)}
     with tempfile.TemporaryDirectory(prefix="hlm-storm-") as tmp:
         model_path, _ = export.write(Path(tmp) / "hlm.prism")
-        return check_prism(model_path, constants, exact=exact)
+        return check_prism(model_path, instantiation(export, hlm, params), exact=exact)
 
 
 def explicit_mdp(stormpy: ModuleType, value_type: Any, row_group: np.ndarray, indptr: np.ndarray,
@@ -280,16 +296,7 @@ def check_task_prism(model_path: str | os.PathLike[str], constants: Mapping[str,
     props_text = properties_path(path).read_text(encoding="utf-8")
     t0 = time.perf_counter()
     try:
-        program = stormpy.parse_prism_program(str(path))
-        properties = stormpy.parse_properties(props_text, program)
-        undefined = sorted(c.name for c in program.constants if not c.defined)
-        given = dict(constants or {})
-        missing = [c for c in undefined if c not in given]
-        if missing:
-            raise BackendError(f"{path}: no values for the parameters {', '.join(missing)}")
-        if undefined:
-            program, properties = stormpy.instantiate_constants(
-                program, {c: given[c] for c in undefined}, properties)
+        program, properties = _instantiated(stormpy, path, props_text, constants)
         model = stormpy.build_model[stormpy.Rational if exact else float](
             program, options=stormpy.BuilderOptions(properties))
         t1 = time.perf_counter()
@@ -316,8 +323,6 @@ def check_labelled(hlm: LabelledHLM, params: ParamValues, *, exact: bool = False
                    threshold: float | None = None) -> StormTaskResult:
     """Export the labelled HLM (parametric), instantiate it with ``params`` and check its task with Storm."""
     export = labelled_to_prism(hlm, None, threshold=threshold)
-    p = hlm.params(params)
-    constants = {export.constant(n): float(p[c]) for c, n in enumerate(hlm.subsystems)}
     with tempfile.TemporaryDirectory(prefix="hlm-storm-") as tmp:
         model_path, _ = export.write(Path(tmp) / "hlm.prism")
-        return check_task_prism(model_path, constants, exact=exact)
+        return check_task_prism(model_path, instantiation(export, hlm, params), exact=exact)
