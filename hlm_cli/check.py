@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from typing import Any, TextIO
 
 from hlm.build import HighLevelModel, build_hlm
-from hlm.errors import ParameterError, did_you_mean
+from hlm.errors import ParameterError
 from hlm.io import load_model
 from hlm.model import State
 from hlm_cli.check_render import print_text, report_json
@@ -36,6 +36,7 @@ from hlm_cli.common import (
     UsageError,
     add_debug_argument,
     confidence_arg,
+    file_values,
     guarded,
     probability_arg,
     seconds_arg,
@@ -116,16 +117,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _values(hlm: HighLevelModel, overrides: dict[str, float] | None) -> dict[str, float | None]:
-    """The file's estimates (None where it has none) with the command line's overrides."""
-    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
-    for name in overrides or {}:
-        if name not in hlm.index:
-            raise UsageError(f"--instantiate: unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
-    values.update(overrides or {})
-    return values
-
-
 def _complete(hlm: HighLevelModel, values: dict[str, float | None]) -> dict[str, float]:
     """All success probabilities, or ParameterError naming the missing ones."""
     missing = [k for k, v in values.items() if v is None]
@@ -174,7 +165,7 @@ def compute_report(args: argparse.Namespace, hlm: HighLevelModel) -> CheckReport
     threshold = args.threshold if args.threshold is not None else hlm.model.threshold
     if args.synthesize and threshold is None:
         raise UsageError("--synthesize needs a threshold: give --threshold P or threshold: in the file")
-    values = _values(hlm, args.instantiate)
+    values = file_values(hlm, args.instantiate)
     export = None
     if args.export_prism:
         params = None if args.instantiate is None else _complete(hlm, values)

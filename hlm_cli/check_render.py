@@ -175,6 +175,17 @@ def _up_beside(x: float | None, estimate: float | None, width: int = 8) -> str:
     return f"{text:>{width}}"
 
 
+def print_subsystems(rows: list[dict[str, Any]], w: Any) -> None:
+    """The check's table: each subsystem's entry and exit, the p used (to nearest) and its route step."""
+    cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
+    nw = max(9, *(len(r["name"]) for r in rows))
+    cw = max(12, *(len(c) for c in cond))
+    w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
+    for r, c in zip(rows, cond, strict=True):
+        used = f"used (step {r['route_step']})" if r["used"] else ""
+        w(f"{r['name']:<{nw}}  {c:<{cw}}  {nearest_fixed(r['p']):>8}  {used}".rstrip() + "\n")
+
+
 def print_text(doc: dict[str, Any], out: TextIO) -> None:
     """The report's JSON view as text (``hlm-check`` without ``--json``)."""
     h = doc["hlm"]
@@ -186,14 +197,7 @@ def print_text(doc: dict[str, Any], out: TextIO) -> None:
     w("\n")
     check, synthesis, target = doc["check"], doc["synthesis"], doc["target"]
     if check is not None:
-        rows = check["subsystems"]
-        cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
-        nw = max(9, *(len(r["name"]) for r in rows))
-        cw = max(12, *(len(c) for c in cond))
-        w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
-        for r, c in zip(rows, cond, strict=True):
-            used = f"used (step {r['route_step']})" if r["used"] else ""
-            w(f"{r['name']:<{nw}}  {c:<{cw}}  {r['p']:>8.4f}  {used}".rstrip() + "\n")
+        print_subsystems(check["subsystems"], w)
         w(f"\nmaximum probability of reaching '{target}': {check['max_probability']:.10g} "
           f"({check['method']})\n")
         route = " -> ".join(check["route"]) if check["max_probability"] > 0 else \

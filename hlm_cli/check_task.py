@@ -23,11 +23,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from hlm.errors import ParameterError, did_you_mean
+from hlm.errors import ParameterError
 from hlm.labelled import LabelledHLM, build_labelled_hlm
 from hlm.model import Model
+from hlm_cli.check_render import print_subsystems
 from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOLDS
-from hlm_cli.common import UsageError
+from hlm_cli.common import UsageError, file_values
 from verification.certify import Certificate
 from verification.prism import labelled_to_prism
 from verification.product import TaskResult, build_product, check_task
@@ -36,15 +37,6 @@ from verification.storm import StormTaskResult, check_labelled
 from verification.synthesis_problem import model_bounds
 from verification.task_certify import certify_task
 from verification.task_synthesis import TaskSynthesisResult, synthesize_task
-
-
-def _values(hlm: LabelledHLM, overrides: dict[str, float] | None) -> dict[str, float | None]:
-    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
-    for name in overrides or {}:
-        if name not in hlm.index:
-            raise UsageError(f"--instantiate: unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
-    values.update(overrides or {})
-    return values
 
 
 def _report_doc(model: Model, hlm: LabelledHLM, result: TaskResult | None, missing: list[str],
@@ -101,14 +93,7 @@ def _print(doc: dict[str, Any], out: TextIO) -> None:
     if check is None:
         w(f"not checked: no success estimate for {', '.join(doc['not_checked'])}\n")
     else:
-        rows = check["subsystems"]
-        cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
-        nw = max(9, *(len(r["name"]) for r in rows))
-        cw = max(12, *(len(c) for c in cond))
-        w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")
-        for r, c in zip(rows, cond, strict=True):
-            used = f"used (step {r['route_step']})" if r["used"] else ""
-            w(f"{r['name']:<{nw}}  {c:<{cw}}  {nearest_fixed(r['p']):>8}  {used}".rstrip() + "\n")
+        print_subsystems(check["subsystems"], w)
         bounds = "" if check["lower"] == check["upper"] else \
             f"; sound bounds [{check['lower']:.12g}, {check['upper']:.12g}]"
         w(f"\nmaximum probability of the task: {check['max_probability']:.10g} ({check['method']}{bounds})\n")
@@ -146,7 +131,7 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
     threshold = args.threshold if args.threshold is not None else model.threshold
     if args.synthesize and threshold is None:
         raise UsageError("--synthesize needs a threshold: give --threshold P or threshold: in the file")
-    values = _values(hlm, args.instantiate)
+    values = file_values(hlm, args.instantiate)
     missing = [k for k, v in values.items() if v is None]
     export = None
     if args.export_prism:

@@ -15,7 +15,9 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
-from hlm.errors import MAX_MESSAGE, HLMError, ModelValidationError, shorten
+from hlm.build import HighLevelModel
+from hlm.errors import MAX_MESSAGE, HLMError, ModelValidationError, did_you_mean, shorten
+from hlm.labelled import LabelledHLM
 from hlm.numbers import parse_decimal
 
 EXIT_INTERRUPTED = 130
@@ -28,6 +30,21 @@ ISSUES = "the project's issue tracker"
 
 class UsageError(HLMError):
     """Raised when the command line is malformed."""
+
+
+def file_values(hlm: HighLevelModel | LabelledHLM, overrides: dict[str, float] | None
+                ) -> dict[str, float | None]:
+    """The model file's estimates (None where it has none) with ``--instantiate``'s overrides.
+
+    Raises:
+        UsageError: An override names an unknown subsystem.
+    """
+    values: dict[str, float | None] = {s.name: s.estimate for s in hlm.model.subsystems}
+    for name in overrides or {}:
+        if name not in hlm.index:
+            raise UsageError(f"--instantiate: unknown subsystem '{name}'{did_you_mean(name, hlm.subsystems)}")
+    values.update(overrides or {})
+    return values
 
 
 class Parser(argparse.ArgumentParser):
