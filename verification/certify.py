@@ -307,13 +307,8 @@ def certify(hlm: HighLevelModel, rollouts: Mapping[str, Sequence[RolloutCounts]]
     value, pol, result = _solve(hlm, lower, policy)
     route = tuple(hlm.subsystems[c] for c in hlm.route(pol))
     pooled = tuple(b.name for b in bounds if b.scope == "pooled")
-    value_with_pooled = None
-    if pooled and not accept_pooled:
-        relaxed = lower.copy()
-        for b in bounds:
-            if b.scope == "pooled" and b.average_lower is not None:
-                relaxed[b.index] = b.average_lower
-        value_with_pooled = _solve(hlm, relaxed, policy)[0]
+    relaxed = pooled_relaxation(bounds, lower, accept_pooled)
+    value_with_pooled = None if relaxed is None else _solve(hlm, relaxed, policy)[0]
     notes = []
     if split == "sidak" and covered:
         notes.append("Sidak split: assumes the subsystems' rollouts are independent")
@@ -354,6 +349,19 @@ def subsystem_bounds(spec: Model, rollouts: Mapping[str, Sequence[RolloutCounts]
                                       start_states=[x for x in ordered if x in starts], index=i,
                                       accept_pooled=accept_pooled, entry_regions=regions))
     return bounds
+
+
+def pooled_relaxation(bounds: Sequence[SubsystemBound], lower: np.ndarray, accept_pooled: bool
+                      ) -> np.ndarray | None:
+    """The lower bounds with each rejected pooled count's bound on its average put back (what
+    ``accept_pooled`` would give), or None where no pooled counts were rejected."""
+    if accept_pooled or not any(b.scope == "pooled" for b in bounds):
+        return None
+    relaxed = lower.copy()
+    for b in bounds:
+        if b.scope == "pooled" and b.average_lower is not None:
+            relaxed[b.index] = b.average_lower
+    return relaxed
 
 
 def _solve(hlm: HighLevelModel, lower: np.ndarray, policy: Sequence[int | None] | None

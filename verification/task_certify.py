@@ -27,7 +27,14 @@ from scipy.sparse.csgraph import breadth_first_order
 
 from hlm.errors import ParameterError
 from verification.bounds import BoundMethod, check_bound, confidence_delta
-from verification.certify import Certificate, Split, exact_infima, split_alpha, subsystem_bounds
+from verification.certify import (
+    Certificate,
+    Split,
+    exact_infima,
+    pooled_relaxation,
+    split_alpha,
+    subsystem_bounds,
+)
 from verification.product import Product, absorbing_values, check_task
 
 
@@ -79,13 +86,8 @@ def certify_task(product: Product, confidence: float, bound: BoundMethod = "clop
     lower = np.array([b.lower for b in bounds])
     check = check_task(product, lower)
     pooled = tuple(b.name for b in bounds if b.scope == "pooled")
-    value_with_pooled = None
-    if pooled and not accept_pooled:
-        relaxed = lower.copy()
-        for b in bounds:
-            if b.scope == "pooled" and b.average_lower is not None:
-                relaxed[b.index] = b.average_lower
-        value_with_pooled = check_task(product, relaxed).value
+    relaxed = pooled_relaxation(bounds, lower, accept_pooled)
+    value_with_pooled = None if relaxed is None else check_task(product, relaxed).value
     if split == "sidak" and covered:
         notes = (*notes, "Sidak split: assumes the subsystems' rollouts are independent")
     route = tuple(hlm.subsystems[c] for c in check.route()) if check.value > 0 else ()
