@@ -266,11 +266,27 @@ def exact_subsystem_value(model: ExplicitMDP, policy: Policy, entry_states: Iter
     Raises:
         ParameterError: No entry states, unknown states, or a bad policy.
     """
+    entry = _entry(model, entry_states)
+    return _least_over(model, entry, reach_within(model, policy, exit_states, horizon), horizon)
+
+
+def _entry(model: ExplicitMDP, entry_states: Iterable[State]) -> tuple[State, ...]:
+    """The entry states without repeats, all states of ``model``.
+
+    Raises:
+        ParameterError: None, or unknown states.
+    """
     entry = tuple(dict.fromkeys(entry_states))
     if not entry:
         raise ParameterError("the subsystem needs at least one entry state")
+    model.indices(entry, "entry set")
+    return entry
+
+
+def _least_over(model: ExplicitMDP, entry: tuple[State, ...], values: np.ndarray, horizon: int
+                ) -> WhiteBoxValue:
+    """Per-state values summarised for Theorem 1: each entry state's value and their minimum."""
     idx = model.indices(entry, "entry set")
-    values = reach_within(model, policy, exit_states, horizon)
     per = tuple((x, float(values[i])) for x, i in zip(entry, idx.tolist(), strict=True))
     worst = min(per, key=lambda t: t[1])
     values.setflags(write=False)
@@ -325,16 +341,8 @@ def optimal_subsystem_value(model: ExplicitMDP, entry_states: Iterable[State],
     Raises:
         ParameterError: No entry states, unknown states, or a bad horizon.
     """
-    entry = tuple(dict.fromkeys(entry_states))
-    if not entry:
-        raise ParameterError("the subsystem needs at least one entry state")
-    idx = model.indices(entry, "entry set")
-    values = optimal_reach_within(model, exit_states, horizon)
-    per = tuple((x, float(values[i])) for x, i in zip(entry, idx.tolist(), strict=True))
-    worst = min(per, key=lambda t: t[1])
-    values.setflags(write=False)
-    return WhiteBoxValue(value=worst[1], worst_state=worst[0], entry_values=per,
-                         horizon=int(horizon), values=values)
+    entry = _entry(model, entry_states)
+    return _least_over(model, entry, optimal_reach_within(model, exit_states, horizon), horizon)
 
 
 MDP_FINGERPRINT_FORMAT = 1
