@@ -407,3 +407,29 @@ def test_a_formula_too_long_for_prism_is_a_located_error(tmp_path: Path,
     assert check_main([str(model), "--export-prism", str(tmp_path / "m.prism")]) == 2
     err = capsys.readouterr().err
     assert "m.yaml:4: task: the formula in PRISM's syntax has more than 1,000,000 characters" in err
+
+
+def test_both_product_builders_make_the_same_product() -> None:
+    """The array builder (every pair, then the reachable ones) and the one-pair-at-a-time builder
+    (used past its size limits) give the same product up to the order of its states."""
+    from verification.product import Product, _build_dense, _build_explored
+    rng = random.Random(11)
+    for f in _co_safe_formulas(40, seed=11):
+        hlm = build_labelled_hlm(parse_model(_random_model(rng, f)))
+        letters = list(dict.fromkeys(st.labels for st in hlm.states))
+        dense, explored = _build_dense(hlm, letters), _build_explored(hlm)
+
+        def rows(p: Product) -> set[tuple[object, ...]]:
+            pair = list(zip(p.hlm_state.tolist(), p.aut_state.tolist(), strict=True))
+            out = set()
+            for x in range(p.n_states):
+                for r in range(int(p.row_group[x]), int(p.row_group[x + 1])):
+                    fail = int(p.row_fail[r])
+                    out.add((pair[x], int(p.row_subsystem[r]), pair[int(p.row_succ[r])],
+                             pair[fail] if fail >= 0 else None))
+            return out
+
+        assert dense.n_states == explored.n_states and rows(dense) == rows(explored)
+        assert (dense.hlm_state[0], dense.aut_state[0]) == (explored.hlm_state[0], explored.aut_state[0])
+        values = hlm.written_estimates()
+        assert check_task(dense, values).value == check_task(explored, values).value

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
@@ -74,7 +74,6 @@ class Product:
     row_subsystem: np.ndarray
     row_succ: np.ndarray
     row_fail: np.ndarray
-    _index: dict[tuple[int, int], int] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_states(self) -> int:
@@ -82,24 +81,9 @@ class Product:
         return int(self.hlm_state.size)
 
     @property
-    def pairs(self) -> tuple[tuple[int, int], ...]:
-        """Per product state, its (HLM state, automaton state) (made on first use)."""
-        kept: tuple[tuple[int, int], ...] | None = self.__dict__.get("_pairs")
-        if kept is None:
-            kept = tuple(zip(self.hlm_state.tolist(), self.aut_state.tolist(), strict=True))
-            self.__dict__["_pairs"] = kept  # a cache, not a field
-        return kept
-
-    @property
     def initial(self) -> int:
         """The initial product state (always 0)."""
         return 0
-
-    def index_of(self, pair: tuple[int, int]) -> int | None:
-        """The product state of an (HLM state, automaton state) pair, or None if it is unreachable."""
-        if not self._index:
-            self._index.update((pr, i) for i, pr in enumerate(self.pairs))
-        return self._index.get(pair)
 
     def mdp(self, p: np.ndarray) -> SparseMDP:
         """The product instantiated at the success probabilities ``p`` (subsystem order)."""
@@ -315,7 +299,7 @@ class TaskResult:
                 continue
             c = int(prod.row_subsystem[r])
             if c >= 0:
-                out.append((*prod.pairs[x], c))
+                out.append((int(prod.hlm_state[x]), int(prod.aut_state[x]), c))
             for y in (int(prod.row_succ[r]), int(prod.row_fail[r])):
                 if y >= 0 and y not in seen:
                     seen.add(y)
