@@ -31,7 +31,7 @@ from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOL
 from hlm_cli.common import UsageError, file_values
 from verification.certify import Certificate
 from verification.prism import labelled_to_prism
-from verification.product import TaskResult, build_product, check_task
+from verification.product import Product, TaskResult, build_product, check_task
 from verification.rounding import beside_fixed, lower_fixed, nearest_fixed, upper_fixed
 from verification.storm import StormTaskResult, check_labelled
 from verification.synthesis_problem import model_bounds
@@ -143,18 +143,25 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
         except OSError as exc:
             raise UsageError(f"cannot write {args.export_prism}: {exc.strerror or exc}") from None
         export = (str(paths[0]), str(paths[1]))
+    built: list[Product] = []
+
+    def product() -> Product:  # built once, when a step needs it
+        if not built:
+            built.append(build_product(hlm))
+        return built[0]
+
     synthesis = None
     if args.synthesize and threshold is not None:
         lower, upper, capped, estimated = model_bounds(model, hlm.subsystems, estimates=args.instantiate)
-        synthesis = synthesize_task(build_product(hlm), float(threshold), lower, upper, capped,
+        synthesis = synthesize_task(product(), float(threshold), lower, upper, capped,
                                     time_limit=args.time_limit)
     cert = None
     if args.confidence is not None:
-        cert = certify_task(build_product(hlm), args.confidence, args.bound, accept_pooled=args.accept_pooled)
+        cert = certify_task(product(), args.confidence, args.bound, accept_pooled=args.accept_pooled)
     result = storm = None
     if not missing:
         complete = {k: v for k, v in values.items() if v is not None}
-        result = check_task(build_product(hlm), complete)
+        result = check_task(product(), complete)
         if args.storm:
             storm = check_labelled(hlm, complete, threshold=threshold)
     elif args.storm or (export is None and synthesis is None and cert is None):
