@@ -30,6 +30,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -84,6 +85,20 @@ class Product:
     def initial(self) -> int:
         """The initial product state (always 0)."""
         return 0
+
+    @cached_property
+    def known(self) -> np.ndarray:
+        """:func:`absorbing_values` of the product (made once)."""
+        out = absorbing_values(self)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def failure_satisfies(self) -> bool:
+        """Whether some failure leads where the task is satisfied (then success is not always
+        better than failure: the value is not monotone in the subsystems' probabilities)."""
+        fails = self.row_fail[self.row_subsystem >= 0]
+        return bool(fails.size and (self.known[fails] == 1).any())
 
     def mdp(self, p: np.ndarray) -> SparseMDP:
         """The product instantiated at the success probabilities ``p`` (subsystem order)."""
@@ -323,10 +338,12 @@ def absorbing_values(prod: Product) -> np.ndarray:
     for x in np.flatnonzero(stutter & (out < 0)).tolist():
         if out[x] >= 0:
             continue
-        chain = []
+        chain: list[int] = []
+        on_chain: set[int] = set()
         y = x
-        while out[y] < 0 and y not in chain:
+        while out[y] < 0 and y not in on_chain:
             chain.append(y)
+            on_chain.add(y)
             y = int(prod.row_succ[rows[y]])
         v = 1 if out[y] == 1 else 0
         out[chain] = v
@@ -384,10 +401,8 @@ def check_task(product: Product, params: ParamValues, *, tol: float = 1e-12) -> 
     interval iteration does (``interval``).
     """
     p = product.hlm.params(params)
-    known = absorbing_values(product)
-    fails = product.row_fail[product.row_subsystem >= 0]
-    if not (fails.size and (known[fails] == 1).any()):
-        values, choice = _graph_check(product, p, known)
+    if not product.failure_satisfies:
+        values, choice = _graph_check(product, p, product.known)
         for a in (values, choice):
             a.setflags(write=False)
         return TaskResult(product=product, params=p, given=params, lower=values, upper=values,

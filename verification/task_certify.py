@@ -35,17 +35,17 @@ from verification.certify import (
     split_alpha,
     subsystem_bounds,
 )
-from verification.product import Product, absorbing_values, check_task
+from verification.product import Product, check_task
 
 
-def relevant_task_subsystems(product: Product, known: np.ndarray) -> tuple[int, ...]:
+def relevant_task_subsystems(product: Product) -> tuple[int, ...]:
     """Subsystems of a product choice whose success leads where a state of value 1 can be reached."""
     n = product.n_states
     rows = np.flatnonzero(product.row_subsystem >= 0)
     src = np.repeat(np.arange(n), np.diff(product.row_group))[rows]
     dst = product.row_succ[rows]
     # Reverse success edges; a breadth-first search from every state of value 1 (a super source n).
-    good = np.flatnonzero(known == 1)
+    good = np.flatnonzero(product.known == 1)
     heads = np.concatenate([dst, np.full(good.size, n)])
     tails = np.concatenate([src, good])
     graph = sp.csr_matrix((np.ones(heads.size, dtype=np.int8), (heads, tails)), shape=(n + 1, n + 1))
@@ -67,16 +67,14 @@ def certify_task(product: Product, confidence: float, bound: BoundMethod = "clop
     check_bound(bound)
     hlm = product.hlm
     spec = hlm.model
-    known = absorbing_values(product)
-    fails = product.row_fail[product.row_subsystem >= 0]
-    if fails.size and (known[fails] == 1).any():
+    if product.failure_satisfies:
         raise ParameterError("a failure can satisfy this task, so its probability is not monotone in the "
                              "subsystems' success probabilities: --confidence needs a task that no failure "
                              "satisfies")
     exact, notes = exact_infima(spec)
     rollouts = {s.name: s.rollouts for s in spec.subsystems}
     has_counts = {n for n, rs in rollouts.items() if sum(r.trials for r in rs) > 0}
-    candidates = relevant_task_subsystems(product, known)
+    candidates = relevant_task_subsystems(product)
     covered = tuple(hlm.subsystems[c] for c in candidates
                     if hlm.subsystems[c] in has_counts and hlm.subsystems[c] not in exact)
     share = split_alpha(alpha, len(covered), split)

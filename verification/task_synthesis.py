@@ -34,7 +34,7 @@ import numpy as np
 from hlm.errors import ParameterError
 from verification.decide import product_at_least
 from verification.mccormick import branch_and_bound, form_from_rows
-from verification.product import Product, TaskResult, absorbing_values, check_task
+from verification.product import Product, TaskResult, check_task
 from verification.synthesis_problem import ProgramRows, Status
 
 
@@ -119,9 +119,10 @@ def weighted_specification(lower: np.ndarray, upper: np.ndarray, counts: np.ndar
                          "exactly")  # pragma: no cover - the upper bounds meet it
 
 
-def program(product: Product, known: np.ndarray) -> tuple[ProgramRows, np.ndarray]:
+def program(product: Product) -> tuple[ProgramRows, np.ndarray]:
     """The flow program's rows on the product (module docstring) and each choice's product row."""
     prod = product
+    known = product.known
     open_state = known < 0
     row_state = np.repeat(np.arange(prod.n_states), np.diff(prod.row_group))
     rows = np.flatnonzero((prod.row_subsystem >= 0) & open_state[row_state])
@@ -173,9 +174,7 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
     if bad.size:
         c = int(bad[0])
         raise ParameterError(f"subsystem '{names[c]}': its estimate {lower[c]} exceeds its cap {upper[c]}")
-    known = absorbing_values(product)
-    fails = product.row_fail[product.row_subsystem >= 0]
-    if fails.size and (known[fails] == 1).any():
+    if product.failure_satisfies:
         raise ParameterError("a failure can satisfy this task (the failure state lies in no condition, "
                              "and the formula holds on it from some automaton state), so a subsystem's "
                              "success is not always better than its failure: --synthesize needs a task "
@@ -199,7 +198,7 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
     at_lower = check_task(product, lower)
     if at_lower.holds(threshold):
         return done("optimal", lower.copy(), at_lower, 0.0, 0)
-    rows, _ = program(product, known)
+    rows, _ = program(product)
     form, p_cols = form_from_rows(rows, lower.astype(float), upper.astype(float), float(threshold))
 
     def incumbent_from(p: np.ndarray) -> tuple[float, np.ndarray] | None:
