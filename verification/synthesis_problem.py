@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -185,38 +185,20 @@ class SynthesisResult:
     def largest_gaps(self, n: int) -> list[tuple[str, float]]:
         """Up to ``n`` subsystems with the largest positive gaps p_c - est_c, largest first (ties: HLM
         order, as :meth:`largest_gap` picks; parallel ICRL trains these together)."""
-        if self.spec is None:
-            return []
-        gaps = self.spec - self.problem.lower
-        order = sorted(range(len(gaps)), key=lambda c: (-float(gaps[c]), c))
-        names = self.problem.hlm.subsystems
-        return [(names[c], float(gaps[c])) for c in order[:n] if gaps[c] > 0]
+        return largest_gaps(self.spec, self.problem.lower, self.problem.hlm.subsystems, n)
 
     def training_picks(self, n: int) -> list[tuple[str, float]]:
         """Parallel ICRL's round: :meth:`largest_gaps`, then, if that leaves workers idle, route
         subsystems that already meet their specification but can still improve
-        (:meth:`room_on_route`).
-
-        The fill is for a round that has some positive gap but fewer than ``n``. Raising one of the
-        fill lowers what the next specification asks of the others. Without a positive gap there is
-        no round: the lower bounds already meet the threshold.
-        """
-        picks = self.largest_gaps(n)
-        if not picks or len(picks) >= n:
-            return picks
-        return picks + self.room_on_route(n - len(picks), skip={name for name, _ in picks})
+        (:meth:`room_on_route`; :func:`training_picks`)."""
+        return training_picks(self.spec, self.problem.lower, self.problem.upper, self.problem.hlm.subsystems,
+                              self.route, n)
 
     def room_on_route(self, n: int, skip: Collection[str] = ()) -> list[tuple[str, float]]:
         """Up to ``n`` subsystems of the route, not in ``skip``, whose lower bound lies below their
-        upper bound by more than 1e-9: most room (upper - lower) first, ties in HLM order; each
-        with its gap p_c - lower_c (0 where the specification asks no more than the bound)."""
-        if self.spec is None:
-            return []
-        hlm, lower, upper = self.problem.hlm, self.problem.lower, self.problem.upper
-        room = [(float(upper[c] - lower[c]), c) for c in (hlm.index[name] for name in self.route)
-                if hlm.subsystems[c] not in skip and upper[c] - lower[c] > 1e-9]
-        room.sort(key=lambda rc: (-rc[0], rc[1]))
-        return [(hlm.subsystems[c], float(self.spec[c] - lower[c])) for _, c in room[:n]]
+        upper bound by more than 1e-9 (:func:`room_on_route`)."""
+        return room_on_route(self.spec, self.problem.lower, self.problem.upper, self.problem.hlm.subsystems,
+                             self.route, n, skip)
 
     def describe(self) -> str:
         """One line: status, objective and gap."""
@@ -230,22 +212,80 @@ class SynthesisResult:
         return f"optimal: objective {self.objective:.10g}, gap {self.gap:.2g}"
 
 
+def largest_gaps(spec: np.ndarray | None, lower: np.ndarray, names: Sequence[str], n: int
+                 ) -> list[tuple[str, float]]:
+    """Up to ``n`` subsystems with the largest positive gaps spec_c - lower_c, largest first (ties in
+    subsystem order); none without a specification."""
+    if spec is None:
+        return []
+    gaps = spec - lower
+    order = sorted(range(len(gaps)), key=lambda c: (-float(gaps[c]), c))
+    return [(names[c], float(gaps[c])) for c in order[:n] if gaps[c] > 0]
+
+
+def room_on_route(spec: np.ndarray | None, lower: np.ndarray, upper: np.ndarray, names: Sequence[str],
+                  route: Sequence[str], n: int, skip: Collection[str] = ()) -> list[tuple[str, float]]:
+    """Up to ``n`` subsystems of ``route`` (each once), not in ``skip``, whose lower bound lies below
+    their upper bound by more than 1e-9: most room (upper - lower) first, ties in subsystem order;
+    each with its gap spec_c - lower_c (0 where the specification asks no more than the bound)."""
+    if spec is None:
+        return []
+    index = {name: c for c, name in enumerate(names)}
+    room = [(float(upper[c] - lower[c]), c) for c in dict.fromkeys(index[name] for name in route)
+            if names[c] not in skip and upper[c] - lower[c] > 1e-9]
+    room.sort(key=lambda rc: (-rc[0], rc[1]))
+    return [(names[c], float(spec[c] - lower[c])) for _, c in room[:n]]
+
+
+def training_picks(spec: np.ndarray | None, lower: np.ndarray, upper: np.ndarray, names: Sequence[str],
+                   route: Sequence[str], n: int) -> list[tuple[str, float]]:
+    """Parallel ICRL's round: :func:`largest_gaps`, then, if that leaves workers idle, subsystems of
+    ``route`` that already meet their specification but can still improve (:func:`room_on_route`).
+
+    The fill is for a round that has some positive gap but fewer than ``n``. Raising one of the
+    fill lowers what the next specification asks of the others. Without a positive gap there is
+    no round: the lower bounds already meet the threshold.
+    """
+    picks = largest_gaps(spec, lower, names, n)
+    if not picks or len(picks) >= n:
+        return picks
+    return picks + room_on_route(spec, lower, upper, names, route, n - len(picks),
+                                 skip={name for name, _ in picks})
+
+
 def verify_spec(problem: SynthesisProblem, spec: np.ndarray) -> ReachabilityResult:
     """Re-verify a specification with the reachability module; raises if it misses the task."""
     if np.any(spec < problem.lower) or np.any(spec > problem.upper):
         raise ParameterError("specification outside the bounds")
     r = max_reach_graph(problem.hlm, spec)
-    if not r.meets(problem.threshold):
+    if not _meets(r, problem.threshold):
         raise ParameterError(
             f"specification reaches the goal with probability {r.value!r} < {problem.threshold!r}")
     return r
+
+
+def _meets(r: ReachabilityResult, threshold: float) -> bool:
+    """``r.meets(threshold)``, first tried on the route of ``r``'s policy as a witness.
+
+    The maximum is at least the exact product along any route to the goal, so a route whose
+    exact product reaches T decides the verdict in O(route length); only otherwise does
+    :meth:`ReachabilityResult.meets` decide it (at the threshold's edge, by a rational
+    Dijkstra over every subsystem: seconds at 10^5). The verdict is the same either way.
+    """
+    hlm = r.hlm
+    route = hlm.route(r.policy)
+    if route and hlm.succ[route[-1]] == hlm.goal:
+        given = r.params if r.given is None or isinstance(r.given, np.ndarray) else None
+        if given is not None and product_at_least(given[list(route)].tolist(), threshold):
+            return True
+    return r.meets(threshold)
 
 
 def infeasible_result(problem: SynthesisProblem, solver: str, seconds: float, iterations: int
                       ) -> SynthesisResult | None:
     """The infeasible result if even the caps cannot meet the threshold, else None."""
     best = max_reach_graph(problem.hlm, problem.upper)
-    if best.meets(problem.threshold):
+    if _meets(best, problem.threshold):
         return None
     hlm = problem.hlm
     binding = tuple(hlm.subsystems[c] for c in hlm.route(best.policy) if problem.capped[c])
@@ -258,7 +298,7 @@ def infeasible_result(problem: SynthesisProblem, solver: str, seconds: float, it
 def trivial_result(problem: SynthesisProblem, solver: str, seconds: float) -> SynthesisResult | None:
     """spec = lower, optimal with objective 0, when the estimates already meet the threshold."""
     at_lower = max_reach_graph(problem.hlm, problem.lower)
-    if not at_lower.meets(problem.threshold):
+    if not _meets(at_lower, problem.threshold):
         return None
     return SynthesisResult(problem=problem, status="optimal", spec=problem.lower, objective=0.0,
                            bound=0.0, policy=at_lower.policy, predicted=at_lower.value, solver=solver,
