@@ -29,6 +29,7 @@ from typing import Any
 from hlm.errors import (
     ModelFileError,
     ModelValidationError,
+    UndecidableRelationError,
     UnknownNameError,
     did_you_mean,
 )
@@ -76,7 +77,7 @@ _TOP_KEYS = {"version": True, "name": False, "state": False, "initial": True, "t
              "task": False, "threshold": False, "conditions": False, "subsystems": True, "library": False}
 """The top-level keys, each with whether it is required; ``conditions`` is, unless every subsystem
 is taken from a library (:func:`_conditions_raw`), and exactly one of ``target`` and ``task`` is."""
-_SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "success_prob": False,
+_SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "avoid": False, "success_prob": False,
                    "rollouts": False, "max_success_prob": False, "exact_values": False}
 _FROM_KEYS = {"from": True, "name": False}
 _LIBRARY_KEYS = {"file": True, "sha256": True}
@@ -92,6 +93,8 @@ def _subsystem(doc: Doc, name: str, value: Any, path: str, coords: tuple[str, ..
         optional["rollouts"] = rollouts(doc, value["rollouts"], f"{path}.rollouts", coords)
     if "exact_values" in value:
         optional["exact_values"] = exact_values(doc, value["exact_values"], f"{path}.exact_values", coords)
+    if "avoid" in value:
+        optional["avoid"] = _avoid_name(doc, value["avoid"], f"{path}.avoid")
     return Subsystem(
         name=name,
         entry=names(doc, value["entry"], f"{path}.entry"),
@@ -99,6 +102,15 @@ def _subsystem(doc: Doc, name: str, value: Any, path: str, coords: tuple[str, ..
         horizon=integer(doc, value["horizon"], f"{path}.horizon", 1, "a positive horizon"),
         **optional,
     )
+
+
+def _avoid_name(doc: Doc, value: Any, path: str) -> str:
+    """The ``avoid:`` field: one condition name (the set the subsystem must not enter before its exit)."""
+    if not isinstance(value, str) or not value:
+        more = ("; define one condition that holds every state to avoid" if isinstance(value, list) else "")
+        raise doc.error(f"expected the name of the condition to avoid (text), found {describe(value)}{more}",
+                        path)
+    return value
 
 
 def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) -> dict[str, Library]:
@@ -127,7 +139,7 @@ def _libraries(doc: Doc, value: Any, file: str, coords: tuple[str, ...] | None) 
             raise doc.error(f"library '{name}' ({lib.file}) has content SHA-256 {lib.digest}, this model "
                             f"pins {pin}: the library changed since the model was written", f"{where}.sha256")
         if lib.coordinates != coords and any(
-                c.region is not None for s in lib.subsystems.values() for c in (*s.entry, s.exit)):
+                c.region is not None for s in lib.subsystems.values() for c in s.conditions):
             raise doc.error(f"library '{name}' has region conditions over state: "
                             f"{list(lib.coordinates or ())}, this model over state: {list(coords or ())}",
                             where)
@@ -183,7 +195,8 @@ def _from_library(doc: Doc, name: str, value: dict[str, Any], path: str, librari
         name=name, entry=tuple(_adopt(conditions, c, lib_name) for c in sub.entry),
         exit=_adopt(conditions, sub.exit, lib_name), horizon=sub.horizon, success_prob=fig.estimate,
         rollouts=fig.rollouts, max_success_prob=fig.estimate if fig.estimate is not None else fig.cap,
-        exact_values=fig.exact_values, origin=origin)
+        exact_values=fig.exact_values, origin=origin,
+        avoid=None if sub.avoid is None else _adopt(conditions, sub.avoid, lib_name))
 
 
 def _from_library_entry(value: Any) -> bool:
@@ -240,6 +253,40 @@ def _task(doc: Doc, raw: dict[str, Any], conditions: Mapping[str, Condition]) ->
         raise doc.error(str(exc), "task") from None
 
 
+def _shared_state(a: Condition, b: Condition) -> str:
+    """`` (state S is in both)`` for a listed state in both conditions, else ``""`` (two regions)."""
+    for one, other in ((a, b), (b, a)):
+        for x in one.states:
+            if other.contains_state(x):
+                return f" (state {format_state(x)} is in both)"
+    return ""
+
+
+def _avoid_problems(doc: Doc, spec: Model, sub: Subsystem, path: str) -> list[ModelFileError]:
+    """Why a subsystem's avoid set contradicts its task: it meets the exit set (an episode would
+    succeed and fail in one state) or the entry set (an episode would fail before its first step)."""
+    assert sub.avoid is not None
+    avoid = spec.conditions[sub.avoid]
+    problems: list[ModelFileError] = []
+    for what, name, why in (
+            ("exit set", sub.exit, "an episode would succeed and fail in the same state"),
+            *(("entry set", n, "an episode started there would fail before its first step")
+              for n in sub.entry)):
+        other = spec.conditions[name]
+        try:
+            rel = avoid.relation(other)
+        except UndecidableRelationError as exc:
+            problems.append(doc.error(f"whether the avoid set of '{sub.name}' ('{sub.avoid}') meets its "
+                                      f"{what} ('{name}') cannot be decided: {exc}", path))
+            continue
+        if rel != "disjoint":
+            problems.append(doc.error(
+                f"the avoid set of '{sub.name}' ('{sub.avoid}') meets its {what} ('{name}')"
+                f"{_shared_state(avoid, other)}: {why}; the avoid set must be disjoint from the {what}",
+                path))
+    return problems
+
+
 def _resolve(doc: Doc, spec: Model) -> None:
     """Collect the problems that need the whole model, and raise them together."""
     problems: list[ModelFileError] = []
@@ -258,7 +305,9 @@ def _resolve(doc: Doc, spec: Model) -> None:
         base = f"subsystems.{s.name}"
         entry_ok = all([ref(n, f"{base}.entry" if len(s.entry) == 1 else f"{base}.entry[{i}]")
                         for i, n in enumerate(s.entry)])
-        ref(s.exit, f"{base}.exit")
+        exit_ok = ref(s.exit, f"{base}.exit")
+        if s.avoid is not None and ref(s.avoid, f"{base}.avoid") and entry_ok and exit_ok:
+            problems.extend(_avoid_problems(doc, spec, s, f"{base}.avoid"))
         if entry_ok and s.origin is None:
             for key, states in (("rollouts", [r.state for r in s.rollouts]),
                                 ("exact_values", [x for x, _ in s.exact_values])):
@@ -360,6 +409,8 @@ def model_data(model: Model) -> dict[str, Any]:
     for s in model.subsystems:
         data: dict[str, Any] = {"entry": list(s.entry) if len(s.entry) > 1 else s.entry[0],
                                 "exit": s.exit, "horizon": s.horizon}
+        if s.avoid is not None:
+            data["avoid"] = s.avoid
         if s.success_prob is not None:
             data["success_prob"] = s.success_prob
         if s.max_success_prob is not None:

@@ -11,6 +11,7 @@ task needs to use it without training it again::
       c1:
         entry: {start: [[1, 1, 0]]}              # conditions by value, as in a model file
         exit: {start_east_door: [[5, 2, 1]]}
+        # avoid: {lava_nook: [[2, 3, 0], ...]}   # optional: the subsystem's avoid condition
         horizon: 100
         steps: 150000                            # training steps its policy took
         policy: {file: policies/c1.0006.npz, sha256: 9f...}   # relative to the library file
@@ -100,8 +101,8 @@ MAX_POLICY_BYTES = 1 << 30
 
 _TOP_KEYS = {"library": True, "digest": False, "environment": True, "state": False, "subsystems": True}
 _HEX64 = re.compile(r"[0-9a-f]{64}\Z")
-_SUBSYSTEM_KEYS = {"entry": True, "exit": True, "horizon": True, "steps": True, "policy": False,
-                   "trainer": False, "training": False, "figures": True}
+_SUBSYSTEM_KEYS = {"entry": True, "exit": True, "avoid": False, "horizon": True, "steps": True,
+                   "policy": False, "trainer": False, "training": False, "figures": True}
 _FILE_KEYS = {"file": True, "sha256": True}
 _FIGURE_KEYS = {"estimator": True, "actions": True, "value": False, "exact_values": False,
                 "estimate_rollouts": False, "rollouts": False, "cap": False, "cap_reason": False}
@@ -177,6 +178,7 @@ class LibrarySubsystem:
         trainer: Its trainer file, if any.
         training: Settings its trainer was made with.
         figures: Its figures.
+        avoid: Its avoid condition, by value (an episode fails on entering it), or None.
     """
 
     name: str
@@ -188,6 +190,12 @@ class LibrarySubsystem:
     trainer: FileRef | None
     figures: Figures
     training: Mapping[str, Any] = field(default_factory=dict)
+    avoid: Condition | None = None
+
+    @property
+    def conditions(self) -> tuple[Condition, ...]:
+        """Its entry conditions, its exit condition and its avoid condition (where it has one)."""
+        return (*self.entry, self.exit, *(() if self.avoid is None else (self.avoid,)))
 
 
 @dataclass(frozen=True)
@@ -397,6 +405,12 @@ def parse_library(text: str, file: str = "<string>") -> Library:
         exits = _single(doc, value["exit"], f"{path}.exit", coords, "the exit condition")
         if len(exits) != 1:
             raise doc.error(f"expected one exit condition, found {len(exits)}", f"{path}.exit")
+        avoid = None
+        if "avoid" in value:
+            avoids = _single(doc, value["avoid"], f"{path}.avoid", coords, "the avoid condition")
+            if len(avoids) != 1:
+                raise doc.error(f"expected one avoid condition, found {len(avoids)}", f"{path}.avoid")
+            avoid = avoids[0]
         training = value.get("training", {})
         if not isinstance(training, dict):
             raise doc.error(f"expected training settings (a mapping), found {describe(training)}",
@@ -409,7 +423,7 @@ def parse_library(text: str, file: str = "<string>") -> Library:
             trainer=(_file_ref(doc, value["trainer"], f"{path}.trainer", folder)
                      if "trainer" in value else None),
             figures=_figures(doc, value["figures"], f"{path}.figures", coords),
-            training=dict(training))
+            training=dict(training), avoid=avoid)
     library = Library(file, dict(raw["environment"]), coords, subsystems, doc.lines)
     if "digest" not in raw:
         return library
@@ -462,8 +476,10 @@ def library_data(library: Library) -> dict[str, Any]:
             figures["cap_reason"] = fig.cap_reason
         data: dict[str, Any] = {
             "entry": {c.name: condition_data(c) for c in sub.entry},
-            "exit": {sub.exit.name: condition_data(sub.exit)},
-            "horizon": sub.horizon, "steps": sub.steps}
+            "exit": {sub.exit.name: condition_data(sub.exit)}}
+        if sub.avoid is not None:  # only where set: the digests of libraries without avoid sets stay
+            data["avoid"] = {sub.avoid.name: condition_data(sub.avoid)}
+        data.update({"horizon": sub.horizon, "steps": sub.steps})
         for key, ref in (("policy", sub.policy), ("trainer", sub.trainer)):
             if ref is not None:
                 data[key] = _ref_data(ref)
@@ -500,8 +516,9 @@ def library_digest(library: Library) -> str:
     """The SHA-256 of the library's canonical content, hex: what ``digest:`` records.
 
     It covers everything :func:`library_data` holds (the format, environment,
-    coordinates, and per subsystem its conditions, horizon, steps, file references
-    with their hashes, training settings and figures) in file order, numbers as
+    coordinates, and per subsystem its conditions (its avoid condition included),
+    horizon, steps, file references with their hashes, training settings and
+    figures) in file order, numbers as
     written (``0.9`` and ``0.90`` are one number, ``1`` and ``1.0`` two). Comments
     and layout are not content.
     """

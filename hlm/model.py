@@ -6,7 +6,8 @@ named, non-empty set of states: listed one by one, or, in a model that names
 its state's coordinates (``state: [x, y, vx, vy]``), a *region*
 (:class:`hlm.regions.Region`: a product of closed balls and boxes over those
 coordinates). A *subsystem* has entry conditions (their union is its entry
-set), one exit condition, a horizon and optional success figures: a point
+set), one exit condition, a horizon, an optional avoid condition (its episode fails on
+entering that set before the exit) and optional success figures: a point
 probability, rollout counts (pooled or per entry state), exact values per
 entry state (the policy's success probability there, computed on a known
 MDP) and a cap (its training budget is spent). A subsystem taken from a
@@ -226,6 +227,9 @@ class Subsystem:
         exact_values: Per entry state, the exact success probability there (computed on a
             known MDP); ``()`` if none.
         origin: The library the subsystem was taken from, or None.
+        avoid: Name of the avoid condition, or None: an episode that enters that set before
+            the exit fails there (the set absorbs, as a failure state does). The loader keeps it
+            disjoint from the exit set and from the entry set.
     """
 
     name: str
@@ -237,6 +241,7 @@ class Subsystem:
     max_success_prob: float | None = None
     exact_values: tuple[tuple[State, float], ...] = ()
     origin: Origin | None = None
+    avoid: str | None = None
 
     @property
     def estimate(self) -> float | None:
