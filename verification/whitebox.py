@@ -3,7 +3,8 @@
 Where a subsystem's environment is a known finite MDP, its policy's success
 probability is computable exactly for every entry state: fix the policy pi,
 form the induced Markov chain P_pi(s, s') = sum_a pi(a|s) P(s, a, s'), make
-the exit states and the failure states absorbing, and then
+the exit states, the failure states and the subsystem's avoid states (its
+model file's ``avoid:`` set, a failure of this subsystem only) absorbing, and then
 
     v_0 = 1[exit],   v_t = P_pi v_{t-1},   v_T(s) = P_s(F<=T exit)
 
@@ -192,9 +193,29 @@ def _row_weights(model: ExplicitMDP, policy: Policy, absorbing: np.ndarray) -> n
     return weights
 
 
-def policy_chain(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State] = ()
-                 ) -> tuple[sp.csr_matrix, np.ndarray]:
-    """The Markov chain P_pi induced by ``policy``, with exit and failure states absorbing.
+def _masks(model: ExplicitMDP, exit_states: Iterable[State], avoid_states: Iterable[State]
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean masks of the exit states and of the avoid states.
+
+    Raises:
+        ParameterError: Unknown states, or a state in both sets (it would be a success and a
+            failure at once).
+    """
+    n = model.n_states
+    exit_mask = np.zeros(n, dtype=bool)
+    exit_mask[model.indices(exit_states, "exit set")] = True
+    avoid_mask = np.zeros(n, dtype=bool)
+    avoid_mask[model.indices(avoid_states, "avoid set")] = True
+    both = np.flatnonzero(exit_mask & avoid_mask)
+    if both.size:
+        shown = ", ".join(repr(model.states[i]) for i in both[:5].tolist())
+        raise ParameterError(f"the avoid set and the exit set share state(s) {shown}; they must be disjoint")
+    return exit_mask, avoid_mask
+
+
+def policy_chain(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State] = (),
+                 avoid_states: Iterable[State] = ()) -> tuple[sp.csr_matrix, np.ndarray]:
+    """The Markov chain P_pi induced by ``policy``, with exit, failure and avoid states absorbing.
 
     States without actions are absorbing too. The policy must give every
     other state an action (a deterministic action or a distribution).
@@ -204,12 +225,11 @@ def policy_chain(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State
 
     Raises:
         ParameterError: Unknown states or actions, missing or malformed
-            policy entries (all of them, together).
+            policy entries (all of them, together); a state both an exit and an avoid state.
     """
     n = model.n_states
-    exit_mask = np.zeros(n, dtype=bool)
-    exit_mask[model.indices(exit_states, "exit set")] = True
-    absorbing = exit_mask.copy()
+    exit_mask, avoid_mask = _masks(model, exit_states, avoid_states)
+    absorbing = exit_mask | avoid_mask
     absorbing[list(model.failure)] = True
     absorbing |= np.diff(model.mdp.row_group) == 0
     w = _row_weights(model, policy, absorbing)
@@ -224,15 +244,17 @@ def policy_chain(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State
     return chain, exit_mask
 
 
-def reach_within(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State], horizon: int
-                 ) -> np.ndarray:
-    """P_s(F<=horizon exit) under ``policy`` for every state s (backward recursion).
+def reach_within(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State], horizon: int,
+                 avoid_states: Iterable[State] = ()) -> np.ndarray:
+    """P_s(not avoid U<=horizon exit) under ``policy`` for every state s (backward recursion).
+
+    Without avoid states this is P_s(F<=horizon exit); an avoid state absorbs with value 0.
 
     Complexity: O(horizon x nnz(P_pi)).
     """
     if int(horizon) != horizon or horizon < 0:
         raise ParameterError(f"horizon must be an integer >= 0, found {horizon}")
-    chain, exit_mask = policy_chain(model, policy, exit_states)
+    chain, exit_mask = policy_chain(model, policy, exit_states, avoid_states)
     v = exit_mask.astype(np.float64)
     for _ in range(int(horizon)):
         v = chain @ v
@@ -260,26 +282,37 @@ class WhiteBoxValue:
 
 
 def exact_subsystem_value(model: ExplicitMDP, policy: Policy, entry_states: Iterable[State],
-                          exit_states: Iterable[State], horizon: int) -> WhiteBoxValue:
-    """The subsystem's value for Theorem 1: the minimum over its entry states.
+                          exit_states: Iterable[State], horizon: int,
+                          avoid_states: Iterable[State] = ()) -> WhiteBoxValue:
+    """The subsystem's value for Theorem 1: the minimum over its entry states (an episode that
+    enters an avoid state fails there).
 
     Raises:
-        ParameterError: No entry states, unknown states, or a bad policy.
+        ParameterError: No entry states, unknown states, an entry state in the avoid set, an
+            exit state in the avoid set, or a bad policy.
     """
-    entry = _entry(model, entry_states)
-    return _least_over(model, entry, reach_within(model, policy, exit_states, horizon), horizon)
+    avoid = tuple(avoid_states)
+    entry = _entry(model, entry_states, avoid)
+    return _least_over(model, entry, reach_within(model, policy, exit_states, horizon, avoid), horizon)
 
 
-def _entry(model: ExplicitMDP, entry_states: Iterable[State]) -> tuple[State, ...]:
-    """The entry states without repeats, all states of ``model``.
+def _entry(model: ExplicitMDP, entry_states: Iterable[State], avoid_states: tuple[State, ...] = ()
+           ) -> tuple[State, ...]:
+    """The entry states without repeats, all states of ``model``, none an avoid state.
 
     Raises:
-        ParameterError: None, or unknown states.
+        ParameterError: None, unknown states, or entry states in the avoid set (an episode
+            would fail before its first step).
     """
     entry = tuple(dict.fromkeys(entry_states))
     if not entry:
         raise ParameterError("the subsystem needs at least one entry state")
     model.indices(entry, "entry set")
+    avoid = set(avoid_states)
+    inside = [x for x in entry if x in avoid]
+    if inside:
+        raise ParameterError(f"entry state(s) {', '.join(map(repr, inside[:5]))} lie in the avoid set; "
+                             "an episode would fail before its first step")
     return entry
 
 
@@ -294,27 +327,27 @@ def _least_over(model: ExplicitMDP, entry: tuple[State, ...], values: np.ndarray
                          horizon=int(horizon), values=values)
 
 
-def optimal_reach_within(model: ExplicitMDP, exit_states: Iterable[State], horizon: int) -> np.ndarray:
-    """max over policies of P_s(F<=horizon exit), for every state s (finite-horizon Bellman recursion).
+def optimal_reach_within(model: ExplicitMDP, exit_states: Iterable[State], horizon: int,
+                         avoid_states: Iterable[State] = ()) -> np.ndarray:
+    """max over policies of P_s(not avoid U<=horizon exit), for every state s (finite-horizon
+    Bellman recursion; P_s(F<=horizon exit) without avoid states).
 
     V_0 = 1[exit], and V_t(s) = max_a sum_s' P(s, a, s') V_{t-1}(s') at every state with actions
-    that is neither an exit nor a failure state; exit states keep 1, failure states and states
-    without actions 0. Deterministic Markov (time-dependent) policies attain V_T (Puterman 1994,
-    Sec. 4.5), so V_T bounds the value of every policy, learned or not, from above.
+    that is neither an exit, a failure nor an avoid state; exit states keep 1, failure states,
+    avoid states and states without actions 0. Deterministic Markov (time-dependent) policies
+    attain V_T (Puterman 1994, Sec. 4.5), so V_T bounds the value of every policy, learned or not,
+    from above.
 
     Complexity: O(horizon x nnz(P)).
 
     Raises:
-        ParameterError: A bad horizon or unknown exit states.
+        ParameterError: A bad horizon, unknown exit or avoid states, or a state in both sets.
     """
     if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 0:
         raise ParameterError(f"horizon must be an integer >= 0, found {horizon}")
-    n = model.n_states
-    exit_mask = np.zeros(n, dtype=bool)
-    exit_mask[model.indices(exit_states, "exit set")] = True
+    exit_mask, fail = _masks(model, exit_states, avoid_states)
     groups = model.mdp.row_group
     has_rows = np.diff(groups) > 0
-    fail = np.zeros(n, dtype=bool)
     fail[list(model.failure)] = True
     moving = has_rows & ~exit_mask & ~fail
     starts = groups[:-1][has_rows]
@@ -333,16 +366,19 @@ def optimal_reach_within(model: ExplicitMDP, exit_states: Iterable[State], horiz
 
 
 def optimal_subsystem_value(model: ExplicitMDP, entry_states: Iterable[State],
-                            exit_states: Iterable[State], horizon: int) -> WhiteBoxValue:
+                            exit_states: Iterable[State], horizon: int,
+                            avoid_states: Iterable[State] = ()) -> WhiteBoxValue:
     """The best value any policy of a subsystem attains: the minimum over its entry states of
     :func:`optimal_reach_within` (Theorem 1's value of the best policy; one policy attains the
     maximum at every entry state at once, so the minimum of the maxima is attained).
 
     Raises:
-        ParameterError: No entry states, unknown states, or a bad horizon.
+        ParameterError: No entry states, unknown states, entry or exit states in the avoid set,
+            or a bad horizon.
     """
-    entry = _entry(model, entry_states)
-    return _least_over(model, entry, optimal_reach_within(model, exit_states, horizon), horizon)
+    avoid = tuple(avoid_states)
+    entry = _entry(model, entry_states, avoid)
+    return _least_over(model, entry, optimal_reach_within(model, exit_states, horizon, avoid), horizon)
 
 
 MDP_FINGERPRINT_FORMAT = 1
@@ -403,15 +439,16 @@ def mdp_sha256(model: ExplicitMDP) -> str:
 
 
 def check_reach_within_storm(model: ExplicitMDP, policy: Policy, exit_states: Iterable[State],
-                             horizon: int) -> np.ndarray:
-    """Storm's ``P=? [F<=horizon "exit"]`` on the induced DTMC, for every state.
+                             horizon: int, avoid_states: Iterable[State] = ()) -> np.ndarray:
+    """Storm's ``P=? [F<=horizon "exit"]`` on the induced DTMC, for every state (avoid states
+    absorb in the chain, so they never reach the exit: :func:`reach_within`'s values).
 
     Raises:
         BackendError: Storm fails.
         MissingDependencyError: stormpy is not installed.
     """
     stormpy = import_stormpy()
-    chain, exit_mask = policy_chain(model, policy, exit_states)
+    chain, exit_mask = policy_chain(model, policy, exit_states, avoid_states)
     chain.sort_indices()
     n = model.n_states
     builder = stormpy.datastructures.SparseMatrixBuilder[float](n, n, chain.nnz, False, False, 0)
@@ -433,10 +470,12 @@ def check_reach_within_storm(model: ExplicitMDP, policy: Policy, exit_states: It
 
 
 def simulate_rollouts(model: ExplicitMDP, policy: Policy, start: State, exit_states: Iterable[State],
-                      horizon: int, n_rollouts: int, rng: np.random.Generator) -> RolloutCounts:
+                      horizon: int, n_rollouts: int, rng: np.random.Generator,
+                      avoid_states: Iterable[State] = ()) -> RolloutCounts:
     """Run ``n_rollouts`` rollouts of ``policy`` from ``start`` for at most ``horizon`` steps.
 
-    A rollout succeeds when it reaches an exit state within the horizon. All
+    A rollout succeeds when it reaches an exit state within the horizon; one that enters an
+    avoid state stays there (the chain absorbs it) and fails. All
     rollouts advance together (inverse-CDF sampling on the chain's rows).
 
     Returns:
@@ -444,7 +483,7 @@ def simulate_rollouts(model: ExplicitMDP, policy: Policy, start: State, exit_sta
     """
     if n_rollouts < 0:
         raise ParameterError(f"n_rollouts must be >= 0, found {n_rollouts}")
-    chain, exit_mask = policy_chain(model, policy, exit_states)
+    chain, exit_mask = policy_chain(model, policy, exit_states, avoid_states)
     chain.sort_indices()
     s0 = int(model.indices([start], "start state")[0])
     row_of = np.repeat(np.arange(model.n_states), np.diff(chain.indptr))

@@ -348,17 +348,22 @@ class GridLayout:
 
 
 def optimal_values(table: TransitionTable, exit_indices: Iterable[int], horizon: int,
-                   slip_prob: float = SLIP_PROB) -> np.ndarray:
+                   slip_prob: float = SLIP_PROB, avoid_indices: Iterable[int] = ()) -> np.ndarray:
     """The best probability any policy has of reaching the exit within ``horizon`` steps, per state.
 
     Finite-horizon Bellman recursion (Puterman 1994, Sec. 4.5):
     V_0 = 1[exit], V_t(s) = max_a sum_e P(e | a) V_{t-1}(next(s, e)) outside
-    the exit and lava (1 at the exit, 0 in lava). Deterministic Markov
+    the exit, lava and the avoid states (1 at the exit, 0 in lava and at an
+    avoid state: entering one before the exit fails, as lava does, for this
+    subsystem only). Deterministic Markov
     policies attain it, so it bounds every learned policy's value from above:
     a subsystem whose entry states all have V_T < spec cannot meet spec.
     Works on any :class:`TransitionTable` (the labyrinth's included).
 
     Complexity: O(horizon x n_states x 9).
+
+    Raises:
+        ParameterError: A bad horizon, or an index both an exit and an avoid state.
     """
     if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 0:
         raise ParameterError(f"horizon must be an integer >= 0, found {horizon!r}")
@@ -366,8 +371,14 @@ def optimal_values(table: TransitionTable, exit_indices: Iterable[int], horizon:
     n = table.next_state.shape[0]
     exit_mask = np.zeros(n, dtype=bool)
     exit_mask[list(exit_indices)] = True
+    avoid_mask = np.zeros(n, dtype=bool)
+    avoid_mask[list(avoid_indices)] = True
+    if np.any(exit_mask & avoid_mask):
+        shown = ", ".join(map(str, np.flatnonzero(exit_mask & avoid_mask)[:5].tolist()))
+        raise ParameterError(f"the avoid set and the exit set share state index(es) {shown}; they must be "
+                             "disjoint")
     v = exit_mask.astype(np.float64)
-    stop = exit_mask | table.failure | ~table.walkable
+    stop = exit_mask | avoid_mask | table.failure | ~table.walkable
     for _ in range(int(horizon)):
         q = v[table.next_state] @ probs.T  # (n, chosen action): sum over executed actions
         v = np.where(stop, exit_mask.astype(np.float64), q.max(axis=1))
