@@ -18,18 +18,41 @@ The task's probability is the probability that the run's sequence of HLM states 
 formula: what Storm and PRISM compute for ``Pmax=? [ FORMULA ]`` on the exported MDP
 (:func:`verification.prism.labelled_to_prism`) with the atoms as labels; the product with the
 formula's automaton (:mod:`verification.product`) computes it.
+
+:func:`build_labelled_hlm` works on integer ids, as :func:`hlm.build.build_hlm` does: every
+state the conditions name is numbered once (:func:`hlm.build._condition_members`), the sorted
+(state, subsystem) pairs of the entry sets and a bit mask of the formula's atoms give every
+state's key, and the classes, the composability check and succ(c) are array operations; its
+states (:class:`LabelledState`) are made when first read. Where some exit set is not composable
+(or the model is unusual: unknown names, empty or region conditions) the plain construction,
+:func:`_build_labelled_reference`, builds it or reports every problem; the tests hold the two to
+the same labelled HLM. Complexity: O(sum of condition sizes + (state, subsystem) pairs), plus a
+sort of the pairs.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+import operator
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import InitVar, dataclass, field
 from fractions import Fraction
-from typing import Literal
+from itertools import chain
+from operator import attrgetter
+from typing import Literal, overload
 
 import numpy as np
 
-from hlm.build import ParamValues, exact_subsystem_params, subsystem_params
+from hlm.build import (
+    ParamValues,
+    _blocks,
+    _condition_members,
+    _first_appearance,
+    _gc_paused,
+    _key_ids,
+    _look_up,
+    exact_subsystem_params,
+    subsystem_params,
+)
 from hlm.errors import (
     ModelFileError,
     ModelValidationError,
@@ -71,6 +94,79 @@ class LabelledState:
         return head + (" [" + ", ".join(sorted(self.labels)) + "]" if self.labels else "")
 
 
+class _LabelledStates(Sequence[LabelledState]):
+    """The states of :func:`build_labelled_hlm`, each made when it is first read, then kept
+    (as :class:`hlm.build._ClassStates`: checking a large model reads few of them, or none).
+    Equal to any sequence of equal states (a tuple included), in order."""
+
+    __slots__ = ("_atoms", "_choice_bounds", "_choices", "_labels", "_made", "_masks", "_n_inner", "_names",
+                 "_set_bounds", "_set_names", "_sets")
+
+    def __init__(self, names: tuple[str, ...], n_inner: int, choices: np.ndarray, choice_bounds: np.ndarray,
+                 masks: np.ndarray, atoms: tuple[str, ...], sets: np.ndarray, set_bounds: np.ndarray,
+                 set_names: Sequence[str]) -> None:
+        """Class j (inner for ``j < n_inner``, else absorbing): subsystems
+        ``choices[choice_bounds[j]:choice_bounds[j + 1]]`` (inner ones), atoms the bits of
+        ``masks[j]`` over ``atoms``, sets ``set_names[i]`` for i in
+        ``sets[set_bounds[j]:set_bounds[j + 1]]``; the failure state last."""
+        n_classes = masks.size
+        self._made: list[LabelledState | None] = [None] * n_classes
+        self._made.append(LabelledState(n_classes, "fail", (), frozenset(), (), names))
+        self._names, self._n_inner, self._atoms = names, n_inner, atoms
+        self._choices, self._choice_bounds = choices, choice_bounds
+        self._masks, self._sets, self._set_bounds, self._set_names = masks, sets, set_bounds, set_names
+        self._labels: dict[int, frozenset[str]] = {}
+
+    def _make(self, j: int) -> LabelledState:
+        m = int(self._masks[j])
+        labels = self._labels.get(m)
+        if labels is None:
+            labels = self._labels[m] = frozenset(a for bit, a in enumerate(self._atoms) if m >> bit & 1)
+        inner = j < self._n_inner
+        cb, sb = self._choice_bounds, self._set_bounds
+        available = tuple(self._choices[cb[j]:cb[j + 1]].tolist()) if inner else ()
+        sets = tuple(self._set_names[i] for i in self._sets[sb[j]:sb[j + 1]].tolist())
+        state = LabelledState(j, "inner" if inner else "end", available, labels, sets, self._names)
+        self._made[j] = state
+        return state
+
+    def __len__(self) -> int:
+        return len(self._made)
+
+    @overload
+    def __getitem__(self, i: int) -> LabelledState: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> tuple[LabelledState, ...]: ...
+
+    def __getitem__(self, i: int | slice) -> LabelledState | tuple[LabelledState, ...]:
+        if isinstance(i, slice):
+            return tuple(self[j] for j in range(*i.indices(len(self._made))))
+        state = self._made[i]  # IndexError as a tuple's
+        if state is None:
+            return self._make(operator.index(i) % len(self._made))
+        return state
+
+    def __iter__(self) -> Iterator[LabelledState]:
+        for j, state in enumerate(self._made):
+            yield state if state is not None else self._make(j)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Sequence) or isinstance(other, str):
+            return NotImplemented
+        return len(self) == len(other) and all(a == b for a, b in zip(self, other, strict=True))
+
+    __hash__ = None  # type: ignore[assignment]  # equal to tuples, which hash differently
+
+    def __repr__(self) -> str:
+        return repr(tuple(self))
+
+
+_Derived = tuple[np.ndarray, np.ndarray, np.ndarray, tuple[frozenset[str], ...], np.ndarray,
+                 Mapping[str, int]]
+"""What :func:`build_labelled_hlm` hands :class:`LabelledHLM` ready-made (its ``_derived``)."""
+
+
 @dataclass(frozen=True)
 class LabelledHLM:
     """The HLM of a ``task:`` model: classes labelled with the formula's atoms.
@@ -80,26 +176,57 @@ class LabelledHLM:
         task: Its task.
         subsystems: Subsystem names in file order; parameter vectors use this order.
         states: The classes: inner ones (the initial one first where it is inner), absorbing
-            ones, then the failure state.
+            ones, then the failure state. A tuple, or (from :func:`build_labelled_hlm`) a
+            sequence that makes each when first read.
         initial: Index of the initial state's class.
         fail: Index of the failure state.
         succ: succ(c) for every subsystem index c.
+        choice_state, choice_subsystem: The (state, available subsystem) pairs, state by state,
+            each state's subsystems in file order (read-only arrays).
+        succ_array: succ as a read-only array.
+        letters: The distinct sets of atoms of the states, in order of first appearance.
+        state_letter: Per state, the position of its atoms in ``letters`` (read-only).
+        index: Position of every subsystem name.
     """
 
     model: Model
     task: Task
     subsystems: tuple[str, ...]
-    states: tuple[LabelledState, ...]
+    states: Sequence[LabelledState]
     initial: int
     fail: int
     succ: tuple[int, ...]
+    choice_state: np.ndarray = field(init=False, repr=False, compare=False)
+    choice_subsystem: np.ndarray = field(init=False, repr=False, compare=False)
+    succ_array: np.ndarray = field(init=False, repr=False, compare=False)
+    letters: tuple[frozenset[str], ...] = field(init=False, repr=False, compare=False)
+    state_letter: np.ndarray = field(init=False, repr=False, compare=False)
     index: Mapping[str, int] = field(init=False, repr=False, compare=False)
+    _derived: InitVar[_Derived | None] = None
 
-    def __post_init__(self) -> None:
-        known = self.model.subsystem_index  # the model's own index, when the names are its own
-        index = known if len(known) == len(self.subsystems) and tuple(known) == self.subsystems else \
-            {n: i for i, n in enumerate(self.subsystems)}
-        object.__setattr__(self, "index", index)
+    def __post_init__(self, _derived: _Derived | None) -> None:
+        """Derive the arrays and the name index from the states (:func:`build_labelled_hlm`
+        passes them in ``_derived``, as it has them already)."""
+        if _derived is None:
+            states = self.states
+            n_available = np.fromiter((len(s.available) for s in states), dtype=np.int64, count=len(states))
+            cs = np.repeat(np.arange(len(states), dtype=np.int64), n_available)
+            cc = np.fromiter(chain.from_iterable(s.available for s in states), dtype=np.int64,
+                             count=int(n_available.sum()))
+            succ = np.array(self.succ, dtype=np.int64)
+            letters = tuple(dict.fromkeys(s.labels for s in states))
+            letter = {lab: i for i, lab in enumerate(letters)}
+            state_letter = np.array([letter[s.labels] for s in states], dtype=np.int64)
+            known = self.model.subsystem_index  # the model's own index, when the names are its own
+            index = known if len(known) == len(self.subsystems) and tuple(known) == self.subsystems else \
+                {n: i for i, n in enumerate(self.subsystems)}
+        else:
+            cs, cc, succ, letters, state_letter, index = _derived
+        for a in (cs, cc, succ, state_letter):
+            a.setflags(write=False)
+        for name, value in (("choice_state", cs), ("choice_subsystem", cc), ("succ_array", succ),
+                            ("letters", letters), ("state_letter", state_letter), ("index", index)):
+            object.__setattr__(self, name, value)
 
     @property
     def n_states(self) -> int:
@@ -244,6 +371,116 @@ def build_labelled_hlm(spec: Model) -> LabelledHLM:
     task = spec.task
     if task is None:
         raise ValueError("build_labelled_hlm needs a model with task:; a target: model has build_hlm")
+    if spec.coordinates is None or not spec.has_regions:  # (regions need coordinates)
+        with _gc_paused():
+            built = _build_listed(spec, task)
+        if built is not None:
+            return built
+    return _build_labelled_reference(spec, task)
+
+
+def _build_listed(spec: Model, task: Task) -> LabelledHLM | None:
+    """:func:`build_labelled_hlm` with arrays for a model whose conditions list their states; None
+    where the plain construction must build it or report its problems (module docstring)."""
+    subs = spec.subsystems
+    n = len(subs)
+    entries = list(map(attrgetter("entry"), subs))
+    n_entry = np.fromiter(map(len, entries), dtype=np.int64, count=n)
+    all_conditions = list(spec.conditions.values())
+    cid = dict(zip(spec.conditions, range(len(all_conditions)), strict=True))
+    atoms = task.atoms
+    try:
+        ent_p = _look_up(cid, chain.from_iterable(entries), int(n_entry.sum()))
+        exit_p = _look_up(cid, map(attrgetter("exit"), subs), n)
+        atom_p = _look_up(cid, atoms, len(atoms))
+    except KeyError:  # an unknown name (the loader reports those)
+        return None
+    # Only the conditions used, renumbered in order of first use.
+    used = _first_appearance(np.concatenate([ent_p, exit_p, atom_p]), len(all_conditions))
+    relabel = np.full(len(all_conditions), -1, dtype=np.int64)
+    relabel[used] = np.arange(used.size)
+    ent_c, exit_c, atom_c = relabel[ent_p], relabel[exit_p], relabel[atom_p]
+    m = _condition_members([all_conditions[k] for k in used.tolist()], spec.initial)
+    n_states = len(m.states)
+    if not m.size.all() or n_states * max(n, 1) >= 2**62:  # an empty condition (the loader rejects them)
+        return None
+
+    # M(x), the subsystems whose entry set holds x, as sorted (state, subsystem) pairs; its id.
+    pair_state = m.slots[_blocks(m.start, m.size, ent_c)]
+    pair_sub = np.repeat(np.repeat(np.arange(n, dtype=np.int64), n_entry), m.size[ent_c])
+    code = np.sort(pair_state * max(n, 1) + pair_sub)
+    code = code[np.append(True, code[1:] != code[:-1])]
+    pair_state, pair_sub = np.divmod(code, max(n, 1))
+    count = np.bincount(pair_state, minlength=n_states)
+    bounds = np.zeros(n_states + 1, dtype=np.int64)
+    np.cumsum(count, out=bounds[1:])
+    kid, _ = _key_ids(pair_state, pair_sub, bounds, n)
+    # The atoms a state lies in, as bits; a state's key is (M(x), atoms).
+    mask = np.zeros(n_states, dtype=np.int64)
+    for bit, k in enumerate(atom_c.tolist()):
+        start = int(m.start[k])
+        mask[m.slots[start:start + int(m.size[k])]] |= 1 << bit
+    key = kid << len(atoms) | mask
+
+    # Composability: every state of an exit condition has its first state's key.
+    exits = _first_appearance(exit_c, used.size)
+    slot = _blocks(m.start, m.size, exits)
+    first = m.slots[m.start[exits]]
+    if np.any(key[m.slots[slot]] != np.repeat(key[first], m.size[exits])):
+        return None  # the plain construction names every problem
+
+    # Classes of the initial state and the exit sets: inner ones in order of first appearance
+    # (the initial state's first), then absorbing ones (no subsystem).
+    where = np.concatenate([[0], first])  # a state of each set: initial, then the exits
+    keys, first_at, set_class = np.unique(key[where], return_index=True, return_inverse=True)
+    set_class = set_class.reshape(-1)
+    absorbing = count[where[first_at]] == 0
+    order = np.lexsort((first_at, absorbing))
+    number = np.empty(keys.size, dtype=np.int64)
+    number[order] = np.arange(keys.size)
+    set_class = number[set_class]
+    rep = where[first_at[order]]  # a state of each class
+    n_inner = int(np.count_nonzero(~absorbing))
+    n_classes = keys.size
+    inner_rep = rep[:n_inner]
+    choices = pair_sub[_blocks(bounds, count, inner_rep)]
+    choice_bounds = np.zeros(n_inner + 1, dtype=np.int64)
+    np.cumsum(count[inner_rep], out=choice_bounds[1:])
+    choice_state = np.repeat(np.arange(n_inner, dtype=np.int64), count[inner_rep])
+    sets = np.argsort(set_class, kind="stable")
+    set_bounds = np.zeros(n_classes + 1, dtype=np.int64)
+    np.cumsum(np.bincount(set_class, minlength=n_classes), out=set_bounds[1:])
+    condition_names = list(spec.conditions)
+    set_names = ["initial", *(condition_names[k] for k in used[exits].tolist())]
+    # The states' letters (failure: the empty one), in order of first appearance.
+    masks = np.append(mask[rep], 0)
+    distinct, letter_at, state_letter = np.unique(masks, return_index=True, return_inverse=True)
+    by_appearance = np.argsort(letter_at)
+    rank = np.empty(distinct.size, dtype=np.int64)
+    rank[by_appearance] = np.arange(distinct.size)
+    state_letter = rank[state_letter.reshape(-1)]
+    letters = tuple(frozenset(a for bit, a in enumerate(atoms) if x >> bit & 1)
+                    for x in distinct[by_appearance].tolist())
+
+    names = tuple(spec.subsystem_index)  # the names in order, unless some repeat
+    index: Mapping[str, int] = spec.subsystem_index
+    if len(names) != n:  # repeated names (io never makes them)
+        names = tuple(s.name for s in subs)
+        index = {name: i for i, name in enumerate(names)}
+    exit_class = np.empty(used.size, dtype=np.int64)
+    exit_class[exits] = set_class[1:]
+    succ = exit_class[exit_c]
+    succ_tuple = tuple(np.arange(n_classes + 1).astype(object)[succ].tolist())  # one int per class
+    states = _LabelledStates(names, n_inner, choices, choice_bounds, masks[:-1], atoms, sets, set_bounds,
+                             set_names)
+    return LabelledHLM(model=spec, task=task, subsystems=names, states=states, initial=int(set_class[0]),
+                       fail=n_classes, succ=succ_tuple,
+                       _derived=(choice_state, choices, succ, letters, state_letter, index))
+
+
+def _build_labelled_reference(spec: Model, task: Task) -> LabelledHLM:
+    """The plain construction of :func:`build_labelled_hlm`: keys of the initial state and of
+    every exit set (:func:`_listed_keys`, :func:`_region_keys`), compared as Python sets."""
     subs = spec.subsystems
     exits = list(dict.fromkeys(s.exit for s in subs))
     keys, problems = (_region_keys if spec.has_regions else _listed_keys)(spec, task, exits)

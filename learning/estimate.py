@@ -179,10 +179,11 @@ def sample_discrete(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def _entry_exit(subsystem: SubsystemTask, horizon: int | None
-                ) -> tuple[tuple[State, ...], tuple[State, ...], int]:
-    """The subsystem's entry states, exit states and horizon, validated (every problem together)."""
+                ) -> tuple[tuple[State, ...], tuple[State, ...], tuple[State, ...], int]:
+    """The subsystem's entry, exit and avoid states and horizon, validated (every problem together)."""
     entry = tuple(dict.fromkeys(_as_state(x) for x in subsystem.entry_states))
     exits = tuple(dict.fromkeys(_as_state(x) for x in subsystem.exit_states))
+    avoid = tuple(dict.fromkeys(_as_state(x) for x in subsystem.avoid_states))
     h = subsystem.horizon if horizon is None else horizon
     problems = []
     if not entry:
@@ -195,9 +196,17 @@ def _entry_exit(subsystem: SubsystemTask, horizon: int | None
     if overlap:
         shown = ", ".join(map(repr, sorted(overlap, key=repr)))
         problems.append(f"entry states that are exit states: {shown}")
+    for what, states in (("entry", entry), ("exit", exits)):
+        inside = set(states) & set(avoid)
+        if inside:
+            shown = ", ".join(map(repr, sorted(inside, key=repr)))
+            problems.append(f"{what} states that are avoid states: {shown}")
+    if subsystem.avoid_region and subsystem.avoid_condition is not None:
+        problems.append(f"the avoid condition '{subsystem.avoid_condition.name}' is a region; these take "
+                        "listed avoid states (regions: learning.rollouts)")
     if problems:
         raise ParameterError("invalid subsystem:\n  " + "\n  ".join(problems))
-    return entry, exits, int(h)
+    return entry, exits, avoid, int(h)
 
 
 def _as_state(state: Any) -> State:
@@ -220,7 +229,8 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: in
     """Run ``n_rollouts`` episodes of ``policy`` from each entry state; count those reaching the exit.
 
     An episode succeeds when it enters an exit state within the horizon and
-    fails in a failure state (lava), at the horizon, or never.
+    fails in a failure state (lava), in an avoid state (the subsystem's
+    ``avoid_states``: it ends there), at the horizon, or never.
 
     Args:
         policy: The subsystem's policy.
@@ -255,27 +265,28 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: in
     evaluation at every state included); through ``env_factory`` about
     0.3 s (table environment) or 0.65 s (MiniGrid) for 300 rollouts.
     """
-    entry, exits, h = _entry_exit(subsystem, horizon)
+    entry, exits, avoid, h = _entry_exit(subsystem, horizon)
     n = _check_count(n_rollouts, "n_rollouts")
     seed = _check_count(seed, "seed")
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(entry))]
     if (layout is None) == (env_factory is None):
         raise ParameterError("rollout_counts needs an environment: a gridworld layout= or an env_factory=")
     if layout is not None:
-        successes = _table_rollouts(layout, policy, entry, exits, h, n, rngs, deterministic, slip_prob)
+        successes = _table_rollouts(layout, policy, entry, exits, avoid, h, n, rngs, deterministic, slip_prob)
     else:
         if slip_prob is not None:
             raise ParameterError("slip_prob applies only to a gridworld's table (layout=, not env_factory=)")
         factory = env_factory
         assert factory is not None  # exactly one of layout and env_factory
-        successes = [_env_rollouts(policy, factory, x, exits, h, n, rng, deterministic, batch)
+        successes = [_env_rollouts(policy, factory, x, exits, avoid, h, n, rng, deterministic, batch)
                      for x, rng in zip(entry, rngs, strict=True)]
     return tuple(RolloutCounts(successes=k, trials=n, state=x) for x, k in zip(entry, successes, strict=True))
 
 
 def _table_rollouts(layout: GridLayout, policy: StatePolicy, entry: tuple[State, ...],
-                    exits: tuple[State, ...], horizon: int, n: int, rngs: list[np.random.Generator],
-                    deterministic: bool, slip_prob: float | None) -> list[int]:
+                    exits: tuple[State, ...], avoid: tuple[State, ...], horizon: int, n: int,
+                    rngs: list[np.random.Generator], deterministic: bool, slip_prob: float | None
+                    ) -> list[int]:
     slip = SLIP_PROB if slip_prob is None else float(slip_prob)
     executed_action_probs(slip)  # validates slip
     table = layout.table
@@ -284,6 +295,8 @@ def _table_rollouts(layout: GridLayout, policy: StatePolicy, entry: tuple[State,
     entry_idx = [state_index(layout.check_state(x, "entry state")) for x in entry]
     exit_mask = np.zeros(N_STATES, dtype=bool)
     exit_mask[[state_index(layout.check_state(x, "exit state")) for x in exits]] = True
+    avoid_mask = np.zeros(N_STATES, dtype=bool)
+    avoid_mask[[state_index(layout.check_state(x, "avoid state")) for x in avoid]] = True
     if policy.n_actions != N_ACTIONS:
         raise ParameterError(f"the gridworld has {N_ACTIONS} actions; the policy has {policy.n_actions}")
     live = np.flatnonzero(table.walkable & ~table.failure)
@@ -294,7 +307,7 @@ def _table_rollouts(layout: GridLayout, policy: StatePolicy, entry: tuple[State,
     else:
         cum = np.zeros((N_STATES, N_ACTIONS))
         cum[live] = np.cumsum(policy.action_probs(states), axis=1)
-    stop = exit_mask | table.failure
+    stop = exit_mask | avoid_mask | table.failure
     out = []
     for s0, rng in zip(entry_idx, rngs, strict=True):
         pos = np.full(n, s0, dtype=np.int64)
@@ -319,13 +332,14 @@ def _table_rollouts(layout: GridLayout, policy: StatePolicy, entry: tuple[State,
 
 
 def _env_rollouts(policy: StatePolicy, env_factory: EnvFactory, start: State, exits: tuple[State, ...],
-                  horizon: int, n: int, rng: np.random.Generator, deterministic: bool, batch: int) -> int:
+                  avoid: tuple[State, ...], horizon: int, n: int, rng: np.random.Generator,
+                  deterministic: bool, batch: int) -> int:
     from learning.subtask import SubtaskEnv
 
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ParameterError(f"batch must be a positive integer, found {batch!r}")
     width = min(batch, n)
-    envs = [SubtaskEnv(env_factory(), [start], exits, horizon) for _ in range(width)]
+    envs = [SubtaskEnv(env_factory(), [start], exits, horizon, avoid_states=avoid) for _ in range(width)]
     seeds = rng.integers(2**31, size=width).tolist()
     first = [True] * width
     successes = 0
@@ -361,7 +375,8 @@ def _env_rollouts(policy: StatePolicy, env_factory: EnvFactory, start: State, ex
 
 def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP, *,
                  deterministic: bool = True, horizon: int | None = None) -> WhiteBoxValue:
-    """The exact probability of reaching the exit within the horizon, from every entry state.
+    """The exact probability of reaching the exit within the horizon, from every entry state
+    (avoid states absorb as failures: an episode that enters one never reaches the exit).
 
     The policy is evaluated once, batched, at every state of ``mdp`` that has
     actions; the MDP's actions must be 0 .. n_actions - 1.
@@ -380,7 +395,7 @@ def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP
 
     Complexity: O(horizon x nnz(P_pi)); a few milliseconds on the labyrinth.
     """
-    entry, exits, h = _entry_exit(subsystem, horizon)
+    entry, exits, avoid, h = _entry_exit(subsystem, horizon)
     model = mdp
     states = [x for x, acts in zip(model.states, model.actions, strict=True) if acts]
     table: dict[State, Any]
@@ -391,4 +406,4 @@ def exact_values(policy: StatePolicy, subsystem: SubsystemTask, mdp: ExplicitMDP
         probs = probs / probs.sum(axis=1, keepdims=True)
         table = {x: {a: p for a, p in enumerate(row) if p > 0}
                  for x, row in zip(states, probs.tolist(), strict=True)}
-    return exact_subsystem_value(model, table, entry, exits, h)
+    return exact_subsystem_value(model, table, entry, exits, h, avoid)

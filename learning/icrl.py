@@ -919,18 +919,19 @@ class ICRLRun:
         progress = self.progress[sub.name]
         if progress.optimum is not None:
             return progress.optimum
-        if sub.has_regions:
+        if sub.has_regions or sub.avoid_region:
             return None
         grid = self.grid
         if grid is not None:
             opt = optimal_values(grid.table, [grid.state_index(x) for x in sub.exit_states], sub.horizon,
-                                 grid.slip_prob)
+                                 grid.slip_prob, [grid.state_index(x) for x in sub.avoid_states])
             value = float(min(opt[grid.state_index(x)] for x in sub.entry_states))
         else:
             mdp = self.world.explicit_mdp()
             if mdp is None:
                 return None
-            value = optimal_subsystem_value(mdp, sub.entry_states, sub.exit_states, sub.horizon).value
+            value = optimal_subsystem_value(mdp, sub.entry_states, sub.exit_states, sub.horizon,
+                                            sub.avoid_states).value
         progress.optimum = value
         return value
 

@@ -186,6 +186,7 @@ def run_library(model: Model, progress: Mapping[str, SubsystemProgress], config:
         subs[s.name] = LibrarySubsystem(
             name=s.name, entry=tuple(model.conditions[c] for c in s.entry),
             exit=model.conditions[s.exit], horizon=s.horizon,
+            avoid=None if s.avoid is None else model.conditions[s.avoid],
             steps=p.policy_steps,
             policy=_ref(folder, p.policy_file), trainer=_ref(folder, p.trainer_file),
             figures=figures, training={"observation": config.ppo.observation})
@@ -256,8 +257,16 @@ class ReuseSource:
 
 
 def _matches(model: Model, s: Subsystem, lib: LibrarySubsystem) -> bool:
-    """Whether a model's subsystem equals a library's by value (entry set, exit set, horizon)."""
+    """Whether a model's subsystem equals a library's by value (entry set, exit set, avoid set, horizon).
+
+    An avoid set changes what the policy was trained for, so a subsystem with one and a subsystem
+    without one (or with another) are different subsystems.
+    """
     if s.horizon != lib.horizon or not model.conditions[s.exit].same_set(lib.exit):
+        return False
+    mine_avoid = None if s.avoid is None else model.conditions[s.avoid]
+    if (mine_avoid is None) != (lib.avoid is None) or (
+            mine_avoid is not None and lib.avoid is not None and not mine_avoid.same_set(lib.avoid)):
         return False
     mine = [model.conditions[c] for c in s.entry]
     if all(c.region is None for c in (*mine, *lib.entry)):

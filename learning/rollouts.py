@@ -4,7 +4,8 @@ Every rollout of a batch advances in lockstep: each step evaluates the policy on
 active rollouts (one network forward pass) and steps them through the adapter's batched
 simulator (:func:`learning.adapter.simulator`; one copy per rollout). A subsystem's rollout
 succeeds when its state enters the exit condition within the horizon, and fails at a failure
-state (lava), at the horizon, or never.
+state (lava), on entering its avoid condition (the model file's ``avoid:``; the rollout stops
+there), at the horizon, or never.
 
 Estimates (:func:`estimate_counts`) are per entry state where the entry conditions list their
 states (``n`` rollouts from each, as Theorem 1 needs), and from entry states drawn uniformly
@@ -59,7 +60,8 @@ def run_subsystem(adapter: EnvAdapter, policy: Policy, task: SubsystemTask, star
     Args:
         adapter: The environment.
         policy: The subsystem's policy.
-        task: Its exit condition and horizon (``task.exit_condition`` must be set).
+        task: Its exit condition, avoid condition (if any) and horizon (``task.exit_condition``
+            must be set).
         starts: One start state per rollout.
         seed: Seeds the simulator and the sampled actions.
         deterministic: Run the deterministic policy (True) or sample actions.
@@ -67,9 +69,10 @@ def run_subsystem(adapter: EnvAdapter, policy: Policy, task: SubsystemTask, star
         horizon: Steps per rollout (default the task's horizon).
 
     Returns:
-        (len(starts),) bool.
+        (len(starts),) bool: False for a rollout that entered the avoid condition before the exit.
     """
     exit_condition = task.exit_condition
+    avoid_condition = task.avoid_condition
     if exit_condition is None:
         raise ParameterError(f"subsystem '{task.name}' has no exit condition (use subsystem_tasks)")
     h = _check_positive(task.horizon if horizon is None else horizon, "horizon")
@@ -91,6 +94,8 @@ def run_subsystem(adapter: EnvAdapter, policy: Policy, task: SubsystemTask, star
             won = adapter.contains(exit_condition, new)
             out[w0 + active[won]] = True
             lost = adapter.is_failure(new) & ~won
+            if avoid_condition is not None:
+                lost |= adapter.contains(avoid_condition, new) & ~won
             active = active[~(won | lost)]
     return out
 

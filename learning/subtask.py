@@ -6,8 +6,10 @@ subsystem (entry states, exit states, horizon) into the episodic task the
 subsystem's policy learns, as in the paper's experiments (Neary et al.,
 ICAPS 2022, Sec. 6): reset draws an entry state uniformly at random; the
 reward is 1.0 on first reaching an exit state and 0 otherwise; an episode
-terminates at an exit state (``info["is_success"]``) or a failure state
-(lava, ``info["failure"]``) and is truncated after ``horizon`` steps. The
+terminates at an exit state (``info["is_success"]``), a failure state
+(lava, ``info["failure"]``) or a state of the subsystem's avoid set (the model
+file's ``avoid:``; ``info["failure"]`` and ``info["avoided"]``) and is
+truncated after ``horizon`` steps. The
 base environment's own rewards, terminations (its goal) and time limit do
 not apply; only its dynamics, its observations and its failure states do.
 """
@@ -54,16 +56,20 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         horizon: Steps after which an episode is truncated.
         seed: Seeds the entry-state draws and, at the first reset without a
             seed, the environment; ``reset(seed=...)`` reseeds both.
+        avoid_states: Where the subsystem fails: an episode that enters one ends there,
+            unsuccessful, as in a failure state.
 
     Raises:
         ParameterError: An environment without the needed methods, no entry
             or exit states, unknown states, entry or exit states that are
-            failure states, entry states that are exit states, or a horizon
-            that is not a positive integer (every problem, together).
+            failure states, entry states that are exit states, entry or exit
+            states that are avoid states, or a horizon that is not a positive
+            integer (every problem, together).
     """
 
     def __init__(self, env: gym.Env[Any, Any], entry_states: Iterable[Hashable],
-                 exit_states: Iterable[Hashable], horizon: int, seed: int | None = None) -> None:
+                 exit_states: Iterable[Hashable], horizon: int, seed: int | None = None,
+                 avoid_states: Iterable[Hashable] = ()) -> None:
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, StatefulEnv):
@@ -73,6 +79,8 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         self.entry_states = tuple(dict.fromkeys(_as_state(s) for s in entry_states))
         self.exit_states = tuple(dict.fromkeys(_as_state(s) for s in exit_states))
         self._exit_set = frozenset(self.exit_states)
+        self.avoid_states = tuple(dict.fromkeys(_as_state(s) for s in avoid_states))
+        self._avoid_set = frozenset(self.avoid_states)
         self.horizon = horizon
         problems = self._problems()
         if problems:
@@ -89,8 +97,9 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
     @classmethod
     def from_subsystem(cls, env: gym.Env[Any, Any], subsystem: SubsystemTask,
                        seed: int | None = None) -> SubtaskEnv:
-        """The training environment of a subsystem's task (its entry states, exit states, horizon)."""
-        return cls(env, subsystem.entry_states, subsystem.exit_states, subsystem.horizon, seed)
+        """The training environment of a subsystem's task (its entry, exit and avoid states, horizon)."""
+        return cls(env, subsystem.entry_states, subsystem.exit_states, subsystem.horizon, seed,
+                   subsystem.avoid_states)
 
     @classmethod
     def for_adapter(cls, adapter: EnvAdapter, task: SubsystemTask, horizon: int | None = None,
@@ -99,7 +108,8 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
 
         Episodes start at a state drawn from the task's entry conditions (a condition uniformly,
         then :meth:`~learning.adapter.EnvAdapter.sample_states`), succeed when the state enters
-        its exit condition and fail at the adapter's failure states. The reward is the adapter's
+        its exit condition and fail at the adapter's failure states and in its avoid condition
+        (``task.avoid_condition``, a failure for the reward too). The reward is the adapter's
         :meth:`~learning.adapter.ShapedReward.subtask_reward` if it has one, else 1.0 at the exit.
 
         Raises:
@@ -115,6 +125,8 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         env.entry_states = task.entry_states
         env.exit_states = task.exit_states
         env._exit_set = frozenset(task.exit_states)
+        env.avoid_states = task.avoid_states
+        env._avoid_set = frozenset(task.avoid_states)
         env.horizon = int(h)
         env._seed = seed
         env._entry_rng = _entry_generator(seed)
@@ -136,25 +148,31 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         first = drawn[0]
         return tuple(float(v) for v in first) if isinstance(drawn, np.ndarray) else first
 
-    def _outcome(self) -> tuple[Any, bool, bool, float]:
-        """The state after a step, whether it is an exit or a failure, and the reward."""
+    def _outcome(self) -> tuple[Any, bool, bool, bool, float]:
+        """The state after a step, whether it is an exit, a failure or an avoid state, and the reward.
+
+        An avoid state is a failure (the model file keeps avoid and exit sets disjoint).
+        """
         if self._adapter is None:
             state = self._base.get_state()
             success = state in self._exit_set
-            failure = not success and self._base.is_failure(state)
-            return state, success, failure, (1.0 if success else 0.0)
+            avoided = not success and state in self._avoid_set
+            failure = avoided or (not success and self._base.is_failure(state))
+            return state, success, failure, avoided, (1.0 if success else 0.0)
         assert self._task is not None and self._task.exit_condition is not None
         adapter = self._adapter
         state = adapter.state_of(self.env)
         success = bool(adapter.contains(self._task.exit_condition, [state])[0])
-        failure = not success and bool(adapter.is_failure([state])[0])
+        avoid = self._task.avoid_condition
+        avoided = not success and avoid is not None and bool(adapter.contains(avoid, [state])[0])
+        failure = avoided or (not success and bool(adapter.is_failure([state])[0]))
         if isinstance(adapter, ShapedReward):
             reward = float(adapter.subtask_reward(self._state, state, self._task.exit_condition, success,
                                                   failure))
         else:
             reward = 1.0 if success else 0.0
         self._state = state
-        return state, success, failure, reward
+        return state, success, failure, avoided, reward
 
     def _problems(self) -> list[str]:
         problems = []
@@ -174,6 +192,13 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         overlap = [s for s in self.entry_states if s in self._exit_set]
         if overlap:
             problems.append(f"entry states that are exit states: {', '.join(map(repr, overlap))}")
+        for s in self.avoid_states:
+            if not self._base.is_valid_state(s):
+                problems.append(f"avoid state {s!r} is not a state of the environment")
+        for what, states in (("entry", self.entry_states), ("exit", self.exit_states)):
+            inside = [s for s in states if s in self._avoid_set]
+            if inside:
+                problems.append(f"{what} states that are avoid states: {', '.join(map(repr, inside))}")
         return problems
 
     @property
@@ -213,12 +238,13 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         return obs, {**info, "entry_state": entry}
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        """Step the environment; reward 1.0 and termination at an exit state, termination at failure.
+        """Step the environment; reward 1.0 and termination at an exit state, termination at failure
+        (a failure state or an avoid state).
 
         Returns:
             Observation, reward, terminated, truncated and info with
-            ``is_success`` (an exit state reached), ``failure``, ``state`` and
-            ``steps``.
+            ``is_success`` (an exit state reached), ``failure``, ``avoided`` (an avoid state
+            entered; a failure too), ``state`` and ``steps``.
 
         Raises:
             ResetNeeded: Before the first reset or after the episode ended.
@@ -226,12 +252,13 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
         if self._steps is None or self._done:
             raise ResetNeeded("call reset before step (the episode has not started or has ended)")
         obs, _, _, _, info = self.env.step(action)
-        state, success, failure, reward = self._outcome()
+        state, success, failure, avoided, reward = self._outcome()
         self._steps += 1
         terminated = success or failure
         truncated = not terminated and self._steps >= self.horizon
         self._done = terminated or truncated
-        info = {**info, "is_success": success, "failure": failure, "state": state, "steps": self._steps}
+        info = {**info, "is_success": success, "failure": failure, "avoided": avoided, "state": state,
+                "steps": self._steps}
         return obs, reward, terminated, truncated, info
 
 

@@ -284,7 +284,8 @@ class SB3PPOTrainer:
                 name=str(getattr(subsystem, "name", "")),
                 entry_states=tuple(_tupled(x) for x in subsystem.entry_states),
                 exit_states=tuple(_tupled(x) for x in subsystem.exit_states),
-                horizon=int(subsystem.horizon))
+                horizon=int(subsystem.horizon),
+                avoid_states=tuple(_tupled(x) for x in getattr(subsystem, "avoid_states", ())))
         horizon = self.subsystem.horizon if config.train_horizon is None else config.train_horizon
         make_subtask: Callable[[int | None], SubtaskEnv]
         self.observe: Observer
@@ -303,9 +304,10 @@ class SB3PPOTrainer:
             self.env_factory = env_factory
             self.observe = observe
             entry, exits = self.subsystem.entry_states, self.subsystem.exit_states
+            avoid = self.subsystem.avoid_states
 
             def make_subtask(seed: int | None) -> SubtaskEnv:
-                return SubtaskEnv(self.env_factory(), entry, exits, horizon, seed=seed)
+                return SubtaskEnv(self.env_factory(), entry, exits, horizon, seed=seed, avoid_states=avoid)
         probe = make_subtask(None)  # validates the subsystem
         obs, info = probe.reset(seed=0)
         expected = self.observe([info["entry_state"]])[0]
@@ -352,8 +354,7 @@ class SB3PPOTrainer:
         meta: dict[str, Any] = {
             "format": FILE_FORMAT, "version": FILE_VERSION,
             "config": {**asdict(self.config), "net_arch": list(self.config.net_arch)},
-            "subsystem": {"name": task.name, "entry_states": [_plain(x) for x in task.entry_states],
-                          "exit_states": [_plain(x) for x in task.exit_states], "horizon": task.horizon},
+            "subsystem": _subsystem_meta(task),
             "steps_done": int(model.num_timesteps), "n_updates": int(model._n_updates),
             "episodes": None if model.ep_info_buffer is None else [
                 {"r": float(e["r"]), "l": int(e["l"]), "t": float(e["t"])} for e in model.ep_info_buffer],
@@ -665,21 +666,33 @@ def _check_state(value: Any, depth: int = 0) -> bool:
     return isinstance(value, bool) or _is_number(value) or (isinstance(value, str) and len(value) <= 200)
 
 
+def _subsystem_meta(task: SubsystemTask) -> dict[str, Any]:
+    """The trainer file's record of its subsystem; ``avoid_states`` only where it has some (files of
+    subsystems without an avoid set keep the keys they always had)."""
+    out: dict[str, Any] = {"name": task.name, "entry_states": [_plain(x) for x in task.entry_states],
+                           "exit_states": [_plain(x) for x in task.exit_states], "horizon": task.horizon}
+    if task.avoid_states:
+        out["avoid_states"] = [_plain(x) for x in task.avoid_states]
+    return out
+
+
 def _check_subsystem(data: Any, label: str) -> SubsystemTask:
-    if not (isinstance(data, dict) and set(data) == {"name", "entry_states", "exit_states", "horizon"}):
-        raise _fail(label, "subsystem", "expected {name, entry_states, exit_states, horizon}")
+    keys = {"name", "entry_states", "exit_states", "horizon"}
+    if not (isinstance(data, dict) and keys <= set(data) <= keys | {"avoid_states"}):
+        raise _fail(label, "subsystem", "expected {name, entry_states, exit_states, horizon[, avoid_states]}")
     if not isinstance(data["name"], str) or len(data["name"]) > 200:
         raise _fail(label, "subsystem.name", f"expected a name, found {data['name']!r}")
     if not _is_int(data["horizon"]) or not 0 < data["horizon"] < 2**31:
         raise _fail(label, "subsystem.horizon", f"expected a positive integer, found {data['horizon']!r}")
-    for key in ("entry_states", "exit_states"):
-        states = data[key]
+    for key in ("entry_states", "exit_states", "avoid_states"):
+        states = data.get(key, [])
         if not (isinstance(states, list) and len(states) <= MAX_STATES
                 and all(_check_state(x) for x in states)):
             raise _fail(label, f"subsystem.{key}", f"expected a list of at most {MAX_STATES} states "
                         "(numbers, names, or lists of them)")
     return SubsystemTask(name=data["name"], entry_states=tuple(_tupled(x) for x in data["entry_states"]),
-                         exit_states=tuple(_tupled(x) for x in data["exit_states"]), horizon=data["horizon"])
+                         exit_states=tuple(_tupled(x) for x in data["exit_states"]), horizon=data["horizon"],
+                         avoid_states=tuple(_tupled(x) for x in data.get("avoid_states", [])))
 
 
 def _check_stats(data: Any, label: str, key: str, shape: tuple[int, ...], extra: Sequence[str] = ()) -> None:

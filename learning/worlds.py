@@ -339,7 +339,7 @@ class ContinuousWorld:
         """
         problems = []
         for sub in subsystems:
-            for c in (*sub.entry_conditions, *((sub.exit_condition,) if sub.exit_condition else ())):
+            for c in sub.conditions:
                 region = getattr(c, "region", None)
                 if region is None and any(not (isinstance(x, tuple) and len(x) == 4) for x in c.states):
                     problems.append(f"condition '{c.name}' of '{sub.name}' is neither a region nor a list "
@@ -468,12 +468,13 @@ def without_success_figures(spec: Model) -> Model:
 
 
 def check_world(world: EnvAdapter, subsystems: Sequence[SubsystemTask]) -> None:
-    """On a gridworld, every entry and exit state of the model must be a live state of it.
+    """On a gridworld, every entry, exit and avoid state of the model must be a live state of it.
 
     Other adapters check the model themselves where they can (``check_model``, if they have one).
 
     Raises:
-        ParameterError: Every unknown, wall or lava state, together.
+        ParameterError: Every unknown, wall or lava state, together, and avoid conditions that are
+            regions (a gridworld's tables take listed states).
     """
     if not isinstance(world, World):
         check = getattr(world, "check_model", None)
@@ -483,8 +484,13 @@ def check_world(world: EnvAdapter, subsystems: Sequence[SubsystemTask]) -> None:
     live = set(world.live_states)
     problems = [f"subsystem '{s.name}': {what} state {x!r} is not a walkable, lava-free state of "
                 f"'{world.name}'"
-                for s in subsystems for what, xs in (("entry", s.entry_states), ("exit", s.exit_states))
+                for s in subsystems
+                for what, xs in (("entry", s.entry_states), ("exit", s.exit_states),
+                                 ("avoid", s.avoid_states))
                 for x in xs if x not in live]
+    problems += [f"subsystem '{s.name}': its avoid condition '{s.avoid_condition.name}' is a region; on "
+                 f"'{world.name}' list its states" for s in subsystems
+                 if s.avoid_region and s.avoid_condition is not None]
     if problems:
         shown = problems[:8] + ([f"... and {len(problems) - 8} more"] if len(problems) > 8 else [])
         raise ParameterError("the model does not fit the environment:\n  " + "\n  ".join(shown))

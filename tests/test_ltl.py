@@ -339,16 +339,6 @@ def test_a_formula_whose_automaton_explodes_is_refused_within_its_budget() -> No
     assert time.perf_counter() - t0 < 30  # the child's CPU limit, however loaded the machine
 
 
-def test_hlm_train_refuses_a_task_model_before_writing_anything(tmp_path: Path,
-                                                                capsys: pytest.CaptureFixture[str]) -> None:
-    from hlm_cli.train import main as train_main
-    out = tmp_path / "run"
-    assert train_main([str(ROOT / "models" / "labyrinth_tasks" / "sequence.yaml"), "--env", "labyrinth",
-                       "--out", str(out)]) == 2
-    assert "sequence.yaml:9: task: hlm-train takes a model with target: for now" in capsys.readouterr().err
-    assert not out.exists()
-
-
 def test_the_task_certificate_of_f_goal_is_the_plain_one() -> None:
     """``task: F goal`` on the labyrinth with rollout counts: the same relevant subsystems, the same
     union bound and the same certified value as the plain certificate."""
@@ -411,13 +401,13 @@ def test_a_formula_too_long_for_prism_is_a_located_error(tmp_path: Path,
 
 def test_both_product_builders_make_the_same_product() -> None:
     """The array builder (every pair, then the reachable ones) and the one-pair-at-a-time builder
-    (used past its size limits) give the same product up to the order of its states."""
+    (used past its size limits) give the same product, states numbered alike (breadth-first, a
+    pair's failure before its successes)."""
     from verification.product import Product, _build_dense, _build_explored
     rng = random.Random(11)
     for f in _co_safe_formulas(40, seed=11):
         hlm = build_labelled_hlm(parse_model(_random_model(rng, f)))
-        letters = list(dict.fromkeys(st.labels for st in hlm.states))
-        dense, explored = _build_dense(hlm, letters), _build_explored(hlm)
+        dense, explored = _build_dense(hlm), _build_explored(hlm)
 
         def rows(p: Product) -> set[tuple[object, ...]]:
             pair = list(zip(p.hlm_state.tolist(), p.aut_state.tolist(), strict=True))
@@ -431,5 +421,108 @@ def test_both_product_builders_make_the_same_product() -> None:
 
         assert dense.n_states == explored.n_states and rows(dense) == rows(explored)
         assert (dense.hlm_state[0], dense.aut_state[0]) == (explored.hlm_state[0], explored.aut_state[0])
+        for name in ("hlm_state", "aut_state", "accepting", "row_group", "row_subsystem", "row_succ",
+                     "row_fail"):
+            assert np.array_equal(getattr(dense, name), getattr(explored, name)), name  # numbered alike
         values = hlm.written_estimates()
         assert check_task(dense, values).value == check_task(explored, values).value
+
+
+def _twin_model(rng: random.Random, formula: str) -> str:
+    """A listed model whose conditions hold several states: positions 0..k-1 and their twins
+    k..2k-1, every entry set and atom holding both or neither of a pair (an exit into a pair or a
+    twin alone is composable); some subsystems have two entry conditions, and a few exit into a
+    set that mixes two pairs (composable only where their states agree)."""
+    k = rng.randint(2, 6)
+    lines = ["version: 1", "name: twins", "initial: 0", f"task: '{formula}'", "conditions:"]
+    lines += [f"  s{i}: [{i}, {i + k}]" for i in range(k)]
+    lines += [f"  t{i}: [{i + k}]" for i in range(k)]  # a twin alone: inside or outside every condition
+    lines += [f"  u{i}: [{i}, {(i + 1) % k + k}]" for i in range(k)]  # two pairs: mostly not composable
+    for a in ATOMS:
+        members = [i for i in range(k) if rng.random() < 0.4] or [rng.randrange(k)]
+        lines.append(f"  {a}: {sorted(members + [i + k for i in members])}")
+    lines.append("subsystems:")
+    for j in range(rng.randint(1, 3 * k)):
+        entry = [f"s{0 if j == 0 else rng.randrange(k)}"]
+        if rng.random() < 0.3:
+            entry.append(f"s{rng.randrange(k)}")
+        dst = rng.choice("sssssssstu") + str(rng.randrange(k))
+        lines.append(f"  c{j}: {{entry: [{', '.join(dict.fromkeys(entry))}], exit: {dst}, horizon: 5, "
+                     f"success_prob: {rng.choice(['0', '1', '0.5', '0.9', '0.99'])}}}")
+    return "\n".join(lines) + "\n"
+
+
+def test_the_array_labelled_hlm_is_the_plain_construction() -> None:
+    """:func:`build_labelled_hlm` (arrays) against :func:`_build_labelled_reference` (Python sets):
+    the same states, successors and arrays, and the same errors where an exit set is not
+    composable, on random models with one-state and two-state conditions and on the bundled tasks."""
+    from hlm.labelled import _build_labelled_reference
+    rng = random.Random(17)
+    models = [parse_model(_random_model(rng, f)) for f in _co_safe_formulas(60, seed=17)]
+    failed = 0
+    for f in _co_safe_formulas(120, seed=18):
+        model = parse_model(_twin_model(rng, f))
+        assert model.task is not None
+        try:
+            reference = _build_labelled_reference(model, model.task)
+        except ModelValidationError as exc:
+            with pytest.raises(ModelValidationError) as fast:
+                build_labelled_hlm(model)
+            assert str(fast.value) == str(exc)
+            failed += 1
+            continue
+        models.append(model)
+    models += [load_model(p) for p in sorted((ROOT / "models" / "labyrinth_tasks").glob("*.yaml"))]
+    assert 20 <= failed <= 100  # both kinds of twin models occur
+    merged = 0
+    for model in models:
+        assert model.task is not None
+        fast, reference = build_labelled_hlm(model), _build_labelled_reference(model, model.task)
+        assert fast == reference and tuple(fast.states) == tuple(reference.states)
+        assert [s.label for s in fast.states] == [s.label for s in reference.states]
+        for name in ("choice_state", "choice_subsystem", "succ_array", "state_letter"):
+            assert np.array_equal(getattr(fast, name), getattr(reference, name)), name
+        assert fast.letters == reference.letters and dict(fast.index) == dict(reference.index)
+        merged += any(len(s.sets) > 1 for s in fast.states)
+    assert merged >= 10  # classes made of several sets occur
+
+
+def test_the_graph_check_is_interval_iteration_on_the_product() -> None:
+    """Dijkstra on the product against sound interval iteration, at every product state, on random
+    models and formulas that no failure satisfies and random success probabilities (zeros, ones
+    and parallel subsystems included); the policy attains the value it reports."""
+    from verification.mdp import max_reach_interval_iteration
+    from verification.product import _graph_check
+    rng = random.Random(29)
+    checked = parallel = 0
+    for f in _co_safe_formulas(300, seed=29):
+        model = parse_model(_random_model(rng, f))
+        hlm = build_labelled_hlm(model)
+        prod = build_product(hlm)
+        if prod.failure_satisfies:
+            continue
+        succ = hlm.succ_array[hlm.choice_subsystem]
+        pairs = list(zip(hlm.choice_state.tolist(), succ.tolist(), strict=True))
+        parallel += len(set(pairs)) < len(pairs)
+        for _ in range(3):
+            p = np.array([rng.choice([0.0, 1.0, 0.5, 0.9, rng.random()]) for _ in hlm.subsystems])
+            values, choice = _graph_check(prod, p, prod.known)
+            ref = max_reach_interval_iteration(prod.mdp(p), prod.accepting, tol=1e-13)
+            assert np.all(ref.lower - 1e-12 <= values) and np.all(values <= ref.upper + 1e-12)
+            for x in np.flatnonzero((choice >= 0) & (prod.known < 0)).tolist():
+                r = int(choice[x])
+                assert values[x] == p[prod.row_subsystem[r]] * values[prod.row_succ[r]]
+            checked += 1
+    assert checked >= 300 and parallel >= 20
+
+
+def test_of_parallel_subsystems_the_check_takes_the_likelier_and_the_first_on_ties() -> None:
+    doors = "".join(f"  door_{x}: {{entry: start, exit: door, horizon: 5, success_prob: 0.95}}\n"
+                    for x in "ab")
+    text = SEQUENCE.replace("  short_cut:", doors + "  short_cut:")
+    hlm = build_labelled_hlm(parse_model(text))
+    result = check_task(build_product(hlm), hlm.written_estimates())
+    assert [hlm.subsystems[c] for c in result.route()] == ["door_a", "to_goal"]
+    assert result.value == 0.95 * 0.9
+    faster = check_task(build_product(hlm), {**hlm.written_estimates(), "door_b": 0.96})
+    assert [hlm.subsystems[c] for c in faster.route()] == ["door_b", "to_goal"]

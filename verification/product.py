@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
-from hlm.build import ParamValues
+from hlm.build import ParamValues, _blocks
 from hlm.errors import ConvergenceError, ParameterError
 from hlm.labelled import LabelledHLM
 from verification.decide import Number, at_least
@@ -126,10 +126,9 @@ def build_product(hlm: LabelledHLM) -> Product:
     Raises:
         ParameterError: The product would have more than :data:`MAX_PRODUCT_STATES` states.
     """
-    letters = list(dict.fromkeys(st.labels for st in hlm.states))
     n_aut = hlm.task.automaton.n_states
-    if hlm.n_states * n_aut <= DENSE_PAIRS and n_aut * len(letters) <= DENSE_STEPS:
-        return _build_dense(hlm, letters)
+    if hlm.n_states * n_aut <= DENSE_PAIRS and n_aut * len(hlm.letters) <= DENSE_STEPS:
+        return _build_dense(hlm)
     return _build_explored(hlm)
 
 
@@ -144,57 +143,82 @@ def _frozen(hlm: LabelledHLM, s_of: np.ndarray, q_of: np.ndarray, accepting: np.
                    row_subsystem=arrays[1], row_succ=arrays[2], row_fail=arrays[3])
 
 
-def _build_dense(hlm: LabelledHLM, letters: list[frozenset[str]]) -> Product:
-    """:func:`build_product` with arrays: rows of every pair, then the reachable pairs."""
+def _build_dense(hlm: LabelledHLM) -> Product:
+    """:func:`build_product` with arrays: rows of every pair, then the reachable pairs.
+
+    The rows are made pair by pair, ``(s, q)`` in ascending order (the inner HLM states come
+    first), each pair's subsystems in file order (an absorbing state's one row), so they are
+    the forward graph's adjacency lists as they stand; each pair's failure edge comes first,
+    then its rows' successes, the order in which :func:`_build_explored` meets them, so
+    breadth-first search numbers the states as it does. The reachable pairs' rows are then
+    gathered in that order: no sort.
+    """
     aut = hlm.task.automaton
     nq, ns = aut.n_states, hlm.n_states
-    letter = {lab: i for i, lab in enumerate(letters)}
-    lab = np.array([letter[st.labels] for st in hlm.states], dtype=np.int64)
-    step = np.array([[aut.step(q, lt) for lt in letters] for q in range(nq)], dtype=np.int64).reshape(nq, -1)
+    lab = hlm.state_letter
+    step = np.array([[aut.step(q, lt) for lt in hlm.letters] for q in range(nq)],
+                    dtype=np.int64).reshape(nq, -1)
     acc_q = np.zeros(nq, dtype=bool)
     acc_q[list(aut.accepting)] = True
     open_q = np.flatnonzero(~acc_q)
-    kinds = [st.kind for st in hlm.states]
-    inner = np.array([k == "inner" for k in kinds], dtype=bool)
-    avail = [st.available for st in hlm.states]
-    n_avail = np.array([len(a) for a in avail], dtype=np.int64)
-    choice_s = np.repeat(np.arange(ns, dtype=np.int64), n_avail)
-    choice_c = np.fromiter((c for a in avail for c in a), dtype=np.int64, count=int(n_avail.sum()))
-    succ = np.asarray(hlm.succ, dtype=np.int64)
-    # Subsystem rows for every (choice, open q): codes s * nq + q.
-    q_rep = np.tile(open_q, choice_s.size)
-    s_rep = np.repeat(choice_s, open_q.size)
-    c_rep = np.repeat(choice_c, open_q.size)
-    t = succ[c_rep]
-    r_src = s_rep * nq + q_rep
-    r_succ = t * nq + step[q_rep, lab[t]]
-    r_fail = hlm.fail * nq + step[q_rep, lab[hlm.fail]]
-    # Absorbing rows: every (absorbing s, open q).
-    ab = np.flatnonzero(~inner)
-    aq = np.tile(open_q, ab.size)
-    a_s = np.repeat(ab, open_q.size)
-    src = np.concatenate([r_src, a_s * nq + aq])
-    dst = np.concatenate([r_succ, a_s * nq + step[aq, lab[a_s]]])
-    fail = np.concatenate([r_fail, np.full(aq.size, -1, dtype=np.int64)])
-    sub = np.concatenate([c_rep, np.full(aq.size, -1, dtype=np.int64)])
-    start = hlm.initial * nq + int(step[aut.initial, lab[hlm.initial]])
+    n_open = open_q.size
+    choice_s, choice_c = hlm.choice_state, hlm.choice_subsystem
+    n_choices = np.bincount(choice_s, minlength=ns)
+    n_inner = int(np.count_nonzero(n_choices))
+    if n_choices[:n_inner].min(initial=1) == 0:  # pragma: no cover - the labelled HLM lists inner ones first
+        return _build_explored(hlm)
+    # Inner rows, pair by pair: row (s, q, k) is choice first[s] + k; per choice and open q, its success.
+    first = np.zeros(n_inner + 1, dtype=np.int64)
+    np.cumsum(n_choices[:n_inner], out=first[1:])
+    t = hlm.succ_array[choice_c]
+    to = t[:, None] * nq + step[open_q][:, lab[t]].T  # (choice, open q) -> success pair code
+    blk_len = np.repeat(n_choices[:n_inner], n_open)  # blocks (s, q): s, then q ascending
+    blk_start = np.zeros(blk_len.size + 1, dtype=np.int64)
+    np.cumsum(blk_len, out=blk_start[1:])
+    n_rows = int(blk_start[-1])
+    within = np.arange(n_rows, dtype=np.int64)
+    qi = np.tile(np.arange(n_open, dtype=np.int64), n_inner)
+    choice = np.repeat(np.repeat(first[:-1], n_open) - blk_start[:-1], blk_len) + within
+    dst_inner = to.reshape(-1)[choice * n_open + np.repeat(qi, blk_len)]
+    # Absorbing rows: (s, q) -> (s, step(q, L(s))), after the inner ones (s ascending).
+    ab = np.arange(n_inner, ns, dtype=np.int64)
+    ab_s = np.repeat(ab, n_open)
+    ab_q = np.tile(open_q, ab.size)
+    sub = np.concatenate([choice_c[choice], np.full(ab_s.size, -1, dtype=np.int64)])
+    dst = np.concatenate([dst_inner, ab_s * nq + step[ab_q, lab[ab_s]]])
+    inner_fail = hlm.fail * nq + step[open_q, lab[hlm.fail]]
+    # The forward graph, pair by pair: the failure edge (inner pairs), then the successes.
     size = ns * nq
-    edges = np.concatenate([dst, fail[fail >= 0]])
-    heads = np.concatenate([src, src[fail >= 0]])
-    graph = sp.csr_matrix((np.ones(edges.size, dtype=np.int8), (heads, edges)), shape=(size, size))
+    n_blk = blk_len.size
+    edges = np.empty(dst.size + n_blk, dtype=np.int64)
+    edge_start = blk_start[:-1] + np.arange(n_blk, dtype=np.int64)
+    edges[edge_start] = np.tile(inner_fail, n_inner)
+    edges[within + np.repeat(np.arange(1, n_blk + 1, dtype=np.int64), blk_len)] = dst_inner
+    edges[n_rows + n_blk:] = dst[n_rows:]
+    inner_codes = np.repeat(np.arange(n_inner, dtype=np.int64) * nq, n_open) + np.tile(open_q, n_inner)
+    codes = np.concatenate([inner_codes, ab_s * nq + ab_q])  # ascending
+    lengths_by_blk = np.concatenate([blk_len, np.ones(ab_s.size, dtype=np.int64)])
+    indptr = np.zeros(size + 1, dtype=np.int64)
+    indptr[codes + 1] = lengths_by_blk + (np.arange(codes.size) < n_blk)
+    np.cumsum(indptr, out=indptr)
+    # float64 weights: csgraph takes them as they are (other types it converts, sorting each list).
+    graph = sp.csr_matrix((np.ones(edges.size), edges, indptr), shape=(size, size))
+    start = hlm.initial * nq + int(step[aut.initial, lab[hlm.initial]])
     order = breadth_first_order(graph, start, directed=True, return_predecessors=False)
     new = np.full(size, -1, dtype=np.int64)
     new[order] = np.arange(order.size)
-    keep = new[src] >= 0
-    src_n, dst_n, sub_k, fail_k = new[src[keep]], new[dst[keep]], sub[keep], fail[keep]
-    fail_n = np.where(fail_k >= 0, new[np.maximum(fail_k, 0)], -1)
-    # Rows by product state; within a state its subsystems in file order (a stable sort).
-    by = np.argsort(src_n, kind="stable")
-    src_n, dst_n, sub_k, fail_n = src_n[by], dst_n[by], sub_k[by], fail_n[by]
+    # The reachable pairs' rows, in the states' new order (a pair of an accepting q has none).
+    code_start = np.zeros(size, dtype=np.int64)
+    code_len = np.zeros(size, dtype=np.int64)
+    code_start[codes] = np.concatenate([blk_start[:-1], n_rows + np.arange(ab_s.size, dtype=np.int64)])
+    code_len[codes] = lengths_by_blk
+    rows = _blocks(code_start, code_len, order)
     group = np.zeros(order.size + 1, dtype=np.int64)
-    np.cumsum(np.bincount(src_n, minlength=order.size), out=group[1:])
+    np.cumsum(code_len[order], out=group[1:])
     s_of, q_of = np.divmod(order, nq)
-    return _frozen(hlm, s_of, q_of, acc_q[q_of], (group, sub_k, dst_n, fail_n))
+    fail_of = np.where(s_of < n_inner, new[hlm.fail * nq + step[q_of, lab[hlm.fail]]], -1)
+    row_fail = np.repeat(fail_of, code_len[order])
+    return _frozen(hlm, s_of, q_of, acc_q[q_of], (group, sub[rows], new[dst[rows]], row_fail))
 
 
 def _build_explored(hlm: LabelledHLM) -> Product:
@@ -356,37 +380,71 @@ def _graph_check(prod: Product, p: np.ndarray, known: np.ndarray) -> tuple[np.nd
     Then a deterministic policy's value is the product of p_c along its path of successes to a
     state of value 1 (:func:`verification.reachability.max_reach_graph`'s argument, on the
     product): the values are the exact floating-point products along a shortest-path tree.
+
+    The rows are grouped by state, so the success edges are the product's forward graph as it
+    stands; its transpose (a counting sort) is the reversed graph, each state's predecessors in
+    ascending order. Of the rows between one pair of states, the one of the largest p (the first
+    on ties) is kept: such rows come from two subsystems of one HLM state with one successor, so
+    only those subsystems' rows are sorted. The values are made parents before children, one
+    level of the tree at a time, in its breadth-first order. Complexity: O((S + R) log S) for S
+    states and R rows.
     """
     n = prod.n_states
-    inner = prod.row_subsystem >= 0
-    rows = np.flatnonzero(inner & (p[np.maximum(prod.row_subsystem, 0)] > 0))
-    row_state = np.repeat(np.arange(n), np.diff(prod.row_group))
-    src, dst, sub = row_state[rows], prod.row_succ[rows], prod.row_subsystem[rows]
-    keep = known[dst] != 0
-    rows, src, dst, sub = rows[keep], src[keep], dst[keep], sub[keep]
-    # Per (state, successor) pair the row of the largest p (the first on ties).
-    order = np.lexsort((rows, -p[sub], dst, src))
-    rows, src, dst, sub = rows[order], src[order], dst[order], sub[order]
-    first = np.append(True, (src[1:] != src[:-1]) | (dst[1:] != dst[:-1]))[:rows.size]
-    rows, src, dst, sub = rows[first], src[first], dst[first], sub[first]
+    hlm = prod.hlm
+    sub_all = prod.row_subsystem
+    row_state = np.repeat(np.arange(n, dtype=np.int64), np.diff(prod.row_group))
+    positive = np.append(p > 0, False)  # at -1, an absorbing state's row: none
+    keep = positive[sub_all]
+    keep &= known[prod.row_succ] != 0
+    rows = np.flatnonzero(keep)
+    src, dst, sub = row_state[rows], prod.row_succ[rows], sub_all[rows]
+    # Subsystems that share an HLM state and a successor with another: only their rows can repeat a pair.
+    cs, cc = hlm.choice_state, hlm.choice_subsystem
+    code = np.sort(cs * hlm.n_states + hlm.succ_array[cc])
+    repeated = np.zeros(len(hlm.subsystems), dtype=bool)
+    if code.size > 1 and bool(np.any(code[1:] == code[:-1])):
+        pair = cs * hlm.n_states + hlm.succ_array[cc]
+        twice = np.isin(pair, code[1:][code[1:] == code[:-1]])
+        repeated[cc[twice]] = True
+        cand = np.flatnonzero(repeated[sub])
+        if cand.size:
+            order = cand[np.lexsort((rows[cand], -p[sub[cand]], dst[cand], src[cand]))]
+            dup = np.append(False, (src[order[1:]] == src[order[:-1]]) & (dst[order[1:]] == dst[order[:-1]]))
+            if dup.any():
+                keep_row = np.ones(rows.size, dtype=bool)
+                keep_row[order[dup]] = False
+                rows, src, dst, sub = rows[keep_row], src[keep_row], dst[keep_row], sub[keep_row]
     with np.errstate(divide="ignore"):
-        weight = -np.log(p[sub])
+        weight = (-np.log(p))[sub]
     good = np.flatnonzero(known == 1)
     values = np.where(known == 1, 1.0, 0.0)
     choice = np.full(n, -1, dtype=np.int64)
     # Absorbing states of value 1 keep their own row (they need no choice, as accepting ones).
     if good.size and rows.size:
-        rev = sp.csr_matrix((weight, (dst, src)), shape=(n, n))
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+        rev = sp.csr_matrix((weight, dst, indptr), shape=(n, n)).T.tocsr()
         _, pred, _ = dijkstra(rev, directed=True, indices=good, return_predecessors=True, min_only=True)
-        reached = np.flatnonzero((pred >= 0) & (known != 1))
-        edge = np.searchsorted(src * n + dst, reached * n + pred[reached])
-        choice[reached] = rows[edge]
-        tree = sp.csr_matrix((np.ones(reached.size), (pred[reached], reached)), shape=(n, n))
-        frontier = good
-        while frontier.size:
-            children = tree[frontier].indices
-            values[children] = p[prod.row_subsystem[choice[children]]] * values[pred[children]]
-            frontier = children
+        pred = pred.astype(np.int64)
+        # The tree edge of each reached state: its one row to its predecessor.
+        on_tree = pred[src] == dst  # (a state of value 1 is a source: no predecessor)
+        choice[src[on_tree]] = rows[on_tree]
+        reached = np.flatnonzero(choice >= 0)
+        # Breadth-first order of the tree from a root above the states of value 1: each level
+        # follows the one before, and holds its children.
+        root = n
+        heads = np.concatenate([np.full(good.size, root), pred[reached]])
+        tails = np.concatenate([good, reached])
+        tree = sp.csr_matrix((np.ones(heads.size, dtype=np.int8), (heads, tails)), shape=(n + 1, n + 1))
+        order = breadth_first_order(tree, root, directed=True, return_predecessors=False)[1:]
+        children = np.zeros(order.size + 1, dtype=np.int64)
+        np.cumsum(np.diff(tree.indptr)[order], out=children[1:])
+        step = p[prod.row_subsystem[np.maximum(choice, 0)]]
+        lo, hi = good.size, good.size + int(children[good.size])
+        while lo < hi:
+            level = order[lo:hi]
+            values[level] = step[level] * values[pred[level]]
+            lo, hi = hi, hi + int(children[hi] - children[lo])
     absorbing_good = np.flatnonzero((known == 1) & ~prod.accepting)
     choice[absorbing_good] = prod.row_group[absorbing_good]
     return values, choice
