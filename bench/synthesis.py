@@ -293,9 +293,9 @@ def run_instance(inst: Instance, args: argparse.Namespace, available: list[str])
             runs.append(Run(inst.name, inst.family, n_sub, inst.problem.hlm.n_states, solver, "skipped",
                             message=f"> {args.scip_max} subsystems"))
             continue
-        r = external_solvers.solve_external(inst.problem, cast(external_solvers.ExternalSolver, solver),
-                                            time_limit=args.time_limit)
-        runs.append(_from_external(inst, r))
+        ext = external_solvers.solve_external(inst.problem, cast(external_solvers.ExternalSolver, solver),
+                                              time_limit=args.time_limit)
+        runs.append(_from_external(inst, ext))
     compare(inst, exact_run, runs)
     return runs
 

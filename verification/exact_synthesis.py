@@ -93,6 +93,7 @@ label costs O(K) to make and O(K) per label it is compared with.
 
 from __future__ import annotations
 
+import copy
 import heapq
 import math
 import time
@@ -115,12 +116,15 @@ class _Graph:
     """The HLM's choices with p_c > 0 possible, as edges s -> succ(c).
 
     Parallel edges (several subsystems from s to the same state) are kept; for
-    shortest paths each (s, t) pair weighs its lightest edge.
+    shortest paths each (s, t) pair weighs its lightest edge. Weights are
+    always given per edge of the whole graph; :meth:`restricted` gives the
+    same graph with only some of its edges (the same edge indices), whose
+    shortest paths then use only those.
     """
 
     def __init__(self, problem: SynthesisProblem) -> None:
         hlm = problem.hlm
-        succ = np.asarray(hlm.succ, dtype=np.int64)
+        succ = np.asarray(hlm.succ_array, dtype=np.int64)
         cs, cc = hlm.choice_state, hlm.choice_subsystem
         keep = (succ[cc] != hlm.fail) & (problem.upper[cc] > 0)
         self.src = cs[keep]
@@ -129,72 +133,101 @@ class _Graph:
         self.n = hlm.n_states
         self.source = hlm.initial
         self.goal = hlm.goal
-        self.calls = 0  # Dijkstra runs
-        n = self.n
+        self._calls = [0]  # Dijkstra runs, shared with the restricted graphs
+        self._index(np.arange(self.src.size))
+
+    @property
+    def calls(self) -> int:
+        """Dijkstra runs on this graph and on the graphs restricted from it."""
+        return self._calls[0]
+
+    def restricted(self, mask: np.ndarray) -> _Graph:
+        """The graph with only the edges where ``mask`` holds (edge indices unchanged)."""
+        out = copy.copy(self)
+        out._index(np.flatnonzero(mask))
+        return out
+
+    def _index(self, edges: np.ndarray) -> None:
+        """The pair and adjacency arrays of the edges ``edges`` (indices into src, dst, sub)."""
+        n, src, dst = self.n, self.src, self.dst
         # Edges sorted by (src, dst), stably: the first edge of a pair has the smallest index.
-        order = np.lexsort((self.dst, self.src))
-        key = self.src[order] * n + self.dst[order]
+        key = src[edges] * n + dst[edges]
+        by_key = np.argsort(key, kind="stable")
+        order, key = edges[by_key], key[by_key]
         first = np.ones(order.size, dtype=bool)
         first[1:] = key[1:] != key[:-1]
+        self._simple = bool(first.all())  # no parallel edges: pairs are edges
         self._order = order
         self._starts = np.flatnonzero(first)
         self._ends = np.append(self._starts[1:], order.size)
-        self._pair_key = key[first]
-        pair_src, pair_dst = self.src[order][first], self.dst[order][first]
+        self._pair_key = key if self._simple else key[first]
+        pair_src, pair_dst = self._pair_key // n, self._pair_key % n
         self._fwd_indptr = np.searchsorted(pair_src, np.arange(n + 1))
         self._fwd_indices = pair_dst
-        rev = np.lexsort((pair_src, pair_dst))
+        rev = np.argsort(pair_dst, kind="stable")  # by (dst, src): pairs are sorted by src
         self._rev = rev
         self._rev_indptr = np.searchsorted(pair_dst[rev], np.arange(n + 1))
         self._rev_indices = pair_src[rev]
         #: Edges leaving state s: out_edges[out_ptr[s]:out_ptr[s + 1]].
         self.out_edges = order
-        self.out_ptr = np.searchsorted(self.src[order], np.arange(n + 1))
+        self.out_ptr = self._fwd_indptr if self._simple else np.searchsorted(src[order], np.arange(n + 1))
 
     def _pair_weights(self, weight: np.ndarray) -> np.ndarray:
-        return np.minimum.reduceat(weight[self._order], self._starts)
+        per_edge: np.ndarray = weight[self._order]
+        return per_edge if self._simple else np.minimum.reduceat(per_edge, self._starts)
 
-    def to_goal(self, weight: np.ndarray) -> np.ndarray:
-        """Shortest distance from every state to the goal (inf where unreachable)."""
+    def _dijkstra(self, weight: np.ndarray, reverse: bool, limit: float,
+                  predecessors: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """scipy's Dijkstra from the goal over reversed edges, or from the initial state.
+
+        With a finite ``limit`` states farther than it are left at inf (scipy
+        stops there); the distances within it are those without a limit.
+        """
+        start = self.goal if reverse else self.source
         if self._starts.size == 0:
             dist = np.full(self.n, np.inf)
-            dist[self.goal] = 0.0
-            return dist
-        self.calls += 1
-        data = self._pair_weights(weight)[self._rev]
-        graph = sp.csr_matrix((data, self._rev_indices, self._rev_indptr), shape=(self.n, self.n))
-        return np.asarray(dijkstra(graph, directed=True, indices=self.goal))
-
-    def from_source(self, weight: np.ndarray) -> np.ndarray:
-        """Shortest distance from the initial state to every state (inf where unreachable)."""
-        if self._starts.size == 0:
-            dist = np.full(self.n, np.inf)
-            dist[self.source] = 0.0
-            return dist
-        self.calls += 1
+            dist[start] = 0.0
+            return dist, np.full(self.n, -9999, dtype=np.int32) if predecessors else None
+        self._calls[0] += 1
         data = self._pair_weights(weight)
-        graph = sp.csr_matrix((data, self._fwd_indices, self._fwd_indptr), shape=(self.n, self.n))
-        return np.asarray(dijkstra(graph, directed=True, indices=self.source))
+        if reverse:
+            shape = (data[self._rev], self._rev_indices, self._rev_indptr)
+        else:
+            shape = (data, self._fwd_indices, self._fwd_indptr)
+        graph = sp.csr_matrix(shape, shape=(self.n, self.n))
+        if predecessors:
+            dist, pred = dijkstra(graph, directed=True, indices=start, limit=limit,
+                                  return_predecessors=True)
+            return np.asarray(dist), np.asarray(pred)
+        return np.asarray(dijkstra(graph, directed=True, indices=start, limit=limit)), None
 
-    def shortest(self, weight: np.ndarray) -> tuple[float, list[int]] | None:
-        """Shortest path (edge indices) from the initial state to the goal."""
+    def to_goal(self, weight: np.ndarray, limit: float = math.inf) -> np.ndarray:
+        """Shortest distance from every state to the goal (inf where unreachable or beyond ``limit``)."""
+        return self._dijkstra(weight, True, limit)[0]
+
+    def from_source(self, weight: np.ndarray, limit: float = math.inf) -> np.ndarray:
+        """Shortest distance from the initial state to every state (inf where unreachable or beyond
+        ``limit``)."""
+        return self._dijkstra(weight, False, limit)[0]
+
+    def shortest(self, weight: np.ndarray, limit: float = math.inf) -> tuple[float, list[int]] | None:
+        """Shortest path (edge indices) from the initial state to the goal, if one is within ``limit``."""
         if self._starts.size == 0:
             return None
-        self.calls += 1
-        data = self._pair_weights(weight)
-        graph = sp.csr_matrix((data, self._fwd_indices, self._fwd_indptr), shape=(self.n, self.n))
-        dist, pred = dijkstra(graph, directed=True, indices=self.source, return_predecessors=True)
+        dist, pred = self._dijkstra(weight, False, limit, predecessors=True)
+        assert pred is not None
         if not np.isfinite(dist[self.goal]):
             return None
         states = [self.goal]
-        pred_of = pred.tolist()
         while states[-1] != self.source:
-            states.append(pred_of[states[-1]])
+            states.append(int(pred[states[-1]]))
         states.reverse()
         s = np.asarray(states, dtype=np.int64)
-        pairs = np.searchsorted(self._pair_key, s[:-1] * self.n + s[1:]).tolist()
+        pairs = np.searchsorted(self._pair_key, s[:-1] * self.n + s[1:])
+        if self._simple:
+            return float(dist[self.goal]), self._order[pairs].tolist()
         path: list[int] = []
-        for p in pairs:
+        for p in pairs.tolist():
             lo, hi = int(self._starts[p]), int(self._ends[p])
             if hi - lo == 1:
                 path.append(int(self._order[lo]))
@@ -309,28 +342,56 @@ def _window(graph: _Graph, grid: np.ndarray, lower: np.ndarray, upper: np.ndarra
     return bottom, top, floor
 
 
-def _useful(graph: _Graph, lower: np.ndarray, upper: np.ndarray, lam_lo: float, lam_hi: float,
-            budget: float, mu: float, cut: float
-            ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Edges on some walk that may beat ``cut`` with its level in [lam_lo, lam_hi].
+def _within(x: float) -> float:
+    """A Dijkstra limit just above ``x``, so that the rounding of the sums cannot matter."""
+    return x + 1e-9 * max(1.0, abs(x))
 
-    Returns the mask, the smallest bound of a walk through an edge left out
-    (inf if none is), the edges' window weights w, and the bounds from every
-    state to the goal: Lagrangian (by w, less mu * budget), resource and cost.
+
+def _useful(graph: _Graph, lower: np.ndarray, upper: np.ndarray, lam_lo: float, lam_hi: float,
+            budget: float, mu: float, cut: float, best: float, among: np.ndarray | None = None
+            ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Edges on some walk of ``graph`` that may beat ``cut`` with its level in [lam_lo, lam_hi].
+
+    ``best`` is the incumbent's cost (>= ``cut``). A walk W with its level in
+    the window and F(W) < best has, on every prefix, Lagrangian weight below
+    best + mu * budget, cost (at lam_lo) below best and resource (at lam_hi)
+    at most budget: the forward Dijkstra runs stop there, and the reverse ones
+    run on the edges such prefixes reach (for the random HLMs of the
+    benchmark a few hundred states, not 10^5). Every other walk has F >= best,
+    so leaving it out of the returned bound changes nothing once that bound
+    is capped at the incumbent.
+
+    Returns the mask (within ``among``, the edges of a restricted graph, if
+    given), the smallest bound (or inf, where it is >= ``best`` anyway) of a
+    walk through an edge of ``among`` left out, the edges' window weights w,
+    and the bounds from every state to the goal: Lagrangian (by w, less
+    mu * budget), resource and cost.
     """
     q_lo, q_hi = np.clip(lam_lo, lower, upper), np.clip(lam_hi, lower, upper)
     w = _window_weights(mu, lower, q_lo, q_hi)
     r = -np.log(q_hi)
     c = q_lo - lower
-    h_lagrange = graph.to_goal(w) - mu * budget
-    h_res = graph.to_goal(r)
-    h_cost = graph.to_goal(c)
+    limit_w, limit_c, limit_r = _within(best + mu * budget), _within(best), _within(budget + _EPS)
     src, dst = graph.src, graph.dst
-    value = np.maximum(graph.from_source(w)[src] + w + h_lagrange[dst],
-                       graph.from_source(c)[src] + c + h_cost[dst])
-    value[graph.from_source(r)[src] + r + h_res[dst] > budget + _EPS] = np.inf
+    head_w = graph.from_source(w, limit_w)[src] + w
+    head_c = graph.from_source(c, limit_c)[src] + c
+    head_r = graph.from_source(r, limit_r)[src] + r
+    reach = (head_w <= limit_w) & (head_c <= limit_c) & (head_r <= limit_r)
+    if among is not None:
+        reach &= among  # edges of the whole graph not in the restricted one
+    edges = np.flatnonzero(reach)
+    # The reverse runs on the edges reached; on (nearly) all of them, reindexing would cost more.
+    near = graph.restricted(reach) if 2 * edges.size < graph.out_edges.size else graph
+    h_lagrange = near.to_goal(w, limit_w) - mu * budget
+    h_res = near.to_goal(r, limit_r)
+    h_cost = near.to_goal(c, limit_c)
+    heads = dst[edges]
+    reached = np.maximum(head_w[edges] + h_lagrange[heads], head_c[edges] + h_cost[heads])
+    reached[head_r[edges] + h_res[heads] > budget + _EPS] = np.inf
+    value = np.full(src.size, np.inf)
+    value[edges] = reached
     mask = value < cut
-    floor = float(value[~mask].min()) if not mask.all() else math.inf
+    floor = float(reached[reached >= cut].min()) if (reached >= cut).any() else math.inf
     return mask, floor, w, h_lagrange, h_res, h_cost
 
 
@@ -389,14 +450,17 @@ def _label_search(graph: _Graph, inc: _Incumbent, lower: np.ndarray, upper: np.n
     cut = inc.cost - slack
     # The grid: the bounds of the edges that walks better than the cut may use, between the
     # ends of the window; then the same once more with the window's sharper weights.
-    mask = _useful(graph, lower, upper, threshold, 1.0, budget, mu, cut)[0]
+    mask, floor = _useful(graph, lower, upper, threshold, 1.0, budget, mu, cut, inc.cost)[:2]
+    # Walks through an edge left out are accounted for by ``floor``: from here on, shortest
+    # paths run on the edges left (far fewer; their distances only grow, bounds stay sound).
+    graph = graph.restricted(mask)
     grid = np.unique(np.concatenate([lower[mask], upper[mask], [threshold, 1.0]]))
     grid = grid[(grid >= threshold) & (grid <= 1.0)]
-    bottom, top, floor = _window(graph, grid, lower, upper, threshold, budget, mu, cut)
+    bottom, top, ruled = _window(graph, grid, lower, upper, threshold, budget, mu, cut)
     lam_lo, lam_hi = float(grid[bottom]), float(grid[top])
     mask, dropped, w, h_lagrange, h_res, h_cost = _useful(graph, lower, upper, lam_lo, lam_hi,
-                                                          budget, mu, cut)
-    floor = min(floor, dropped)
+                                                          budget, mu, cut, inc.cost, mask)
+    floor = min(floor, ruled, dropped)
     lam = np.unique(np.concatenate([lower[mask], upper[mask], [lam_lo, lam_hi]]))
     lam = lam[(lam >= lam_lo) & (lam <= lam_hi)]
     k = lam.size
@@ -509,23 +573,31 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int
         ``iterations`` counts the Dijkstra runs plus the labels of the search.
     """
     t0 = time.perf_counter()
-    infeasible = infeasible_result(problem, "exact", 0.0, 1)
-    if infeasible is not None:
-        return _timed(infeasible, t0)
-    trivial = trivial_result(problem, "exact", 0.0)
-    if trivial is not None:
-        return _timed(trivial, t0)
     graph = _Graph(problem)
     lower = problem.lower[graph.sub]
     upper = problem.upper[graph.sub]
     threshold = problem.threshold
-    budget = -math.log(threshold)
+    budget = -math.log(threshold) if threshold > 0.0 else math.inf
+    # The reachability module decides infeasibility and triviality (exactly, at the threshold's
+    # edge) at 0.1-0.3 s each on 10^5 states; one Dijkstra on -log p decides the clear cases.
+    if _clearly_reaches(graph, upper, budget) is not True:
+        infeasible = infeasible_result(problem, "exact", 0.0, 1)
+        if infeasible is not None:
+            return _timed(infeasible, t0)
+    if _clearly_reaches(graph, lower, budget) is not False:
+        trivial = trivial_result(problem, "exact", 0.0)
+        if trivial is not None:
+            return _timed(trivial, t0)
     labels = 0
     inc = _Incumbent(lower, upper, threshold)
 
     def evaluate(mu: float) -> tuple[float, float, list[int]]:
         w, r = _weights(mu, lower, upper)
-        found = graph.shortest(w)
+        # The incumbent's path is a path: the shortest one is no longer, and Dijkstra can stop
+        # there (on the random DAGs it then settles a few hundred states, not 10^5).
+        found = graph.shortest(w, _within(float(np.sum(w[inc.path])))) if inc.path else None
+        if found is None:
+            found = graph.shortest(w)
         assert found is not None  # feasible, so the goal is reachable over edges with upper > 0
         dist, path = found
         return dist - mu * budget, float(np.sum(r[path])) - budget, path
@@ -585,6 +657,25 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int
                            objective=problem.objective(spec), bound=min(bound, cost),
                            policy=check.policy, predicted=check.value, solver="exact",
                            seconds=time.perf_counter() - t0, iterations=graph.calls + labels)
+
+
+def _clearly_reaches(graph: _Graph, p: np.ndarray, budget: float) -> bool | None:
+    """Whether some path's product of ``p`` (per edge) clearly exceeds exp(-budget), clearly falls
+    short of it, or None: too close to call in floating point (or budget is inf).
+
+    The distance by -log p is within about n * 2^-53 (relative) of the exact minimum over the
+    paths (of at most n edges), inside the margin of max(1e-9, 4 n 2^-52) (relative).
+    """
+    if not math.isfinite(budget):
+        return None
+    margin = max(1e-9, 4 * graph.n * 2.0**-52) * max(1.0, budget)
+    with np.errstate(divide="ignore"):
+        dist = float(graph.to_goal(-np.log(p), budget + 2 * margin)[graph.source])
+    if dist < budget - margin:
+        return True
+    if dist > budget + margin:
+        return False
+    return None
 
 
 def _timed(result: SynthesisResult, t0: float) -> SynthesisResult:

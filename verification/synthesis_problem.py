@@ -42,8 +42,8 @@ import numpy as np
 from hlm.build import HighLevelModel
 from hlm.errors import MissingDependencyError, ParameterError, did_you_mean
 from hlm.model import Model
-from hlm.numbers import as_float
-from verification.decide import product_at_least
+from hlm.numbers import as_float, exact_of
+from verification.decide import NEAR
 from verification.reachability import ReachabilityResult, max_reach_graph
 
 Status = Literal["optimal", "infeasible", "limit"]
@@ -276,7 +276,7 @@ def _meets(r: ReachabilityResult, threshold: float) -> bool:
     route = hlm.route(r.policy)
     if route and hlm.succ[route[-1]] == hlm.goal:
         given = r.params if r.given is None or isinstance(r.given, np.ndarray) else None
-        if given is not None and product_at_least(given[list(route)].tolist(), threshold):
+        if given is not None and _product_at_least(given[list(route)], threshold):
             return True
     return r.meets(threshold)
 
@@ -414,15 +414,15 @@ def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
     Returns:
         (lam, p) with the smallest such lam, or None if even ``upper`` falls short.
         The exact (rational) product of p is >= threshold
-        (:func:`verification.decide.product_at_least`), and so is its product
+        (:func:`verification.decide.product_at_least`, :func:`_product_at_least`), and so is its product
         multiplied in path order from the last subsystem, as the
         reachability module computes it.
     """
     if threshold <= 0.0:
         return 0.0, lower.copy()
-    if not product_at_least(upper, threshold):
+    if not _product_at_least(upper, threshold):
         return None
-    if product_at_least(lower, threshold):
+    if _product_at_least(lower, threshold):
         return 0.0, lower.copy()
     log_t = math.log(threshold)
     # Water-filling: increase lam through the breakpoints lower_i (become free) and
@@ -445,11 +445,38 @@ def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
     # Raise lam by ulps until the exact product suffices, and the floating-point product the
     # reachability module reports does too (so the printed prediction is never below T).
     for _ in range(1000):
-        if product_at_least(p, threshold) and _product(p) >= threshold:
+        if _product_at_least(p, threshold) and _product(p) >= threshold:
             return lam, p
         lam = float(np.nextafter(lam, 2.0))
         p = np.clip(lam, lower, upper)
     return None  # pragma: no cover - only if upper's product is threshold to within ulps
+
+
+def _product_at_least(p: np.ndarray, threshold: float) -> bool:
+    """:func:`verification.decide.product_at_least` for an array of floats in [0, 1].
+
+    The same verdict: the same float product, decided by
+    :func:`verification.decide.at_least`'s rule (exactly within ``NEAR`` of
+    the threshold). The exact product is one product of integer significands
+    and a power of two, compared with T in integers: a route of 700
+    subsystems costs under 1 ms, not the 15-20 ms of a product of Fractions
+    that reduces at every factor.
+    """
+    value = 1.0
+    for q in p.tolist():
+        value *= q
+    t = exact_of(threshold)
+    if abs(value - float(t)) > NEAR:
+        return value >= float(t)
+    significand, exponent = np.frexp(np.asarray(p, dtype=np.float64))  # p = s 2^e, s in [0.5, 1)
+    digits = (significand * 2.0**53).astype(np.int64).tolist()  # exact: 53-bit significands
+    while len(digits) > 1:  # pairwise: the operands grow evenly
+        digits = [a * b for a, b in itertools.zip_longest(digits[::2], digits[1::2], fillvalue=1)]
+    numerator = digits[0] if digits else 1
+    shift = int(exponent.sum()) - 53 * p.size  # exact product = numerator * 2^shift
+    if shift >= 0:
+        return (numerator << shift) * t.denominator >= t.numerator
+    return numerator * t.denominator >= t.numerator << -shift
 
 
 def _product(p: np.ndarray) -> float:
