@@ -401,11 +401,6 @@ def _train(argv: Sequence[str]) -> int:
                              "decides which subsystems train together; a resume keeps it")
     else:
         spec = load_model(args.model)
-        if spec.task is not None:
-            from hlm.errors import ModelFileError
-            raise ModelFileError("hlm-train takes a model with target: for now; this model's task is a "
-                                 "formula (task:), which hlm-check checks and decomposes on the product with "
-                                 "its automaton", file=spec.source, path="task", line=spec.line_of("task"))
         env = DEFAULT_ENV if args.env is None else args.env
         world = get_world(env, spec.initial, spec)
         if isinstance(world, ContinuousWorld):

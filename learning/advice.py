@@ -19,8 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from hlm.build import HighLevelModel
-from verification.reachability import max_reach_graph, needed_value
+from learning.planning import Planner
 from verification.rounding import lower_sig, upper_sig
 
 REASONS = {"n_max": "its budget is spent", "plateau": "its estimate stopped improving",
@@ -48,23 +47,23 @@ class Cap:
     optimum: float | None = None
 
 
-def _shown_need(hlm: HighLevelModel, upper: Mapping[str, float], name: str, threshold: float,
+def _shown_need(planner: Planner, upper: Mapping[str, float], name: str, threshold: float,
                 need: float) -> str:
     """``need`` rounded up to 4 significant digits: the shortest such value that still meets the
     threshold (bisection leaves ``need`` a hair above the least value, e.g. 0.95 + 1e-9)."""
     for text in (upper_sig(max(need - 1e-8, 0.0), 4), upper_sig(need, 4)):
-        if max_reach_graph(hlm, {**upper, name: min(float(text), 1.0)}).meets(threshold):
+        if planner.best({**upper, name: min(float(text), 1.0)}).meets(threshold):
             return text
     return upper_sig(need, 6)
 
 
-def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, Cap],
+def infeasible_advice(planner: Planner, threshold: float, caps: Mapping[str, Cap],
                       optima: Mapping[str, float] | None = None) -> str:
     """One sentence: the best achievable probability under ``caps``, the caps that bind, and
     what to try (which subsystem needs how much, and the most the caps allow).
 
     Args:
-        hlm: The task's high-level model.
+        planner: The task's high level: its HLM, or a formula's product (:mod:`learning.planning`).
         threshold: Its threshold T.
         caps: The capped subsystems.
         optima: The optimum of each subsystem where the MDP is known (a cap's own ``optimum``
@@ -79,9 +78,9 @@ def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, 
     """
     best_of = {n: float(v) for n, v in (optima or {}).items()}
     best_of.update({n: float(c.optimum) for n, c in caps.items() if c.optimum is not None})
-    reach = {n: min(1.0, best_of.get(n, 1.0)) for n in hlm.subsystems}
-    upper = {n: caps[n].value if n in caps else reach[n] for n in hlm.subsystems}
-    best = max_reach_graph(hlm, upper)
+    reach = {n: min(1.0, best_of.get(n, 1.0)) for n in planner.subsystems}
+    upper = {n: caps[n].value if n in caps else reach[n] for n in planner.subsystems}
+    best = planner.best(upper)
     route = best.route
     binding = [n for n in route if n in caps and caps[n].value < 1.0]
     where = f" (route {' -> '.join(route)})" if route else " (no route reaches the target)"
@@ -91,14 +90,14 @@ def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, 
         parts.append("binding caps: " + ", ".join(
             f"{n} at {upper_sig(caps[n].value, 4)} ({REASONS.get(caps[n].reason, caps[n].reason)}"
             + (f", {caps[n].steps:,} steps" if caps[n].reason == "n_max" else "") + ")" for n in binding))
-    most = max_reach_graph(hlm, reach)
+    most = planner.best(reach)
     tries: list[str] = []
     beyond: list[str] = []
     at_optimum: list[str] = []
     order = sorted(caps, key=lambda n: route.index(n) if n in route else len(route))
     for name in order:
         cap = caps[name]
-        need = needed_value(hlm, upper, name, threshold)
+        need = planner.needed(upper, name, threshold)
         if need is not None and need <= cap.value:
             continue
         optimum = best_of.get(name)
@@ -109,7 +108,7 @@ def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, 
                 beyond.append(f"{name} alone cannot lift it: no policy of it reaches more than "
                               f"{upper_sig(optimum, 4)} (now {upper_sig(cap.value, 4)})")
             continue
-        need_text = _shown_need(hlm, upper, name, threshold, need)
+        need_text = _shown_need(planner, upper, name, threshold, need)
         if cap.reason == "optimal" and optimum is not None and optimum > cap.value:
             tries.append(f"{name} needs >= {need_text} (now {upper_sig(cap.value, 4)}, within "
                          f"{OPTIMUM_TOL:g} of its optimum {upper_sig(optimum, 4)}, so not trained further)")
@@ -129,7 +128,7 @@ def infeasible_advice(hlm: HighLevelModel, threshold: float, caps: Mapping[str, 
                          + ", ".join(f"{n} (now {upper_sig(caps[n].value, 4)}, at most "
                                      f"{upper_sig(reach[n], 4)})" for _, n in short))
         elif best_of and not most.meets(threshold):
-            unknown = "" if all(n in best_of for n in hlm.subsystems) else " (1 where it is unknown)"
+            unknown = "" if all(n in best_of for n in planner.subsystems) else " (1 where it is unknown)"
             tries.append(f"no policies meet the threshold: with every subsystem at its optimum{unknown} "
                          f"the best is {upper_sig(most.value, 4)}" + (f" (route {' -> '.join(most.route)})"
                                                                       if most.route else ""))

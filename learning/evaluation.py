@@ -8,19 +8,19 @@ drawn from region conditions give pooled counts).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
 
-from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
-from hlm.model import RolloutCounts, State
+from hlm.model import Model, RolloutCounts, State
 from learning.adapter import EnvAdapter
 from learning.config import Estimator
 from learning.envs.gridworld import N_ACTIONS
 from learning.estimate import StatePolicy, TabularPolicy, exact_values, rollout_counts
+from learning.planning import MetaWalk
 from learning.rollouts import ComposedRollouts, Policy, estimate_counts, run_composed
 from learning.tasks import SubsystemTask, subsystem_tasks
 from learning.worlds import World
@@ -149,17 +149,18 @@ CompositeCounts = ComposedRollouts
 """Outcomes of meta-policy rollouts of the composed system (:class:`learning.rollouts.ComposedRollouts`)."""
 
 
-def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequence[int | None],
-                       policies: Mapping[str, Policy], n_rollouts: int, seed: int, *,
-                       deterministic: bool = True, max_steps: int | None = None) -> CompositeCounts:
+def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies: Mapping[str, Policy],
+                       n_rollouts: int, seed: int, *, deterministic: bool = True,
+                       max_steps: int | None = None) -> CompositeCounts:
     """Run the composed system: the meta-policy picks a subsystem, whose policy runs to its exit, and so on.
 
-    From the model's initial state, the meta-policy's subsystem for the
-    current HLM state runs until it reaches its exit set (then the next HLM
-    state is succ(c): the target ends the rollout as a success), lava or its
-    horizon (failures). A rollout also fails where the meta-policy has no
-    subsystem, after more subsystem runs than the HLM has states (a cycle),
-    or after ``max_steps`` environment steps in all (None: no limit beyond the
+    From the model's initial state, the subsystem of the walk's current node
+    (:class:`learning.planning.MetaWalk`: an HLM state, or a product state of a
+    task) runs until it reaches its exit set (then the walk moves to the
+    node's successor: a goal node ends the rollout as a success), lava or its
+    horizon (failures). A rollout also fails where the walk has no subsystem,
+    after more subsystem runs than the walk has nodes (a cycle), or after
+    ``max_steps`` environment steps in all (None: no limit beyond the
     horizons). All rollouts advance together on the world's table; each step
     draws one uniform number per active rollout for the slip (and one more
     before it for a sampled action when ``deterministic`` is False), so with
@@ -172,9 +173,9 @@ def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequ
     Complexity: O(total steps) vectorised, plus one table look-up per
     subsystem policy.
     """
-    subs = subsystem_tasks(hlm.model)
+    subs = subsystem_tasks(model)
     if not isinstance(world, World):
-        return run_composed(world, hlm, subs, meta_policy, policies, n_rollouts, seed,
+        return run_composed(world, walk, subs, model.initial, policies, n_rollouts, seed,
                             deterministic=deterministic, max_steps=max_steps)
     tables = cast(Mapping[str, TabularPolicy], policies)
     index = world.state_index
@@ -192,20 +193,18 @@ def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequ
             act[k, live_idx] = policy.actions(world.live_states)
             cum[k, live_idx] = np.cumsum(policy.action_probs(world.live_states), axis=1)
     horizon = np.array([s.horizon for s in subs], dtype=np.int64)
-    succ = np.array(hlm.succ, dtype=np.int64)
-    meta = np.array([-1 if c is None else c for c in meta_policy], dtype=np.int64)
-    meta[[hlm.goal, hlm.fail]] = -1
-    route = tuple(hlm.subsystems[c] for c in hlm.route(meta_policy))
+    has_policy = np.array([s.name in policies for s in subs], dtype=bool)
+    # a node whose subsystem has no policy cannot run it
+    meta = np.where((walk.subsystem >= 0) & has_policy[np.maximum(walk.subsystem, 0)], walk.subsystem, -1)
     rng = np.random.default_rng(seed)
     slip = world.slip_prob
     n = int(n_rollouts)
-    pos = np.full(n, index(hlm.model.initial), dtype=np.int64)
-    cur = np.full(n, meta[hlm.initial], dtype=np.int64)
+    pos = np.full(n, index(model.initial), dtype=np.int64)
+    node = np.full(n, walk.initial, dtype=np.int64)
+    cur = np.full(n, -1 if walk.goal[walk.initial] else meta[walk.initial], dtype=np.int64)
     t = np.zeros(n, dtype=np.int64)
     runs = np.ones(n, dtype=np.int64)
-    success = np.zeros(n, dtype=bool)
-    has_policy = np.array([s.name in policies for s in subs], dtype=bool)
-    cur[~has_policy[np.maximum(cur, 0)]] = -1  # a subsystem without a policy cannot run
+    success = np.full(n, bool(walk.goal[walk.initial]))
     active = np.flatnonzero(cur >= 0)
     steps_taken = 0
     total_steps = 0
@@ -227,16 +226,17 @@ def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequ
         exited = exit_mask[c, nxt]
         if exited.any():
             rows = np.flatnonzero(exited)
-            hs = succ[c[rows]]
-            goal = hs == hlm.goal
-            success[active[rows[goal]]] = True
+            idx = active[rows]
+            node[idx] = walk.succ[node[idx]]
+            goal = walk.goal[node[idx]]
+            success[idx[goal]] = True
             done[rows[goal]] = True
             go_on = rows[~goal]
-            nxt_sub = np.where(hs[~goal] == hlm.fail, -1, meta[hs[~goal]])
             if go_on.size:
                 idx = active[go_on]
                 runs[idx] += 1
-                ok = (nxt_sub >= 0) & (runs[idx] <= hlm.n_states) & has_policy[np.maximum(nxt_sub, 0)]
+                nxt_sub = meta[node[idx]]
+                ok = (nxt_sub >= 0) & (runs[idx] <= walk.n_nodes)
                 cur[idx] = np.where(ok, nxt_sub, -1)
                 t[idx] = 0
                 done[go_on[~ok]] = True
@@ -246,4 +246,4 @@ def composite_rollouts(world: EnvAdapter, hlm: HighLevelModel, meta_policy: Sequ
         if max_steps is not None and steps_taken >= max_steps:
             done[:] = True
         active = active[~done]
-    return CompositeCounts(successes=int(success.sum()), trials=n, steps=int(total_steps), route=route)
+    return CompositeCounts(successes=int(success.sum()), trials=n, steps=int(total_steps), route=walk.route)

@@ -65,10 +65,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from hlm.build import build_hlm
 from hlm.io import dump_model, load_model
 from hlm.library import Library
-from hlm.model import RolloutCounts
+from hlm.model import Model, RolloutCounts
 from learning.adapter import EnvAdapter
 from learning.advice import OPTIMUM_TOL, Cap, infeasible_advice
 from learning.config import ICRLConfig
@@ -87,6 +86,7 @@ from learning.library import (
     same_environment,
 )
 from learning.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
+from learning.planning import Decomposition, Planner, PlannerError, planner_for
 from learning.progress import SubsystemProgress
 from learning.records import (
     CapRecord,
@@ -116,9 +116,7 @@ from learning.worlds import (
     map_world,
     without_success_figures,
 )
-from verification.reachability import max_reach_graph, policy_value
 from verification.rounding import lower_sig, upper_sig
-from verification.synthesis import SynthesisProblem, SynthesisResult, synthesize
 from verification.whitebox import optimal_subsystem_value
 
 if TYPE_CHECKING:  # Ray is imported only by a run with workers
@@ -158,8 +156,10 @@ class ICRLRun:
         world: The environment.
         config: The settings.
         model_spec: The run's copy of the model file, as read.
-        hlm: The HLM, without the model file's success figures (the run measures its own;
-            ``start_from_file`` starts the estimates and caps from them).
+        planner: The high level it plans on (:mod:`learning.planning`): the HLM of a ``target:``
+            model, the product with the formula's automaton of a ``task:`` one; built without the
+            model file's success figures (the run measures its own; ``start_from_file`` starts
+            the estimates and caps from them).
         subsystems: Each subsystem's task (entry and exit states, horizon).
         progress: What the run keeps per subsystem, by name.
         policies: Each subsystem's policy in use, by name.
@@ -178,7 +178,7 @@ class ICRLRun:
         self.config = config
         spec = load_model(str(folder.model_file))
         self.model_spec = spec
-        self.hlm = build_hlm(without_success_figures(spec))
+        self.planner: Planner = _planner(spec)
         self.subsystems = subsystem_tasks(spec)
         self.sampled = tuple(s.name for s in self.subsystems if s.has_regions)
         check_world(world, self.subsystems)
@@ -236,6 +236,7 @@ class ICRLRun:
         RunFolder(out).check_free()
         # a bad model file, or one that does not fit the world, fails before anything is written
         model = load_model(model_path)
+        _planner(model)
         tasks = subsystem_tasks(model)
         check_world(world, tasks)
         _check_settings(world, config, any(t.has_regions for t in tasks))
@@ -360,7 +361,7 @@ class ICRLRun:
     # -- files -----------------------------------------------------------------------------
 
     def _trainer(self, name: str) -> SB3PPOTrainer:
-        sub = self.subsystems[self.hlm.index[name]]
+        sub = self.subsystems[self.planner.index[name]]
         progress = self.progress[name]
         return make_trainer(self.world, self.config, sub, self._init_seed(name),
                             self.folder.file(progress.trainer_file) if progress.trainer_file else None)
@@ -368,7 +369,7 @@ class ICRLRun:
     def _init_seed(self, name: str) -> int:
         """The seed of a fresh network for ``name`` (one per restart)."""
         restarts = self.progress[name].restarts
-        keys = (self.hlm.index[name],) + ((restarts,) if restarts else ())
+        keys = (self.planner.index[name],) + ((restarts,) if restarts else ())
         return derive_seed(self.config.seed, _INIT, *keys)
 
     def _freeze(self, trainer: SB3PPOTrainer) -> tuple[Policy, PolicySnapshot | None]:
@@ -518,8 +519,8 @@ class ICRLRun:
             for name, value in measured.items():
                 cap = self.progress[name].cap
                 self.lower[name] = value if cap is None else min(value, cap)
-            return exact_certificate(self.hlm, measured, cfg.confidence, cfg.bound, cfg.threshold)
-        cert = rollout_certificate(self.hlm, self.looks, cfg.confidence, cfg.bound, cfg.threshold,
+            return exact_certificate(self.planner, measured, cfg.confidence, cfg.bound, cfg.threshold)
+        cert = rollout_certificate(self.planner, self.looks, cfg.confidence, cfg.bound, cfg.threshold,
                                    lambda: self._fresh_counts(_CERT, iteration),
                                    lambda: self._fresh_counts(_LOOK, iteration), sampled=self.sampled)
         for name, lower in cert.lower.items():
@@ -540,13 +541,13 @@ class ICRLRun:
         """Training steps of all subsystems together."""
         return sum(p.steps for p in self.progress.values())
 
-    def _record(self, iteration: int, trained: str | None, synthesis: SynthesisResult | None,
+    def _record(self, iteration: int, trained: str | None, synthesis: Decomposition | None,
                 timings: dict[str, float], t0: float) -> IterationRecord:
         """Certify, plan, measure the composed system and update the status; the iteration's record."""
         cfg = self.config
         cert = self._update_lower(iteration)
         estimates = self._estimates()
-        plan = max_reach_graph(self.hlm, estimates)
+        plan = self.planner.best(estimates)
         # The composed system measured (and its prediction) is the certified meta-policy when a
         # certificate is asked for and has a route; else the plan at the estimates, or the
         # specification's route while the estimates reach nothing.
@@ -554,13 +555,14 @@ class ICRLRun:
         which: MeasuredPolicy
         if cert is not None and cert.route:
             meta, which = cert.policy, "certificate"
-            predicted = policy_value(self.hlm, meta, estimates)
+            predicted = self.planner.value(meta, estimates)
         elif plan.route or synthesis is None or synthesis.spec is None:
             meta, which, predicted = plan.policy, "estimates", plan.value
         else:
             meta, which, predicted = synthesis.policy, "specification", plan.value
         t1 = time.perf_counter()
-        comp = composite_rollouts(self.world, self.hlm, meta, self.policies, cfg.composite_rollouts,
+        comp = composite_rollouts(self.world, self.model_spec, self.planner.walk(meta), self.policies,
+                                  cfg.composite_rollouts,
                                   derive_seed(cfg.seed, _COMPOSITE, iteration),
                                   deterministic=cfg.deterministic, max_steps=cfg.composite_max_steps)
         timings = {**timings, "composite": time.perf_counter() - t1}
@@ -572,7 +574,7 @@ class ICRLRun:
         elif cfg.max_total_steps is not None and self.total_steps() >= cfg.max_total_steps:
             self.status = "budget"
         self.elapsed += time.perf_counter() - t0
-        route_horizon = sum(self.subsystems[self.hlm.index[n]].horizon for n in comp.route)
+        route_horizon = sum(self.subsystems[self.planner.index[n]].horizon for n in comp.route)
         return IterationRecord(
             iteration=iteration, total_steps=self.total_steps(), trained=trained,
             steps={n: p.steps for n, p in self.progress.items()},
@@ -583,7 +585,7 @@ class ICRLRun:
             caps={n: CapRecord(float(p.cap), p.cap_reason or "") for n, p in self.progress.items()
                   if p.cap is not None},
             lower={n: float(v) for n, v in self.lower.items()},
-            synthesis=None if synthesis is None else _synthesis_record(synthesis, self.hlm.subsystems),
+            synthesis=None if synthesis is None else _synthesis_record(synthesis, self.planner.subsystems),
             route=comp.route, predicted=float(predicted), measured_policy=which,
             plan=PlanRecord(plan.route, float(plan.value)),
             measured=MeasuredRollouts(comp.successes, comp.trials, comp.rate, (float(lo), float(hi)),
@@ -642,8 +644,10 @@ class ICRLRun:
         if level is None:
             return None
         need = self._end_to_end_level()
+        task = self.model_spec.task
         return end_to_end_certificate(comp.successes, comp.trials, level, iteration + 1,
-                                      self.config.threshold if need is None else need, comp.route)
+                                      self.config.threshold if need is None else need, comp.route,
+                                      None if task is None else task.formula)
 
     def iterate(self, reporter: Reporter | None = None) -> IterationRecord:
         """Run one iteration and commit it; returns its record.
@@ -656,15 +660,11 @@ class ICRLRun:
         cfg = self.config
         t0 = time.perf_counter()
         iteration = len(self.history)
-        problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
-                                              caps=self._caps())
-        synthesis = synthesize(self.hlm, cfg.threshold, problem=problem)
+        synthesis = self.planner.synthesize(cfg.threshold, self.lower, self._caps())
         lifted = self._lift_plateau_caps() if synthesis.status == "infeasible" else {}
         if lifted:
             # a plateau cap said the task could do without the subsystem; it no longer can
-            problem = SynthesisProblem.from_model(self.hlm, cfg.threshold, estimates=self.lower,
-                                                  caps=self._caps())
-            synthesis = synthesize(self.hlm, cfg.threshold, problem=problem)
+            synthesis = self.planner.synthesize(cfg.threshold, self.lower, self._caps())
         timings = {"synthesis": time.perf_counter() - t0}
         if synthesis.status == "infeasible":
             self.status = "infeasible"
@@ -692,11 +692,11 @@ class ICRLRun:
         self._commit(record)
         return record
 
-    def _picks(self, synthesis: SynthesisResult) -> tuple[list[tuple[str, float]], bool]:
+    def _picks(self, synthesis: Decomposition) -> tuple[list[tuple[str, float]], bool]:
         """What this iteration trains, and whether only for the end-to-end certificate: the largest
-        gaps (:meth:`SynthesisResult.training_picks`); if no gap is positive but the run needs an
-        end-to-end certificate that the last look did not give, the route's subsystems with the most
-        room (:meth:`SynthesisResult.room_on_route`)."""
+        gaps (:meth:`~learning.planning.Decomposition.training_picks`); if no gap is positive but
+        the run needs an end-to-end certificate that the last look did not give, the route's
+        subsystems with the most room (:meth:`~learning.planning.Decomposition.room_on_route`)."""
         picks = synthesis.training_picks(self.config.workers)
         if picks or not self._end_to_end_short():
             return picks, False
@@ -775,7 +775,7 @@ class ICRLRun:
         """
         cfg = self.config
         restarted = [self._restart_if_due(n) for n in names]
-        jobs = [self._job(n, iteration, derive_seed(cfg.seed, _TRAIN, iteration, self.hlm.index[n]))
+        jobs = [self._job(n, iteration, derive_seed(cfg.seed, _TRAIN, iteration, self.planner.index[n]))
                 for n in names]
         label = "+".join(names)
         total = sum(math.ceil(j.steps / cfg.ppo.steps_per_update) * cfg.ppo.steps_per_update for j in jobs)
@@ -830,7 +830,7 @@ class ICRLRun:
     def _job(self, name: str, iteration: int, train_seed: int) -> TrainJob:
         """The training job of ``name`` in ``iteration`` (its trainer read from the run folder)."""
         cfg = self.config
-        c = self.hlm.index[name]
+        c = self.planner.index[name]
         progress = self.progress[name]
         zip_bytes = self.folder.file(progress.trainer_file).read_bytes() if progress.trainer_file else None
         return TrainJob(name=name, index=c, iteration=iteration, world=self.world, config=cfg,
@@ -887,7 +887,7 @@ class ICRLRun:
         for name in lifted:
             progress = self.progress[name]
             progress.cap, progress.cap_reason, progress.lifted = None, None, True
-            optimum = self._optimum(self.hlm.index[name]) if self.config.optimal_caps else None
+            optimum = self._optimum(self.planner.index[name]) if self.config.optimal_caps else None
             if optimum is not None:  # with optimal_caps, back to the cap a plateau cap replaced
                 progress.cap, progress.cap_reason = optimum, "optimal"
             self.lower[name] = min(self.lower.get(name, progress.estimate), progress.estimate)
@@ -901,7 +901,7 @@ class ICRLRun:
         Only exact estimates count (a rollout rate at the optimum may be luck); such a cap is
         never lifted.
         """
-        optimum = self._optimum(self.hlm.index[progress.name])
+        optimum = self._optimum(self.planner.index[progress.name])
         if (self.config.estimator != "exact" or optimum is None or progress.measured is None
                 or progress.measured < optimum - OPTIMUM_TOL):
             return False
@@ -938,10 +938,10 @@ class ICRLRun:
     def _infeasible_advice(self) -> str:
         """The message of an infeasible end: binding caps, best achievable, what to try
         (:func:`learning.advice.infeasible_advice`)."""
-        optima = {n: v for n in self.progress if (v := self._optimum(self.hlm.index[n])) is not None}
+        optima = {n: v for n in self.progress if (v := self._optimum(self.planner.index[n])) is not None}
         caps = {n: Cap(float(p.cap), p.cap_reason or "", p.policy_steps, optima.get(n))
                 for n, p in self.progress.items() if p.cap is not None}
-        return infeasible_advice(self.hlm, self.config.threshold, caps, optima)
+        return infeasible_advice(self.planner, self.config.threshold, caps, optima)
 
     def _plateaued(self, progress: SubsystemProgress, history: Sequence[float] | None = None) -> bool:
         """Whether the last ``plateau_patience`` trainings raised the value by at most ``plateau_tol``
@@ -956,7 +956,7 @@ class ICRLRun:
         """Whether some meta-policy could meet T with ``name`` capped at ``cap`` (others: cap or 1)."""
         upper = {n: 1.0 if p.cap is None else p.cap for n, p in self.progress.items()}
         upper[name] = cap
-        return max_reach_graph(self.hlm, upper).meets(self.config.threshold)
+        return self.planner.best(upper).meets(self.config.threshold)
 
     def run(self, reporter: Reporter | None = None, max_iterations: int | None = None) -> Status:
         """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``).
@@ -1003,12 +1003,24 @@ def _check_settings(world: EnvAdapter, config: ICRLConfig, sampled: bool) -> Non
             "sampled actions (--stochastic, deterministic=False)")
 
 
-def _synthesis_record(synthesis: SynthesisResult, names: tuple[str, ...]) -> SynthesisRecord:
+def _synthesis_record(synthesis: Decomposition, names: tuple[str, ...]) -> SynthesisRecord:
     """The record of a synthesis: its status, specification by name, route and prediction."""
     spec = None
     if synthesis.spec is not None:
         spec = {n: float(v) for n, v in zip(names, synthesis.spec.tolist(), strict=True)}
     return SynthesisRecord(synthesis.status, spec, synthesis.route, float(synthesis.predicted))
+
+
+def _planner(spec: Model) -> Planner:
+    """The run's planner (:func:`learning.planning.planner_for`), without the file's success figures.
+
+    Raises:
+        RunError: A task that a failure can satisfy.
+    """
+    try:
+        return planner_for(without_success_figures(spec))
+    except PlannerError as e:
+        raise RunError(f"{spec.source}: {e}") from None
 
 
 def _saved_world(folder: RunFolder, saved: Checkpoint, env: str | None) -> EnvAdapter:

@@ -36,11 +36,11 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from hlm.build import HighLevelModel
 from hlm.model import RolloutCounts
+from learning.planning import Planner
 from learning.records import CertificateKind, CertificateRecord, EndToEndRecord, LookRecord
 from verification.bounds import BoundMethod, lower_bound
-from verification.certify import Certificate, certify, look_confidence
+from verification.certify import Certificate, look_confidence
 from verification.rounding import lower_sig
 
 CountsDraw = Callable[[], Mapping[str, Sequence[RolloutCounts]]]
@@ -74,31 +74,35 @@ class Looks:
 
 
 def certificate_record(cert: Certificate, *, confidence: float, statement: str, holds: bool,
-                       look: LookRecord | None, kind: CertificateKind) -> CertificateRecord:
-    """A certificate's value, meta-policy, route and per-subsystem lower bounds, as a record."""
+                       look: LookRecord | None, kind: CertificateKind,
+                       policy: Sequence[int | None] | None = None) -> CertificateRecord:
+    """A certificate's value, meta-policy (``policy``, default the certificate's own), route and
+    per-subsystem lower bounds, as a record."""
     return CertificateRecord(
         value=float(cert.value), route=tuple(cert.route),
-        policy=tuple(None if c is None else int(c) for c in cert.policy),
+        policy=tuple(None if c is None else int(c) for c in (cert.policy if policy is None else policy)),
         lower={b.name: float(b.lower) for b in cert.subsystems}, confidence=float(confidence),
         statement=statement, holds=holds, look=look, kind=kind)
 
 
-def exact_certificate(hlm: HighLevelModel, measured: Mapping[str, float], confidence: float,
+def exact_certificate(planner: Planner, measured: Mapping[str, float], confidence: float,
                       bound: BoundMethod, threshold: float) -> CertificateRecord:
     """Theorem 1 at the exact values ``measured`` (never the model file's guesses, which no policy
-    was measured to attain); no statistics, no look."""
-    cert = certify(hlm, {}, confidence, bound, exact=measured)
+    was measured to attain); no statistics, no look. On the HLM or, for a task, on the product
+    (:mod:`learning.planning`)."""
+    cert = planner.certify({}, confidence, bound, exact=measured)
     return certificate_record(cert, confidence=cert.confidence, statement=cert.statement,
-                              holds=cert.holds(threshold), look=None, kind="exact")
+                              holds=cert.holds(threshold), look=None, kind="exact",
+                              policy=planner.certified_policy(cert))
 
 
-def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bound: BoundMethod,
+def rollout_certificate(planner: Planner, looks: Looks, confidence: float, bound: BoundMethod,
                         threshold: float, guide_counts: CountsDraw, look_counts: CountsDraw,
                         sampled: Sequence[str] = ()) -> CertificateRecord:
     """The guiding bound at the next look's level and, when it meets ``threshold``, the look.
 
     Args:
-        hlm: The HLM.
+        planner: The HLM, or a task's product (:mod:`learning.planning`).
         looks: The looks taken so far.
         confidence: The run's confidence (for all its looks together).
         bound: The one-sided bound per entry state.
@@ -121,35 +125,40 @@ def rollout_certificate(hlm: HighLevelModel, looks: Looks, confidence: float, bo
         return (f"P(task) with {', '.join(averaged)} averaged over entry states drawn uniformly from "
                 "their entry regions" if averaged else "P(task)")
 
-    guide = certify(hlm, guide_counts(), level, bound, accept_pooled=pooled)
+    guide = planner.certify(guide_counts(), level, bound, accept_pooled=pooled)
     if not guide.holds(threshold):
         return certificate_record(
             guide, confidence=confidence, holds=False, look=None, kind=kind,
+            policy=planner.certified_policy(guide),
             statement=f"not certified: bounds at the next look's level {level:.6g} give "
                       f"{what(guide.route)} >= {lower_sig(guide.value)} < {threshold:g}")
     k = looks.next
-    cert = certify(hlm, look_counts(), level, bound, accept_pooled=pooled)
+    cert = planner.certify(look_counts(), level, bound, accept_pooled=pooled)
     holds = cert.holds(threshold)
     statement = (f"{what(cert.route)} >= {lower_sig(cert.value)} with confidence >= {confidence:.6g} "
                  f"(look {k} of the run, at {level:.6g})" if holds else
                  f"not certified: look {k} at {level:.6g} gave {what(cert.route)} >= "
                  f"{lower_sig(cert.value)} < {threshold:g}")
     return certificate_record(cert, confidence=confidence, holds=holds, statement=statement,
-                              look=LookRecord(k, float(level), float(guide.value)), kind=kind)
+                              look=LookRecord(k, float(level), float(guide.value)), kind=kind,
+                              policy=planner.certified_policy(cert))
 
 
 def end_to_end_certificate(successes: int, trials: int, confidence: float, look: int, threshold: float,
-                           route: Sequence[str]) -> EndToEndRecord:
+                           route: Sequence[str], task: str | None = None) -> EndToEndRecord:
     """A one-sided Clopper-Pearson bound on the composed system's success from its initial state.
 
     The counts are the meta-policy's rollouts of the whole task at this look; look ``look`` gets
     confidence 1 - alpha / (look (look + 1)), so the bound holds at ``confidence`` at every look of
     the run at once, whichever look a reader (or the run's stopping rule) picks.
+    ``task``: the formula of a ``task:`` model (its success is the formula holding on the
+    rollout's sequence of HLM states), None for reaching the target.
     """
     level = look_confidence(confidence, look)
     value = lower_bound(successes, trials, level) if trials else 0.0
     holds = trials > 0 and value >= threshold
-    statement = (f"composed system: P(reach target from the initial state) >= {lower_sig(value)} with "
+    event = "reach target" if task is None else f"task {task}"
+    statement = (f"composed system: P({event} from the initial state) >= {lower_sig(value)} with "
                  f"confidence >= {confidence:.6g} ({successes}/{trials} rollouts of route "
                  f"{' -> '.join(route) or 'none'}; look {look} of the run, at {level:.6g})")
     return EndToEndRecord(value=float(value), confidence=float(confidence), look=look, level=float(level),

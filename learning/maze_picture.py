@@ -297,7 +297,6 @@ def composed_scene(run: str | Path, n_paths: int = 20, seed: int | None = None) 
     from learning.run_folder import RunError, RunFolder
     from learning.train import SB3PPOTrainer
     from learning.worlds import POINT_MAZE, ContinuousWorld, get_world
-    from verification.reachability import max_reach_graph
 
     folder = RunFolder(run)
     saved = folder.load()
@@ -314,10 +313,11 @@ def composed_scene(run: str | Path, n_paths: int = 20, seed: int | None = None) 
                 for name, p in saved.subsystems.items() if p.policy_file}
     last = saved.records[-1]
     cert = last.certificate
-    hlm = reopened.hlm
+    planner = reopened.planner
     meta = (cert.policy if cert is not None and cert.route and cert.policy
-            else max_reach_graph(hlm, dict(last.estimates)).policy)
-    comp = run_composed(world, hlm, reopened.subsystems, meta, policies, n_paths,
+            else planner.best(dict(last.estimates)).policy)
+    comp = run_composed(world, planner.walk(meta), reopened.subsystems, reopened.model_spec.initial, policies,
+                        n_paths,
                         saved.config.seed if seed is None else seed,
                         deterministic=saved.config.deterministic, max_steps=saved.config.composite_max_steps,
                         keep_paths=n_paths)

@@ -25,10 +25,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hlm.build import HighLevelModel
 from hlm.errors import ParameterError
-from hlm.model import RolloutCounts
+from hlm.model import RolloutCounts, State
 from learning.adapter import EnvAdapter, StateBatch, as_rows, put, simulator, take
+from learning.planning import MetaWalk
 from learning.tasks import SubsystemTask
 from verification.bounds import lower_bound, upper_bound
 
@@ -173,28 +173,27 @@ class ComposedRollouts:
         return (lower_bound(k, n, side), upper_bound(k, n, side))
 
 
-def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[SubsystemTask],
-                 meta_policy: Sequence[int | None], policies: Mapping[str, Policy], n_rollouts: int,
-                 seed: int, *, deterministic: bool = True, max_steps: int | None = None,
-                 batch: int = 256, keep_paths: int = 0) -> ComposedRollouts:
-    """The composed system from the initial state: the meta-policy's subsystem runs to its exit, and so on.
+def run_composed(adapter: EnvAdapter, walk: MetaWalk, tasks: Sequence[SubsystemTask], initial: State,
+                 policies: Mapping[str, Policy], n_rollouts: int, seed: int, *, deterministic: bool = True,
+                 max_steps: int | None = None, batch: int = 256, keep_paths: int = 0) -> ComposedRollouts:
+    """The composed system from ``initial``: the walk's subsystem runs to its exit, and so on.
 
-    A rollout succeeds at the target; it fails in a failure state, at a subsystem's horizon, where
-    the meta-policy (or a policy) is missing, after more subsystem runs than the HLM has states
-    (a cycle), or after ``max_steps`` steps in all (None: no limit beyond the horizons).
+    The walk (:class:`learning.planning.MetaWalk`) is the meta-policy node by node (HLM states, or a
+    task's product states). A rollout succeeds at a goal node; it fails in a failure state, at a
+    subsystem's horizon, where the walk (or a policy) has no subsystem, after more subsystem runs
+    than the walk has nodes (a cycle), or after ``max_steps`` steps in all (None: no limit beyond
+    the horizons).
     """
     n = _check_positive(n_rollouts, "n_rollouts")
     width = min(_check_positive(batch, "batch"), n)
     seeds = np.random.SeedSequence(seed).spawn(2)
     sim = simulator(adapter, width, int(seeds[0].generate_state(1)[0]))
     rng = np.random.default_rng(seeds[1])
-    meta = np.array([-1 if c is None else int(c) for c in meta_policy], dtype=np.int64)
-    meta[[hlm.goal, hlm.fail]] = -1
     has_policy = np.array([t.name in policies for t in tasks], dtype=bool)
-    succ = np.asarray(hlm.succ_array)
+    meta = np.where((walk.subsystem >= 0) & has_policy[np.maximum(walk.subsystem, 0)], walk.subsystem, -1)
     horizon = np.array([t.horizon for t in tasks], dtype=np.int64)
-    route = tuple(hlm.subsystems[c] for c in hlm.route(meta_policy))
-    initial = hlm.model.initial
+    route = walk.route
+    start_won = bool(walk.goal[walk.initial])
     successes = total = 0
     paths: list[list[Any]] = []
     outcomes: list[str] = []
@@ -205,13 +204,14 @@ def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[Subsy
                               else [initial] * m)
         sim.reset(starts)
         states = _copy(starts)
-        first = meta[hlm.initial]
-        cur = np.full(m, first if first >= 0 and has_policy[first] else -1, dtype=np.int64)
+        first = -1 if start_won else int(meta[walk.initial])
+        cur = np.full(m, first, dtype=np.int64)
+        node = np.full(m, walk.initial, dtype=np.int64)
         t = np.zeros(m, dtype=np.int64)
         runs = np.ones(m, dtype=np.int64)
         taken = 0
-        won = np.zeros(m, dtype=bool)
-        why = np.array(["no subsystem"] * m, dtype=object)
+        won = np.full(m, start_won)
+        why = np.array(["goal" if start_won else "no subsystem"] * m, dtype=object)
         kept = [[s] for s in as_rows(take(states, np.arange(min(keep_paths - len(paths), m))))] \
             if keep_paths > len(paths) else []
         active = np.flatnonzero(cur >= 0)
@@ -234,22 +234,21 @@ def run_composed(adapter: EnvAdapter, hlm: HighLevelModel, tasks: Sequence[Subsy
                 assert exit_condition is not None  # subsystem_tasks sets it
                 exited = adapter.contains(exit_condition, now)
                 failed = adapter.is_failure(now) & ~exited
-                nxt = int(succ[c])
                 if exited.any():
                     ex = rows[exited]
-                    if nxt == hlm.goal:
-                        won[ex] = True
-                        why[ex] = "goal"
-                        done[sel[exited]] = True
-                    else:
-                        c2 = int(meta[nxt]) if nxt != hlm.fail else -1
-                        runs[ex] += 1
-                        ok = c2 >= 0 and bool(has_policy[c2])
-                        cur[ex] = c2 if ok else -1
-                        t[ex] = 0
-                        gone = (runs[ex] > hlm.n_states) | (not ok)
-                        why[ex[gone]] = "no subsystem" if not ok else "cycle"
-                        done[sel[exited][gone]] = True
+                    node[ex] = walk.succ[node[ex]]
+                    goal = walk.goal[node[ex]]
+                    won[ex[goal]] = True
+                    why[ex[goal]] = "goal"
+                    done[sel[exited][goal]] = True
+                    on = ex[~goal]
+                    c2 = meta[node[on]]
+                    runs[on] += 1
+                    cur[on] = c2
+                    t[on] = 0
+                    gone = (runs[on] > walk.n_nodes) | (c2 < 0)
+                    why[on[gone]] = np.where(c2[gone] < 0, "no subsystem", "cycle")
+                    done[sel[exited][~goal][gone]] = True
                 why[rows[failed]] = "failure"
                 late = ~exited & (t[rows] >= horizon[c])
                 why[rows[late & ~failed]] = "horizon"

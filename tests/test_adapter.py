@@ -24,6 +24,7 @@ from hlm.io import parse_model
 from hlm.model import Condition
 from hlm.regions import Ball, Region
 from learning.adapter import EnvCopies, GymAdapter, condition_contains, sample_condition
+from learning.planning import ReachPlanner
 from learning.rollouts import estimate_counts, run_composed
 from learning.subtask import SubtaskEnv
 from learning.tasks import subsystem_tasks
@@ -94,7 +95,8 @@ def test_composed_rollouts_are_the_product_of_the_legs() -> None:
     hlm = build_hlm(MODEL)
     tasks = subsystem_tasks(MODEL)
     meta = [0 if s.available == (0,) else 1 if s.available == (1,) else None for s in hlm.states]
-    done = run_composed(CHAIN, hlm, tasks, meta, {"c0": Push(), "c1": Push()}, 3000, seed=2,
+    walk = ReachPlanner(hlm).walk(meta)
+    done = run_composed(CHAIN, walk, tasks, MODEL.initial, {"c0": Push(), "c1": Push()}, 3000, seed=2,
                         batch=128, keep_paths=3)
     assert done.route == ("c0", "c1") and done.trials == 3000
     assert within(done.successes, 3000, (11 / 16) ** 2)
@@ -102,7 +104,7 @@ def test_composed_rollouts_are_the_product_of_the_legs() -> None:
     assert set(done.outcomes) <= {"goal", "horizon"}
     for path, why in zip(done.paths, done.outcomes, strict=True):
         assert (path[-1] == 4) == (why == "goal")
-    missing = run_composed(CHAIN, hlm, tasks, meta, {"c0": Push()}, 200, seed=2)
+    missing = run_composed(CHAIN, walk, tasks, MODEL.initial, {"c0": Push()}, 200, seed=2)
     assert missing.successes == 0  # c1 has no policy: every rollout stops at the middle
 
 

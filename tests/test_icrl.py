@@ -39,6 +39,7 @@ from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, GridWorldEnv, opti
 from learning.estimate import TabularPolicy, exact_values
 from learning.evaluation import CompositeCounts, composite_rollouts, evaluate
 from learning.icrl import ICRLRun
+from learning.planning import ReachPlanner
 from learning.progress import SubsystemProgress
 from learning.run_folder import RunError, RunFolder, read_log
 from learning.tasks import subsystem_tasks
@@ -212,7 +213,7 @@ def test_composite_rollouts_are_the_environment_stepped_by_hand(env_name: str) -
     meta = max_reach_graph(hlm, {n: 0.9 if n in route else 0.0 for n in hlm.subsystems}).policy
     outcomes = []
     for seed in range(25):
-        one = composite_rollouts(world, hlm, meta, policies, 1, seed)
+        one = composite_rollouts(world, hlm.model, ReachPlanner(hlm).walk(meta), policies, 1, seed)
         ok, steps = reference_composite(world, hlm, meta, policies, seed)
         assert (one.successes == 1, one.steps) == (ok, steps), seed
         outcomes.append(ok)
@@ -226,7 +227,7 @@ def test_composite_success_is_the_product_of_the_exact_values() -> None:
     values = {n: exact_values(policies[n], s, world.mdp()).value for n, s in subs.items()}
     meta = max_reach_graph(hlm, {**values, "b1": 0.0}).policy  # force route A through the nook
     predicted = values["a1"] * values["a2"]
-    counts = composite_rollouts(world, hlm, meta, policies, 20_000, seed=7)
+    counts = composite_rollouts(world, hlm.model, ReachPlanner(hlm).walk(meta), policies, 20_000, seed=7)
     assert counts.route == ("a1", "a2")
     lo, hi = counts.interval(0.999)
     assert lo <= predicted <= hi
@@ -240,7 +241,8 @@ def test_a_step_limit_truncates_the_same_composed_rollouts() -> None:
     meta = max_reach_graph(hlm, {n: 1.0 if n.startswith("a") else 0.0 for n in subs}).policy
 
     def run(m: int | None) -> CompositeCounts:
-        return composite_rollouts(world, hlm, meta, policies, 2000, seed=3, max_steps=m)
+        return composite_rollouts(world, hlm.model, ReachPlanner(hlm).walk(meta), policies, 2000, seed=3,
+                                  max_steps=m)
 
     free = run(None)
     assert free.route == ("a1", "a2") and free.successes > 1600  # a2's exact value: 0.874
@@ -497,9 +499,10 @@ def test_fast_scenario_measurement_agrees_with_the_prediction(fast_run: ICRLRun)
         lo, hi = CompositeCounts(m["successes"], m["trials"], 0, ()).interval(level)
         assert lo <= r["predicted"] <= hi, r["iteration"]
     last = fast_run.records[-1]
-    hlm = fast_run.hlm
-    meta = max_reach_graph(hlm, last["estimates"]).policy
-    big = composite_rollouts(fast_run.world, hlm, meta, fast_run.policies, 3000, seed=99)
+    planner = fast_run.planner
+    meta = planner.best(last["estimates"]).policy
+    big = composite_rollouts(fast_run.world, fast_run.model_spec, planner.walk(meta), fast_run.policies, 3000,
+                             seed=99)
     lo, hi = big.interval(0.99)
     assert lo <= last["predicted"] <= hi
 

@@ -31,6 +31,7 @@ from learning.advice import OPTIMUM_TOL, Cap, infeasible_advice
 from learning.config import ICRLConfig, PPOConfig
 from learning.envs.gridworld import optimal_values
 from learning.icrl import ICRLRun
+from learning.planning import ReachPlanner
 from learning.run_folder import RunError
 from learning.tasks import SubsystemTask, subsystem_tasks
 from learning.worlds import get_world
@@ -161,7 +162,7 @@ def test_advice_names_the_binding_shortfall_and_never_asks_beyond_an_optimum() -
     best = optima(keydoor().adapter().explicit_mdp())
     caps = {"fetch_key": Cap(best["fetch_key"] - 4e-5, "n_max", 40_960, best["fetch_key"]),
             "to_door": Cap(0.931, "n_max", 40_960, best["to_door"])}
-    message = infeasible_advice(hlm, 0.9, caps, best)
+    message = infeasible_advice(ReachPlanner(hlm), 0.9, caps, best)
     # to_goal is uncapped: it counts at its optimum, not at 1
     under = best["fetch_key"] - 4e-5
     assert message.startswith("under the caps the best achievable probability is "
@@ -176,7 +177,7 @@ def test_advice_names_the_binding_shortfall_and_never_asks_beyond_an_optimum() -
     assert tries[1] == "fetch_key (optimum 0.9632) is at its optimum already"
     # further below its optimum, fetch_key is told it cannot lift the task alone, not asked for more
     caps["fetch_key"] = replace(caps["fetch_key"], value=0.96)
-    again = infeasible_advice(hlm, 0.9, caps, best)
+    again = infeasible_advice(ReachPlanner(hlm), 0.9, caps, best)
     assert ("fetch_key alone cannot lift it: no policy of it reaches more than 0.9632 (now 0.96)"
             in again)
     assert [n for n, _ in asked(again)] == ["to_door"]
@@ -190,7 +191,7 @@ def test_advice_when_no_single_subsystem_can_lift_the_task() -> None:
     best = optima(keydoor().adapter().explicit_mdp())
     caps = {"fetch_key": Cap(0.95, "n_max", 40_960), "to_door": Cap(0.94, "n_max", 40_960),
             "to_goal": Cap(0.98, "plateau", 8_192)}
-    message = infeasible_advice(hlm, 0.9, caps, best)
+    message = infeasible_advice(ReachPlanner(hlm), 0.9, caps, best)
     assert asked(message) == []
     at_optima = max_reach_graph(hlm, best).value
     assert at_optima >= 0.9
@@ -213,7 +214,7 @@ def test_advice_when_no_policies_can_meet_the_threshold() -> None:
     threshold = 0.91
     assert at_optima < threshold  # 0.90648: the optima's product
     caps = {"fetch_key": Cap(0.96, "n_max", 40_960)}
-    message = infeasible_advice(hlm, threshold, caps, best)
+    message = infeasible_advice(ReachPlanner(hlm), threshold, caps, best)
     assert asked(message) == []
     assert ("no policies meet the threshold: with every subsystem at its optimum the best is "
             f"{upper_sig(at_optima, 4)}") in message
@@ -227,7 +228,7 @@ def test_advice_on_a_subsystem_capped_at_its_optimum() -> None:
             "fetch_key": Cap(best["fetch_key"], "optimal", 8_192, best["fetch_key"]),
             "to_goal": Cap(best["to_goal"], "optimal", 8_192, best["to_goal"])}
     threshold = best["fetch_key"] * best["to_goal"] * (at + best["to_door"]) / 2
-    message = infeasible_advice(hlm, threshold, caps, best)
+    message = infeasible_advice(ReachPlanner(hlm), threshold, caps, best)
     (name, value), = asked(message)
     assert name == "to_door" and at < value <= float(upper_sig(best["to_door"], 4))
     assert f"within {OPTIMUM_TOL:g} of its optimum {upper_sig(best['to_door'], 4)}, so not trained further" \

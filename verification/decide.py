@@ -69,3 +69,21 @@ def product_at_least(factors: Iterable[Number], threshold: Number) -> bool:
     for f in fs:
         value *= float(exact_of(f)) if isinstance(f, str) else float(f)
     return at_least(value, threshold, lambda: exact_product(fs))
+
+
+def least_meeting(meets: Callable[[float], bool], tol: float = 1e-9) -> float | None:
+    """The least x in [0, 1] with ``meets(x)``, for a ``meets`` that is monotone (once true, true for
+    every larger x): the upper end of a bisection bracket narrower than ``tol``, so it does meet;
+    0 if 0 does, None if even 1 does not. Complexity: O(log(1 / tol)) calls of ``meets``."""
+    if not meets(1.0):
+        return None
+    if meets(0.0):
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while hi - lo > tol:
+        mid = (lo + hi) / 2
+        if meets(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi

@@ -33,7 +33,7 @@ from scipy.sparse.csgraph import dijkstra
 from hlm.build import HighLevelModel, ParamValues
 from hlm.errors import ParameterError, did_you_mean
 from hlm.numbers import exact_of
-from verification.decide import Number, at_least
+from verification.decide import Number, at_least, least_meeting
 from verification.mdp import SparseMDP, max_reach_interval_iteration
 
 Method = Literal["graph", "graph-python", "value-iteration"]
@@ -200,18 +200,7 @@ def needed_value(hlm: HighLevelModel, params: ParamValues, name: str, threshold:
         p[c] = x
         return max_reach_graph(hlm, p).meets(threshold)
 
-    if not meets(1.0):
-        return None
-    if meets(0.0):
-        return 0.0
-    lo, hi = 0.0, 1.0
-    while hi - lo > tol:
-        mid = (lo + hi) / 2
-        if meets(mid):
-            hi = mid
-        else:
-            lo = mid
-    return hi
+    return least_meeting(meets, tol)
 
 
 def max_reach_graph_python(hlm: HighLevelModel, params: ParamValues) -> ReachabilityResult:

@@ -21,11 +21,14 @@ the task with probability >= V(L), and no other subsystem lies on a path of posi
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order
 
 from hlm.errors import ParameterError
+from hlm.model import RolloutCounts
 from verification.bounds import BoundMethod, check_bound, confidence_delta
 from verification.certify import (
     Certificate,
@@ -56,8 +59,21 @@ def relevant_task_subsystems(product: Product) -> tuple[int, ...]:
 
 
 def certify_task(product: Product, confidence: float, bound: BoundMethod = "clopper-pearson", *,
-                 split: Split = "bonferroni", accept_pooled: bool = False) -> Certificate:
-    """Certified lower bound on the task's probability from the model file's counts (module docstring).
+                 split: Split = "bonferroni", accept_pooled: bool = False,
+                 rollouts: Mapping[str, Sequence[RolloutCounts]] | None = None,
+                 exact: Mapping[str, float] | None = None) -> Certificate:
+    """Certified lower bound on the task's probability from rollout counts (module docstring).
+
+    Args:
+        product: The product of the labelled HLM and the task's automaton.
+        confidence: 1 - alpha.
+        bound: The one-sided bound per entry state.
+        split: How alpha is split over the relevant subsystems.
+        accept_pooled: As :func:`verification.certify.certify`.
+        rollouts: Counts per subsystem name (default: the model file's); a subsystem left out gets
+            lower bound 0 (an ICRL run passes the counts it measured).
+        exact: Exact values (minimum over entry states) by name that need no share of alpha
+            (default: the model file's ``exact_values``; an ICRL run passes those it measured).
 
     Raises:
         ParameterError: A failure can satisfy the task (the value is then not monotone in the
@@ -71,8 +87,18 @@ def certify_task(product: Product, confidence: float, bound: BoundMethod = "clop
         raise ParameterError("a failure can satisfy this task, so its probability is not monotone in the "
                              "subsystems' success probabilities: --confidence needs a task that no failure "
                              "satisfies")
-    exact, notes = exact_infima(spec)
-    rollouts = {s.name: s.rollouts for s in spec.subsystems}
+    if exact is None:
+        exact, notes = exact_infima(spec)
+    else:
+        unknown = [n for n in exact if n not in hlm.index]
+        if unknown:
+            raise ParameterError(f"unknown subsystem '{unknown[0]}'")
+        exact, notes = dict(exact), ()
+        hlm.params({n: exact.get(n, 0.0) for n in hlm.subsystems})  # validates the values
+    if rollouts is None:
+        rollouts = {s.name: s.rollouts for s in spec.subsystems}
+    elif unknown := [n for n in rollouts if n not in hlm.index]:
+        raise ParameterError(f"unknown subsystem '{unknown[0]}'")
     has_counts = {n for n, rs in rollouts.items() if sum(r.trials for r in rs) > 0}
     candidates = relevant_task_subsystems(product)
     covered = tuple(hlm.subsystems[c] for c in candidates
