@@ -158,7 +158,8 @@ def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies
     (:class:`learning.planning.MetaWalk`: an HLM state, or a product state of a
     task) runs until it reaches its exit set (then the walk moves to the
     node's successor: a goal node ends the rollout as a success), lava or its
-    horizon (failures). A rollout also fails where the walk has no subsystem,
+    horizon (failures), or enters the subsystem's avoid set (a failure). A rollout also fails
+    where the walk has no subsystem,
     after more subsystem runs than the walk has nodes (a cycle), or after
     ``max_steps`` environment steps in all (None: no limit beyond the
     horizons). All rollouts advance together on the world's table; each step
@@ -185,9 +186,11 @@ def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies
     cum = np.zeros((n_sub, n_states, N_ACTIONS))
     cum[:, :, :] = 1.0
     exit_mask = np.zeros((n_sub, n_states), dtype=bool)
+    avoid_mask = np.zeros((n_sub, n_states), dtype=bool)
     live_idx = np.array([index(x) for x in world.live_states], dtype=np.int64)
     for k, sub in enumerate(subs):
         exit_mask[k, [index(x) for x in sub.exit_states]] = True
+        avoid_mask[k, [index(x) for x in sub.avoid_states]] = True
         policy = tables.get(sub.name)
         if policy is not None:
             act[k, live_idx] = policy.actions(world.live_states)
@@ -240,7 +243,7 @@ def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies
                 cur[idx] = np.where(ok, nxt_sub, -1)
                 t[idx] = 0
                 done[go_on[~ok]] = True
-        dead = world.table.failure[nxt] & ~exited
+        dead = (world.table.failure[nxt] | avoid_mask[c, nxt]) & ~exited
         timeout = ~exited & (t[active] >= horizon[c])
         done |= dead | timeout
         if max_steps is not None and steps_taken >= max_steps:

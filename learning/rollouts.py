@@ -179,10 +179,10 @@ def run_composed(adapter: EnvAdapter, walk: MetaWalk, tasks: Sequence[SubsystemT
     """The composed system from ``initial``: the walk's subsystem runs to its exit, and so on.
 
     The walk (:class:`learning.planning.MetaWalk`) is the meta-policy node by node (HLM states, or a
-    task's product states). A rollout succeeds at a goal node; it fails in a failure state, at a
-    subsystem's horizon, where the walk (or a policy) has no subsystem, after more subsystem runs
-    than the walk has nodes (a cycle), or after ``max_steps`` steps in all (None: no limit beyond
-    the horizons).
+    task's product states). A rollout succeeds at a goal node; it fails in a failure state, in the
+    running subsystem's avoid set, at a subsystem's horizon, where the walk (or a policy) has no
+    subsystem, after more subsystem runs than the walk has nodes (a cycle), or after ``max_steps``
+    steps in all (None: no limit beyond the horizons).
     """
     n = _check_positive(n_rollouts, "n_rollouts")
     width = min(_check_positive(batch, "batch"), n)
@@ -234,6 +234,9 @@ def run_composed(adapter: EnvAdapter, walk: MetaWalk, tasks: Sequence[SubsystemT
                 assert exit_condition is not None  # subsystem_tasks sets it
                 exited = adapter.contains(exit_condition, now)
                 failed = adapter.is_failure(now) & ~exited
+                avoid = tasks[c].avoid_condition
+                if avoid is not None:
+                    failed |= adapter.contains(avoid, now) & ~exited
                 if exited.any():
                     ex = rows[exited]
                     node[ex] = walk.succ[node[ex]]

@@ -1,0 +1,50 @@
+"""The composed system fails a subsystem's run where it enters that subsystem's avoid set.
+
+On the ring of :mod:`tests.test_avoid` (a one-subsystem task whose short route to the exit crosses
+the avoid cell): the straight policy never succeeds, the long route succeeds with its exact value
+q^9, on the gridworld's table (:func:`learning.evaluation.composite_rollouts`) and through the
+adapter (:func:`learning.rollouts.run_composed`) alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from hlm.build import build_hlm
+from hlm.io import parse_model
+from learning.evaluation import composite_rollouts
+from learning.planning import ReachPlanner
+from learning.rollouts import run_composed
+from learning.tasks import subsystem_tasks
+
+from .test_avoid import LOOP, MODEL_TEXT, SLIP, Q, grid_world, policy
+
+SPEC = parse_model(MODEL_TEXT)
+PLANNER = ReachPlanner(build_hlm(SPEC))
+WALK = PLANNER.walk(PLANNER.best({"go": 1.0}).policy)
+
+
+def within(successes: int, n: int, p: float) -> bool:
+    return abs(successes / n - p) < 4 * (p * (1 - p) / n) ** 0.5 + 1e-12
+
+
+def test_the_composed_system_on_the_table_fails_in_the_avoid_set() -> None:
+    world = grid_world(SLIP)
+    assert WALK.route == ("go",)
+    straight = composite_rollouts(world, SPEC, WALK, {"go": policy({})}, 500, seed=1)
+    assert straight.successes == 0
+    loop = composite_rollouts(world, SPEC, WALK, {"go": policy(LOOP)}, 2000, seed=1)
+    assert within(loop.successes, 2000, Q ** 9)
+    free = replace(SPEC, subsystems=tuple(replace(s, avoid=None) for s in SPEC.subsystems))
+    free_straight = composite_rollouts(world, free, WALK, {"go": policy({})}, 2000, seed=1)
+    assert within(free_straight.successes, 2000, Q ** 2)
+
+
+def test_the_composed_system_through_the_adapter_fails_in_the_avoid_set() -> None:
+    world = grid_world(0.0)
+    tasks = subsystem_tasks(SPEC)
+    straight = run_composed(world, WALK, tasks, SPEC.initial, {"go": policy({})}, 50, seed=0, keep_paths=1)
+    assert straight.successes == 0 and straight.outcomes == ("failure",)
+    assert run_composed(world, WALK, tasks, SPEC.initial, {"go": policy(LOOP)}, 50, seed=0).successes == 50
+    free = [replace(t, avoid_states=(), avoid_condition=None) for t in tasks]
+    assert run_composed(world, WALK, free, SPEC.initial, {"go": policy({})}, 50, seed=0).successes == 50
