@@ -147,6 +147,13 @@ class _Graph:
         out._index(np.flatnonzero(mask))
         return out
 
+    def subgraph(self, edges: np.ndarray) -> _Graph:
+        """The graph of the edges ``edges`` only, numbered 0, 1, ... in that order (same states)."""
+        out = copy.copy(self)
+        out.src, out.dst, out.sub = self.src[edges], self.dst[edges], self.sub[edges]
+        out._index(np.arange(edges.size))
+        return out
+
     def _index(self, edges: np.ndarray) -> None:
         """The pair and adjacency arrays of the edges ``edges`` (indices into src, dst, sub)."""
         n, src, dst = self.n, self.src, self.dst
@@ -162,15 +169,24 @@ class _Graph:
         self._ends = np.append(self._starts[1:], order.size)
         self._pair_key = key if self._simple else key[first]
         pair_src, pair_dst = self._pair_key // n, self._pair_key % n
-        self._fwd_indptr = np.searchsorted(pair_src, np.arange(n + 1))
+        #: Edges leaving state s: out_edges[out_ptr[s]:out_ptr[s + 1]].
+        self.out_edges = order
+        self.out_ptr = (np.searchsorted(pair_src, np.arange(n + 1)) if self._simple
+                        else np.searchsorted(src[order], np.arange(n + 1)))
+        # A graph of few edges runs Dijkstra on its own states only (numbered in increasing order).
+        self._states: np.ndarray | None = None
+        m = n
+        if 4 * order.size < n:
+            self._states = np.unique(np.concatenate([pair_src, pair_dst, [self.source, self.goal]]))
+            pair_src, pair_dst = (np.searchsorted(self._states, a) for a in (pair_src, pair_dst))
+            m = self._states.size
+        self._m = m
+        self._fwd_indptr = np.searchsorted(pair_src, np.arange(m + 1))
         self._fwd_indices = pair_dst
         rev = np.argsort(pair_dst, kind="stable")  # by (dst, src): pairs are sorted by src
         self._rev = rev
-        self._rev_indptr = np.searchsorted(pair_dst[rev], np.arange(n + 1))
+        self._rev_indptr = np.searchsorted(pair_dst[rev], np.arange(m + 1))
         self._rev_indices = pair_src[rev]
-        #: Edges leaving state s: out_edges[out_ptr[s]:out_ptr[s + 1]].
-        self.out_edges = order
-        self.out_ptr = self._fwd_indptr if self._simple else np.searchsorted(src[order], np.arange(n + 1))
 
     def _pair_weights(self, weight: np.ndarray) -> np.ndarray:
         per_edge: np.ndarray = weight[self._order]
@@ -191,15 +207,24 @@ class _Graph:
         self._calls[0] += 1
         data = self._pair_weights(weight)
         if reverse:
-            shape = (data[self._rev], self._rev_indices, self._rev_indptr)
+            arrays = (data[self._rev], self._rev_indices, self._rev_indptr)
         else:
-            shape = (data, self._fwd_indices, self._fwd_indptr)
-        graph = sp.csr_matrix(shape, shape=(self.n, self.n))
-        if predecessors:
-            dist, pred = dijkstra(graph, directed=True, indices=start, limit=limit,
-                                  return_predecessors=True)
-            return np.asarray(dist), np.asarray(pred)
-        return np.asarray(dijkstra(graph, directed=True, indices=start, limit=limit)), None
+            arrays = (data, self._fwd_indices, self._fwd_indptr)
+        graph = sp.csr_matrix(arrays, shape=(self._m, self._m))
+        states = self._states
+        if states is not None:
+            start = int(np.searchsorted(states, start))
+        out = dijkstra(graph, directed=True, indices=start, limit=limit, return_predecessors=predecessors)
+        dist, pred = (np.asarray(out[0]), np.asarray(out[1])) if predecessors else (np.asarray(out), None)
+        if states is None:
+            return dist, pred
+        full = np.full(self.n, np.inf)
+        full[states] = dist
+        if pred is None:
+            return full, None
+        full_pred = np.full(self.n, -9999, dtype=np.int64)
+        full_pred[states] = np.where(pred >= 0, states[np.maximum(pred, 0)], -9999)
+        return full, full_pred
 
     def to_goal(self, weight: np.ndarray, limit: float = math.inf) -> np.ndarray:
         """Shortest distance from every state to the goal (inf where unreachable or beyond ``limit``)."""
@@ -353,46 +378,63 @@ def _useful(graph: _Graph, lower: np.ndarray, upper: np.ndarray, lam_lo: float, 
     """Edges on some walk of ``graph`` that may beat ``cut`` with its level in [lam_lo, lam_hi].
 
     ``best`` is the incumbent's cost (>= ``cut``). A walk W with its level in
-    the window and F(W) < best has, on every prefix, Lagrangian weight below
-    best + mu * budget, cost (at lam_lo) below best and resource (at lam_hi)
-    at most budget: the forward Dijkstra runs stop there, and the reverse ones
-    run on the edges such prefixes reach (for the random HLMs of the
-    benchmark a few hundred states, not 10^5). Every other walk has F >= best,
-    so leaving it out of the returned bound changes nothing once that bound
-    is capped at the incumbent.
+    the window and F(W) < best has Lagrangian weight below best + mu * budget,
+    cost (at lam_lo) below best and resource (at lam_hi) at most budget, and
+    so has each of its edges (the least such sum of a walk through the edge,
+    by a forward and a reverse Dijkstra): the three tests run in turn, each on
+    the edges the ones before leave, and each Dijkstra stops at its limit
+    (:func:`_prune`). Every other walk has F >= best, so leaving it out of the
+    returned bound changes nothing once that bound is capped at the incumbent.
 
     Returns the mask (within ``among``, the edges of a restricted graph, if
     given), the smallest bound (or inf, where it is >= ``best`` anyway) of a
     walk through an edge of ``among`` left out, the edges' window weights w,
     and the bounds from every state to the goal: Lagrangian (by w, less
-    mu * budget), resource and cost.
+    mu * budget), resource and cost (inf where they exceed the limits).
     """
     q_lo, q_hi = np.clip(lam_lo, lower, upper), np.clip(lam_hi, lower, upper)
     w = _window_weights(mu, lower, q_lo, q_hi)
     r = -np.log(q_hi)
     c = q_lo - lower
-    limit_w, limit_c, limit_r = _within(best + mu * budget), _within(best), _within(budget + _EPS)
-    src, dst = graph.src, graph.dst
-    head_w = graph.from_source(w, limit_w)[src] + w
-    head_c = graph.from_source(c, limit_c)[src] + c
-    head_r = graph.from_source(r, limit_r)[src] + r
-    reach = (head_w <= limit_w) & (head_c <= limit_c) & (head_r <= limit_r)
-    if among is not None:
-        reach &= among  # edges of the whole graph not in the restricted one
-    edges = np.flatnonzero(reach)
-    # The reverse runs on the edges reached; on (nearly) all of them, reindexing would cost more.
-    near = graph.restricted(reach) if 2 * edges.size < graph.out_edges.size else graph
-    h_lagrange = near.to_goal(w, limit_w) - mu * budget
-    h_res = near.to_goal(r, limit_r)
-    h_cost = near.to_goal(c, limit_c)
-    heads = dst[edges]
+    keep = np.ones(graph.src.size, dtype=bool) if among is None else among
+    head_w, to_w, keep, near = _prune(graph, w, _within(best + mu * budget), keep)
+    head_c, h_cost, keep, near = _prune(near, c, _within(best), keep)
+    head_r, h_res, keep, _ = _prune(near, r, _within(budget + _EPS), keep)
+    h_lagrange = to_w - mu * budget
+    edges = np.flatnonzero(keep)
+    heads = graph.dst[edges]
     reached = np.maximum(head_w[edges] + h_lagrange[heads], head_c[edges] + h_cost[heads])
     reached[head_r[edges] + h_res[heads] > budget + _EPS] = np.inf
-    value = np.full(src.size, np.inf)
+    value = np.full(graph.src.size, np.inf)
     value[edges] = reached
     mask = value < cut
-    floor = float(reached[reached >= cut].min()) if (reached >= cut).any() else math.inf
+    out = reached[reached >= cut]
+    floor = float(out.min()) if out.size else math.inf
     return mask, floor, w, h_lagrange, h_res, h_cost
+
+
+def _prune(graph: _Graph, weight: np.ndarray, limit: float, among: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _Graph]:
+    """The edges of ``among`` on some walk from the initial state to the goal of weight <= ``limit``.
+
+    Returns, per edge, the distance from the initial state to its head over
+    it (inf beyond the limit); per state, the distance to the goal (on the
+    edges reached from the initial state within the limit; inf beyond it);
+    the edges kept; and the graph restricted to them (``graph`` itself where
+    that would keep most of its edges).
+    """
+    src, dst = graph.src, graph.dst
+    head = graph.from_source(weight, limit)[src] + weight
+    reached = among & (head <= limit)
+    # Reverse from the goal on the edges reached only; on (nearly) all of them reindexing costs more.
+    n_reached = int(np.count_nonzero(reached))
+    near = graph.restricted(reached) if 2 * n_reached < graph.out_edges.size else graph
+    to_goal = near.to_goal(weight, limit)
+    kept = reached & (head + to_goal[dst] <= limit)
+    n_kept = int(np.count_nonzero(kept))
+    if n_kept < n_reached or near is graph:
+        near = graph.restricted(kept) if 2 * n_kept < graph.out_edges.size else graph
+    return head, to_goal, kept, near
 
 
 class _Bag:
@@ -451,15 +493,18 @@ def _label_search(graph: _Graph, inc: _Incumbent, lower: np.ndarray, upper: np.n
     # The grid: the bounds of the edges that walks better than the cut may use, between the
     # ends of the window; then the same once more with the window's sharper weights.
     mask, floor = _useful(graph, lower, upper, threshold, 1.0, budget, mu, cut, inc.cost)[:2]
-    # Walks through an edge left out are accounted for by ``floor``: from here on, shortest
-    # paths run on the edges left (far fewer; their distances only grow, bounds stay sound).
-    graph = graph.restricted(mask)
-    grid = np.unique(np.concatenate([lower[mask], upper[mask], [threshold, 1.0]]))
+    # Walks through an edge left out are accounted for by ``floor``: from here on, the search
+    # runs on the graph of the edges left (far fewer; its distances only grow, bounds stay
+    # sound), renumbered: edge i here is edge kept[i] of the whole graph.
+    kept = np.flatnonzero(mask)
+    graph = graph.subgraph(kept)
+    lower, upper = lower[kept], upper[kept]
+    grid = np.unique(np.concatenate([lower, upper, [threshold, 1.0]]))
     grid = grid[(grid >= threshold) & (grid <= 1.0)]
     bottom, top, ruled = _window(graph, grid, lower, upper, threshold, budget, mu, cut)
     lam_lo, lam_hi = float(grid[bottom]), float(grid[top])
     mask, dropped, w, h_lagrange, h_res, h_cost = _useful(graph, lower, upper, lam_lo, lam_hi,
-                                                          budget, mu, cut, inc.cost, mask)
+                                                          budget, mu, cut, inc.cost)
     floor = min(floor, ruled, dropped)
     lam = np.unique(np.concatenate([lower[mask], upper[mask], [lam_lo, lam_hi]]))
     lam = lam[(lam >= lam_lo) & (lam <= lam_hi)]
@@ -468,6 +513,11 @@ def _label_search(graph: _Graph, inc: _Incumbent, lower: np.ndarray, upper: np.n
         return min(floor, inc.cost), True, 0
     edges_by_state = graph.out_edges[mask[graph.out_edges]]
     out_ptr = np.searchsorted(graph.src[edges_by_state], np.arange(graph.n + 1))
+    # What an edge adds to a label: (cost, resource) at every grid level, interleaved.
+    q = np.clip(lam, lower[:, None], upper[:, None])
+    step = np.empty((lower.size, k, 2))
+    np.subtract(q, lower[:, None], out=step[:, :, 0])
+    np.negative(np.log(q), out=step[:, :, 1])
     cols = np.arange(2 * k)
     # Label y: a walk from the initial state; rows[y] = (cost, resource) at lam[0], lam[1], ...
     rows = np.zeros((64, 2 * k))
@@ -497,12 +547,7 @@ def _label_search(graph: _Graph, inc: _Incumbent, lower: np.ndarray, upper: np.n
         if edges.size == 0:
             continue
         heads = dst[edges]
-        low = lower[edges, None]
-        q = np.clip(lam, low, upper[edges, None])
-        new = np.empty((edges.size, k, 2))
-        here = rows[x].reshape(k, 2)
-        np.add(here[:, 0], q - low, out=new[:, :, 0])
-        np.subtract(here[:, 1], np.log(q), out=new[:, :, 1])
+        new = rows[x].reshape(k, 2) + step[edges]
         ok = new[:, :, 1] + h_res[heads, None] <= budget + _EPS
         first = np.maximum(np.argmax(ok, axis=1) - 1, 0)  # lam[first] <= the least feasible level
         w_new = weight[x] + w[edges]
@@ -524,7 +569,7 @@ def _label_search(graph: _Graph, inc: _Incumbent, lower: np.ndarray, upper: np.n
                     walk.append(via[y])
                     y = parent[y]
                 walk.reverse()
-                inc.consider(graph.shortcut(walk))
+                inc.consider(kept[graph.shortcut(walk)].tolist())
                 cut = inc.cost - slack
                 continue
             row = new[j]

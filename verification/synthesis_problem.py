@@ -427,20 +427,29 @@ def path_specification(lower: np.ndarray, upper: np.ndarray, threshold: float
     log_t = math.log(threshold)
     # Water-filling: increase lam through the breakpoints lower_i (become free) and
     # upper_i (become fixed); between breakpoints sum log clip = fixed + n_free * log lam.
-    points = np.unique(np.concatenate([lower, upper]))
+    points = np.unique(np.concatenate([lower, upper])).tolist()
     lam = float(points[-1])
-    for lo, hi in itertools.pairwise(points.tolist()):
-        if hi <= 0.0:
-            continue
-        p_hi = np.clip(hi, lower, upper)
-        if np.sum(np.log(p_hi)) < log_t:
-            continue
+
+    def reaches(j: int) -> bool:
+        """Whether sum log clip(points[j]) >= log T: nondecreasing in j."""
+        return bool(np.sum(np.log(np.clip(points[j], lower, upper))) >= log_t)
+
+    # The first breakpoint hi = points[j], j >= 1, where the sum reaches log T, by bisection
+    # (O(L log L); points[j] > 0 for j >= 1, the points being distinct and >= 0).
+    if len(points) > 1 and reaches(len(points) - 1):
+        below, j = 0, len(points) - 1  # reaches(j); not reaches(i) for 1 <= i <= below
+        while j - below > 1:
+            mid = (below + j) // 2
+            if reaches(mid):
+                j = mid
+            else:
+                below = mid
+        lo, hi = points[j - 1], points[j]
         free = (lower <= lo) & (upper >= hi)
         fixed = np.sum(np.log(np.clip(hi, lower, upper)[~free]))
         n_free = int(free.sum())
         lam = float(math.exp((log_t - fixed) / n_free)) if n_free else float(hi)
         lam = min(max(lam, float(lo)), float(hi))
-        break
     p = np.clip(lam, lower, upper)
     # Raise lam by ulps until the exact product suffices, and the floating-point product the
     # reachability module reports does too (so the printed prediction is never below T).
