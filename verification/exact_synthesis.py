@@ -183,10 +183,13 @@ class _Graph:
         self._m = m
         self._fwd_indptr = np.searchsorted(pair_src, np.arange(m + 1))
         self._fwd_indices = pair_dst
-        rev = np.argsort(pair_dst, kind="stable")  # by (dst, src): pairs are sorted by src
-        self._rev = rev
-        self._rev_indptr = np.searchsorted(pair_dst[rev], np.arange(m + 1))
-        self._rev_indices = pair_src[rev]
+        # Pairs by (dst, src) (they are sorted by src): a stable counting sort by dst, which is
+        # what scipy's conversion to CSR does (3 times faster than a stable argsort here).
+        by_dst = sp.csr_matrix((np.ones(pair_dst.size, dtype=np.int8), (pair_dst, np.arange(pair_dst.size))),
+                               shape=(m, pair_dst.size))
+        self._rev = by_dst.indices
+        self._rev_indptr = by_dst.indptr
+        self._rev_indices = pair_src[self._rev]
 
     def _pair_weights(self, weight: np.ndarray) -> np.ndarray:
         per_edge: np.ndarray = weight[self._order]
@@ -625,11 +628,12 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int
     budget = -math.log(threshold) if threshold > 0.0 else math.inf
     # The reachability module decides infeasibility and triviality (exactly, at the threshold's
     # edge) at 0.1-0.3 s each on 10^5 states; one Dijkstra on -log p decides the clear cases.
-    if _clearly_reaches(graph, upper, budget) is not True:
+    feasible, witness = _clearly_reaches(graph, upper, budget)
+    if feasible is not True:
         infeasible = infeasible_result(problem, "exact", 0.0, 1)
         if infeasible is not None:
             return _timed(infeasible, t0)
-    if _clearly_reaches(graph, lower, budget) is not False:
+    if _clearly_reaches(graph, lower, budget)[0] is not False:
         trivial = trivial_result(problem, "exact", 0.0)
         if trivial is not None:
             return _timed(trivial, t0)
@@ -638,9 +642,12 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int
 
     def evaluate(mu: float) -> tuple[float, float, list[int]]:
         w, r = _weights(mu, lower, upper)
-        # The incumbent's path is a path: the shortest one is no longer, and Dijkstra can stop
-        # there (on the random DAGs it then settles a few hundred states, not 10^5).
-        found = graph.shortest(w, _within(float(np.sum(w[inc.path])))) if inc.path else None
+        # Any path to the goal (the incumbent's, the one most likely to reach T) is no shorter than
+        # the shortest, and Dijkstra can stop there (on the random DAGs and cyclic HLMs it then
+        # settles a few hundred states, not 10^5).
+        known = [p for p in (inc.path, witness) if p]
+        found = (graph.shortest(w, _within(min(float(np.sum(w[p])) for p in known))) if known
+                 else None)
         if found is None:
             found = graph.shortest(w)
         assert found is not None  # feasible, so the goal is reachable over edges with upper > 0
@@ -704,23 +711,25 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int
                            seconds=time.perf_counter() - t0, iterations=graph.calls + labels)
 
 
-def _clearly_reaches(graph: _Graph, p: np.ndarray, budget: float) -> bool | None:
-    """Whether some path's product of ``p`` (per edge) clearly exceeds exp(-budget), clearly falls
-    short of it, or None: too close to call in floating point (or budget is inf).
+def _clearly_reaches(graph: _Graph, p: np.ndarray, budget: float) -> tuple[bool | None, list[int]]:
+    """Whether some path's product of ``p`` (per edge) clearly exceeds exp(-budget) (True), clearly
+    falls short of it (False), or None: too close to call in floating point (or budget is inf);
+    and the path of the largest product (edge indices; empty if it falls short).
 
     The distance by -log p is within about n * 2^-53 (relative) of the exact minimum over the
     paths (of at most n edges), inside the margin of max(1e-9, 4 n 2^-52) (relative).
     """
     if not math.isfinite(budget):
-        return None
+        return None, []
     margin = max(1e-9, 4 * graph.n * 2.0**-52) * max(1.0, budget)
     with np.errstate(divide="ignore"):
-        dist = float(graph.to_goal(-np.log(p), budget + 2 * margin)[graph.source])
+        found = graph.shortest(-np.log(p), budget + 2 * margin)
+    if found is None:
+        return False, []
+    dist, path = found
     if dist < budget - margin:
-        return True
-    if dist > budget + margin:
-        return False
-    return None
+        return True, path
+    return (False if dist > budget + margin else None), path
 
 
 def _timed(result: SynthesisResult, t0: float) -> SynthesisResult:
