@@ -135,12 +135,13 @@ class MazeScene:
         rows: The map (``#`` wall, ``L`` lava, ``G`` goal, anything else floor), the top row first.
         conditions: The model's conditions, by name.
         subsystems: Per subsystem: its name, its entry conditions' names and its exit condition's.
-        target: The target condition's name.
+        target: The target condition's name ("" for a ``task:`` model).
         initial: The initial state (x, y, ...).
         route: The subsystems the meta-policy runs from the initial state.
         paths: Per rollout, the states it visited, the initial state first.
         outcomes: Per rollout, how it ended (:func:`learning.rollouts.run_composed`).
         title: The picture's title.
+        task: The formula of a ``task:`` model (its atoms drawn as conditions), or None.
     """
 
     rows: tuple[str, ...]
@@ -152,6 +153,7 @@ class MazeScene:
     paths: tuple[tuple[tuple[float, ...], ...], ...] = field(repr=False)
     outcomes: tuple[str, ...]
     title: str = ""
+    task: str | None = None
 
 
 def _pyplot() -> Any:
@@ -258,7 +260,8 @@ def draw_maze(scene: MazeScene, path: str | Path) -> Path:
     handles: list[Any] = [
         Line2D([], [], marker="*", color="black", mfc="gold", ms=12, ls="none", label="initial state"),
         Patch(facecolor="tab:blue", alpha=0.35, label="condition (position part)"),
-        Patch(facecolor="tab:green", alpha=0.35, label=f"target ({scene.target})"),
+        Patch(facecolor="tab:green", alpha=0.35, label=f"target ({scene.target})" if scene.task is None
+              else f"task {scene.task}"),
         Line2D([], [], color="black", lw=1.3, label="subsystem on the route"),
     ]
     if any(name not in scene.route for name, _, _ in scene.subsystems):
@@ -269,8 +272,10 @@ def draw_maze(scene: MazeScene, path: str | Path) -> Path:
                  ("G", (0.72, 0.90, 0.72), "goal cell (map)")) if ch in chars]
     for style in (*OUTCOME_STYLES.values(), OTHER_STYLE):
         if style in counts:
+            task_done = scene.task is not None and style == OUTCOME_STYLES["goal"]
+            what = "satisfied the task" if task_done else style[0]
             handles.append(Line2D([], [], color=style[1], marker=style[2], ms=5,
-                                  label=f"{style[0]}: {counts[style]}"))
+                                  label=f"{what}: {counts[style]}"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7, frameon=False)
     if scene.title:
         ax.set_title("\n".join(textwrap.wrap(scene.title, 70)), fontsize=8)
@@ -323,15 +328,17 @@ def composed_scene(run: str | Path, n_paths: int = 20, seed: int | None = None) 
                         keep_paths=n_paths)
     model = reopened.model_spec
     reached = sum(1 for o in comp.outcomes if o == "goal")
+    task = None if model.task is None else model.task.formula
     title = (f"{model.name} on {saved.world}: {len(comp.paths)} composed rollouts of the final meta-policy "
              f"(iteration {last.iteration}, {last.total_steps:,} training steps, route "
-             f"{' -> '.join(comp.route) or 'none'}; {reached} reached the target)")
+             f"{' -> '.join(comp.route) or 'none'}; {reached} "
+             f"{'reached the target' if task is None else 'satisfied the task'})")
     return MazeScene(
         rows=tuple(world.rows), conditions=dict(model.conditions),
         subsystems=tuple((s.name, tuple(s.entry), s.exit) for s in model.subsystems),
-        target=model.target, initial=tuple(float(v) for v in model.initial),  # type: ignore[union-attr]
+        target=model.target or "", initial=tuple(float(v) for v in model.initial),  # type: ignore[union-attr]
         route=comp.route, paths=tuple(tuple(tuple(float(v) for v in s) for s in p) for p in comp.paths),
-        outcomes=comp.outcomes, title=title)
+        outcomes=comp.outcomes, title=title, task=task)
 
 
 def plot_maze(run: str | Path, path: str | Path, n_paths: int = 20, seed: int | None = None) -> Path:
