@@ -9,9 +9,10 @@ and ``Pmax=? [ FORMULA ]``; ``--storm`` checks that export with Storm's LTL engi
 (exit 2) where the values differ by more than :data:`hlm_cli.check_report.AGREEMENT_TOL`.
 
 ``--synthesize`` decomposes the task on the product with shared parameters
-(:mod:`verification.task_synthesis`, McCormick branch-and-bound; the structural exact solver
-handles ``target:`` models only); ``--confidence`` certifies it from the file's counts and exact
-values on the product (:mod:`verification.task_certify`).
+(:mod:`verification.task_synthesis`: ``--solver exact``, the default, is the label search of
+:mod:`verification.task_exact_synthesis`; ``--solver minlp`` the McCormick branch-and-bound);
+``--confidence`` certifies it from the file's counts and exact values on the product
+(:mod:`verification.task_certify`).
 """
 
 from __future__ import annotations
@@ -152,9 +153,12 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
 
     synthesis = None
     if args.synthesize and threshold is not None:
+        if getattr(args, "seed_minlp", False):
+            raise UsageError("--seed-minlp seeds the minlp from the structural exact solver of target: "
+                             "models; a task: model's solvers are independent (--solver exact or minlp)")
         lower, upper, capped, estimated = model_bounds(model, hlm.subsystems, estimates=args.instantiate)
         synthesis = synthesize_task(product(), float(threshold), lower, upper, capped,
-                                    time_limit=args.time_limit)
+                                    time_limit=args.time_limit, solver=getattr(args, "solver", "exact"))
     cert = None
     if args.confidence is not None:
         cert = certify_task(product(), args.confidence, args.bound, accept_pooled=args.accept_pooled)
@@ -193,7 +197,8 @@ def _synthesis_doc(hlm: LabelledHLM, r: TaskSynthesisResult, estimated: np.ndarr
     route = [hlm.subsystems[c] for c in r.check.route()]
     spec = r.spec
     return {
-        "status": r.status, "solver": "minlp on the product (shared parameters)",
+        "status": r.status, "solver": ("exact" if r.solver == "exact" else "minlp")
+        + " on the product (shared parameters)",
         "objective": r.objective, "bound": r.bound, "gap": r.gap, "seconds": r.seconds, "nodes": r.nodes,
         "threshold": r.threshold, "route": route, "predicted": r.check.value,
         "binding_caps": list(r.binding_caps),
@@ -206,7 +211,8 @@ def _synthesis_doc(hlm: LabelledHLM, r: TaskSynthesisResult, estimated: np.ndarr
 
 def _print_synthesis(syn: dict[str, Any], w: Any) -> None:
     head = (f"\nsubtask specifications for P(task) >= {float(syn['threshold'])!r} ({syn['solver']}, "
-            f"{syn['seconds']:.3g} s, {syn['nodes']} nodes): ")
+            f"{syn['seconds']:.3g} s, {syn['nodes']} "
+            f"{'labels' if syn['solver'].startswith('exact') else 'nodes'}): ")
     if syn["status"] == "infeasible":
         caps = ", ".join(syn["binding_caps"]) or "none"
         w(head + f"infeasible: under the caps the best is {syn['predicted']:.10g}; binding caps: {caps}\n")

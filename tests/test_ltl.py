@@ -257,9 +257,10 @@ def _brute_force_objective(product: object, threshold: float, lower: np.ndarray,
 
 
 def test_task_synthesis_is_the_global_optimum_of_small_random_cases() -> None:
-    """Against enumeration of every simple product path, with shared parameters (a route through
-    a subsystem twice needs p^2): random models and formulas that no failure satisfies, until 25
-    of them needed a search (the rest are trivial or infeasible, checked too)."""
+    """The MINLP (McCormick branch-and-bound) against enumeration of every simple product path,
+    with shared parameters (a route through a subsystem twice needs p^2): random models and
+    formulas that no failure satisfies, until 25 of them needed a search (the rest are trivial or
+    infeasible, checked too)."""
     from verification.task_synthesis import synthesize_task
     rng = random.Random(7)
     solved = searched = 0
@@ -275,7 +276,7 @@ def test_task_synthesis_is_the_global_optimum_of_small_random_cases() -> None:
         upper = np.maximum(upper, lower)
         threshold = rng.choice([0.3, 0.5, 0.7])
         try:
-            res = synthesize_task(prod, threshold, lower, upper, upper < 1.0, time_limit=30)
+            res = synthesize_task(prod, threshold, lower, upper, upper < 1.0, time_limit=30, solver="minlp")
         except ParameterError:  # a failure satisfies this formula
             continue
         solved += 1
@@ -526,3 +527,74 @@ def test_of_parallel_subsystems_the_check_takes_the_likelier_and_the_first_on_ti
     assert result.value == 0.95 * 0.9
     faster = check_task(build_product(hlm), {**hlm.written_estimates(), "door_b": 0.96})
     assert [hlm.subsystems[c] for c in faster.route()] == ["door_b", "to_goal"]
+
+
+def test_the_exact_task_solver_is_the_global_optimum_and_agrees_with_the_minlp() -> None:
+    """The default solver (:mod:`verification.task_exact_synthesis`) against enumeration of every
+    simple product path (gap at most 1e-9, absolute, and a bound below the optimum) and, on every
+    fourth case, against the MINLP, on random models with one-state and two-state conditions
+    (shared entry sets, cycles: routes that run a subsystem twice) and random bounds."""
+    from verification.task_synthesis import _route_counts, synthesize_task
+    rng = random.Random(43)
+    nontrivial = repeated = crossed = infeasible = 0
+    for i, f in enumerate(_co_safe_formulas(500, seed=43)):
+        text = _random_model(rng, f) if i % 2 else _twin_model(rng, f)
+        try:
+            prod = build_product(build_labelled_hlm(parse_model(text)))
+        except ModelValidationError:  # a twin model whose exit sets are not composable
+            continue
+        if prod.failure_satisfies:
+            continue
+        n = len(prod.hlm.subsystems)
+        lower = np.array([rng.choice([0.0, 0.0, 0.3, 0.6, 0.8]) for _ in range(n)])
+        upper = np.maximum(np.array([rng.choice([1.0, 1.0, 0.99, 0.95, 0.9]) for _ in range(n)]), lower)
+        threshold = rng.choice([0.2, 0.35, 0.5, 0.7])
+        res = synthesize_task(prod, threshold, lower, upper, upper < 1.0)
+        expected = _brute_force_objective(prod, threshold, lower, upper)
+        if res.status == "infeasible":
+            assert expected == np.inf
+            infeasible += 1
+            continue
+        assert res.status == "optimal" and res.solver == "exact" and res.spec is not None
+        assert abs(res.objective - expected) <= 1e-9, (f, res.objective, expected)
+        assert res.bound <= expected + 1e-12 and res.gap <= 1e-9
+        assert res.check.holds(threshold)
+        if res.objective == 0:
+            continue
+        nontrivial += 1
+        counts = _route_counts(res.check)
+        repeated += counts is not None and int(counts.max()) > 1
+        if nontrivial % 4 == 0:
+            other = synthesize_task(prod, threshold, lower, upper, upper < 1.0, solver="minlp",
+                                    time_limit=30)
+            assert other.status == "optimal" and other.solver == "minlp"
+            assert abs(other.objective - res.objective) <= 1e-5 * max(1.0, res.objective) + 1e-9
+            assert other.bound <= res.objective + 1e-9 and res.bound <= other.objective + 1e-9
+            crossed += 1
+    assert nontrivial >= 50 and repeated >= 3 and crossed >= 12 and infeasible >= 5, \
+        (nontrivial, repeated, crossed, infeasible)
+
+
+def test_the_exact_task_solver_proves_a_bench_product_of_a_thousand_subsystems() -> None:
+    """A waypoint task on a random HLM with cycles of 10^3 subsystems (``bench/task_synthesis.py``):
+    optimal, gap at most 1e-9, and its specification meets the threshold on the product."""
+    import sys
+    sys.path.insert(0, str(ROOT / "bench"))
+    from task_synthesis import run
+    r = run("cyclic", 1000, 4, 0.5, 0, 1, False)
+    assert r["status"] == "optimal" and float(r["gap"]) <= 1e-9 and float(r["objective"]) > 0
+
+
+def test_the_task_solver_is_chosen_on_the_command_line(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    model = tmp_path / "m.yaml"
+    model.write_text(SEQUENCE)
+    for solver in ("exact", "minlp"):
+        assert check_main([str(model), "--synthesize", "--threshold", "0.9", "--solver", solver,
+                           "--json"]) == 0
+        syn = json.loads(capsys.readouterr().out)["synthesis"]
+        assert syn["solver"] == f"{solver} on the product (shared parameters)" and syn["status"] == "optimal"
+        assert syn["route"] == ["to_door", "to_goal"] and syn["predicted"] >= 0.9
+    assert check_main([str(model), "--synthesize", "--threshold", "0.9", "--solver", "minlp",
+                       "--seed-minlp"]) == 2
+    assert "--seed-minlp seeds the minlp from the structural exact solver" in capsys.readouterr().err

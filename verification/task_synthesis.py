@@ -21,13 +21,19 @@ path by :func:`weighted_specification` (for a fixed path with c run ``n_c`` time
 conditions of ``min sum p_c`` subject to ``sum n_c log p_c >= log T``). Every specification
 returned is re-checked on the product (:func:`verification.product.check_task`), and its exact
 product meets T.
+
+Two solvers: ``exact`` (the default, :mod:`verification.task_exact_synthesis`: a Lagrangian bound
+and a label search over simple product paths that counts repeated subsystems, to an absolute gap
+of 1e-9) and ``minlp`` (the McCormick branch-and-bound above, to a relative gap of ``rel_gap``).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -36,6 +42,9 @@ from verification.decide import product_at_least
 from verification.mccormick import branch_and_bound, form_from_rows
 from verification.product import Product, TaskResult, check_task
 from verification.synthesis_problem import ProgramRows, Status
+from verification.task_exact_synthesis import search
+
+TaskSolver = Literal["exact", "minlp"]
 
 
 @dataclass(frozen=True)
@@ -52,7 +61,8 @@ class TaskSynthesisResult:
         lower, upper, capped: The bounds the problem had.
         threshold: T.
         seconds: Wall time.
-        nodes: Branch-and-bound nodes solved.
+        nodes: Branch-and-bound nodes solved, or labels the exact search popped.
+        solver: ``exact`` or ``minlp``.
     """
 
     status: Status
@@ -67,6 +77,7 @@ class TaskSynthesisResult:
     threshold: float
     seconds: float
     nodes: int
+    solver: TaskSolver = "minlp"
 
     @property
     def gap(self) -> float:
@@ -162,8 +173,21 @@ def _route_counts(result: TaskResult) -> np.ndarray | None:
 
 def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper: np.ndarray,
                     capped: np.ndarray, *, time_limit: float | None = 60.0, node_limit: int = 100_000,
-                    rel_gap: float = 1e-6) -> TaskSynthesisResult:
+                    rel_gap: float = 1e-6, solver: TaskSolver = "exact", tol: float = 1e-9,
+                    max_labels: int = 2_000_000) -> TaskSynthesisResult:
     """The smallest specifications of a task's subsystems on the product (module docstring).
+
+    Args:
+        product: The product (no failure may satisfy its task).
+        threshold: T.
+        lower, upper: Bounds on every p_c (the estimates and the caps).
+        capped: Which upper bounds are caps (named when infeasible).
+        time_limit: Seconds either solver may search.
+        node_limit: Branch-and-bound nodes (``minlp``).
+        rel_gap: Relative gap (``minlp``).
+        solver: ``exact`` (default) or ``minlp``.
+        tol: Absolute gap (``exact``).
+        max_labels: Labels the exact search may pop.
 
     Raises:
         ParameterError: A failure can satisfy the task, or the bounds are inconsistent.
@@ -187,7 +211,8 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
         objective = float(np.sum(spec - lower)) if spec is not None else float("inf")
         return TaskSynthesisResult(status=status, spec=spec, objective=objective, bound=bound, check=check,
                                    binding_caps=binding, lower=lower, upper=upper, capped=capped,
-                                   threshold=threshold, seconds=time.perf_counter() - t0, nodes=nodes)
+                                   threshold=threshold, seconds=time.perf_counter() - t0, nodes=nodes,
+                                   solver=solver)
 
     at_caps = check_task(product, upper)
     if not at_caps.holds(threshold):
@@ -198,6 +223,9 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
     at_lower = check_task(product, lower)
     if at_lower.holds(threshold):
         return done("optimal", lower.copy(), at_lower, 0.0, 0)
+    if solver == "exact":
+        return _solve_exact(product, threshold, lower, upper, at_caps, done, time_limit=time_limit,
+                            tol=tol, max_labels=max_labels, t0=t0)
     rows, _ = program(product)
     form, p_cols = form_from_rows(rows, lower.astype(float), upper.astype(float), float(threshold))
 
@@ -206,7 +234,8 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
         if counts is None:
             return None
         used = np.flatnonzero(counts)
-        sol = weighted_specification(lower[used], upper[used], counts[used], float(threshold))
+        # the threshold as given (a number as written stays exact): priced as the check decides it
+        sol = weighted_specification(lower[used], upper[used], counts[used], threshold)
         if sol is None:
             return None
         spec = lower.copy()
@@ -220,3 +249,45 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
     if not check.holds(threshold):  # pragma: no cover - every incumbent is priced to meet T
         raise ParameterError(f"the specification found reaches the task with {check.value!r} < {threshold!r}")
     return done("optimal" if out.status == "optimal" else "limit", spec, check, out.bound, out.nodes)
+
+
+def _priced(lower: np.ndarray, upper: np.ndarray, counts: np.ndarray, threshold: float
+            ) -> np.ndarray | None:
+    """The cheapest specification on a path with these counts (every other subsystem at its
+    estimate), or None if even the caps fall short there."""
+    used = np.flatnonzero(counts)
+    sol = weighted_specification(lower[used], upper[used], counts[used], threshold)
+    if sol is None:
+        return None
+    spec = lower.copy()
+    spec[used] = sol
+    return spec
+
+
+def _solve_exact(product: Product, threshold: float, lower: np.ndarray, upper: np.ndarray,
+                 at_caps: TaskResult, done: Callable[..., TaskSynthesisResult], *,
+                 time_limit: float | None, tol: float, max_labels: int, t0: float) -> TaskSynthesisResult:
+    """:func:`synthesize_task` by the exact search (:mod:`verification.task_exact_synthesis`), its
+    first incumbent the route optimal at the caps."""
+    def price(counts: np.ndarray) -> float | None:
+        spec = _priced(lower, upper, counts, threshold)
+        return None if spec is None else float(np.sum(spec - lower))
+
+    incumbent = None
+    counts = _route_counts(at_caps)
+    if counts is not None:
+        obj = price(counts)
+        if obj is not None:
+            incumbent = (obj, counts, ())
+    out = search(product, threshold, lower, upper, price, incumbent=incumbent, tol=tol,
+                 time_limit=time_limit, max_labels=max_labels, t0=t0)
+    if out.counts is None:  # pragma: no cover - the caps meet T, so some path is feasible
+        raise ParameterError("the exact search found no path that meets the threshold under the caps")
+    spec = _priced(lower, upper, out.counts, threshold)
+    used = np.flatnonzero(out.counts)
+    # The path's exact product meets T (weighted_specification), and the path is a policy's path of
+    # successes from the initial state to a state of value 1: the task's maximum meets T exactly.
+    if spec is None or not product_at_least(_expanded(spec[used], out.counts[used]), threshold):
+        raise ParameterError("the best path found cannot be made to meet the threshold")  # pragma: no cover
+    check = check_task(product, spec)
+    return done("optimal" if out.status == "optimal" else "limit", spec, check, out.bound, out.labels)

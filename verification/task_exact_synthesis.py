@@ -1,0 +1,431 @@
+"""The exact solver of a task's decomposition on the product, with shared parameters.
+
+The problem (:mod:`verification.task_synthesis`): where no failure satisfies the task, a
+deterministic product policy's probability is the product of p_c along its path of successes to a
+state of value 1, a path that runs subsystem c ``n_c`` times needs ``p_c^n_c``, and some optimal
+policy follows a simple path of the product. So the optimum is
+
+    min over simple product paths pi of  F(n(pi)),
+    F(n) = min { sum_{c: n_c > 0} (p_c - lower_c) : sum_c n_c log p_c >= log T, lower <= p <= upper },
+
+F nondecreasing in every count; for a fixed path ``p_c = clip(mu n_c, lower_c, upper_c)``
+(:func:`verification.task_synthesis.weighted_specification`).
+
+Lower bounds. Dualising the threshold with a multiplier mu >= 0 (B = -log T), for every path
+
+    F(n) >= L(n, mu) = -mu B + sum_c g_c(n_c, mu),
+    g_c(k, mu) = min_{lower_c <= q <= upper_c} (q - lower_c) - mu k log q,
+
+g_c(0) = 0, g_c nondecreasing and concave in k (a minimum of functions affine in k), the minimiser
+``q = clip(mu k, lower_c, upper_c)``. A product edge cannot be charged g_c(1) per occurrence when c
+repeats (k g_c(1) >= g_c(k): that overestimates). A subsystem can occur twice on a walk only if some
+HLM state where it starts is reachable from its successor (they share a strongly connected
+component of the HLM's success graph); every other subsystem occurs at most once, and its edges are
+charged g_c(1), exactly. For a *repeatable* one, two valid charges:
+
+1. the last increment ``g_c(K_c) - g_c(K_c - 1)``, K_c the product states where c may run (a
+   bound on its occurrences on a simple path): by concavity every increment up to K_c is at
+   least that. A label keeps its prefix's exact value ``sum_c g_c(n_c)`` and adds these charges
+   for the rest (weak: the increments shrink fast);
+2. copy weights: give each of c's edges e a share ``alpha_e >= 0``, the shares of c summing to
+   1. As ``p_c - lower_c >= sum_{e used} alpha_e (p_c - lower_c)``, every path's Lagrangian is
+   at least the sum over its edges of ``w_e = min_q alpha_e (q - lower_c) - mu log q``: additive.
+   The best shares maximise the least path weight, a concave function of alpha: exponentiated
+   supergradient ascent raises the shares of the least path's repeatable edges
+   (:func:`_shares`); where that path repeats nothing its weight is its exact Lagrangian.
+
+The multiplier is the one maximising the root bound of charges g_c(1) per edge (concave in mu;
+golden-section search on log mu), and the bounds are taken at it and at 0.9 and 1.1 times it (any
+multiplier gives valid bounds). Every least path met on the way is priced exactly: incumbents.
+
+The search. A label is a simple path from the initial product state with its counts and, per
+multiplier, its prefix values under both charges; its bound adds, from where it ends, the least
+charge to a state of value 1 (reverse Dijkstra runs), less mu B, and takes the largest. Every
+extension's later terms are at least the charges, so the bound of a label holds for every simple
+path through it. Labels are popped in increasing bound and extended along the product's choices
+(never to a state already on the path, nor where the cap is 0 or the value is 0); a label that
+reaches a state of value 1 is priced exactly (:func:`weighted_specification`) and offered as the
+incumbent. When the least bound left reaches the incumbent less ``tol``, the incumbent is optimal
+within ``tol`` (absolute), and the least bound of anything left or left out is returned; stopped
+by ``time_limit`` or ``max_labels``, the status is ``limit``.
+
+Complexity: O((S + R) log S) per Dijkstra run on S product states and R rows, some 200 runs; the
+search is exponential in the worst case (a resource-constrained shortest path; it pops labels until
+the duality gap of the bounds is closed), and each label costs O(path length) to extend (the
+simplicity test walks its parents).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from verification.product import Product
+
+GOLDEN_STEPS = 40
+"""Golden-section steps of the search for the best multiplier."""
+SHARE_STEPS = 150
+"""Most supergradient steps of the search for the repeatable edges' shares."""
+STALL_STEPS = 30
+"""Steps without a better root bound (by more than :data:`STALL_GAIN`) after which that search stops."""
+STALL_GAIN = 1e-8
+SPREAD = (0.9, 1.0, 1.1)
+"""The multipliers of the labels' bounds, as multiples of the best root multiplier."""
+
+
+@dataclass(frozen=True)
+class ExactTaskSearch:
+    """What the exact search found.
+
+    Attributes:
+        status: ``optimal`` (gap at most ``tol``) or ``limit``.
+        counts: Per subsystem, how often the best path found runs it (None if none found).
+        path_rows: That path's product rows, from the initial state.
+        objective: Its exact objective (inf if none).
+        bound: A lower bound on the optimum.
+        labels: Labels popped.
+    """
+
+    status: str
+    counts: np.ndarray | None
+    path_rows: tuple[int, ...]
+    objective: float
+    bound: float
+    labels: int
+
+
+def _g(lower: np.ndarray, upper: np.ndarray, k: np.ndarray, mu: float) -> np.ndarray:
+    """g_c(k_c, mu) per subsystem (module docstring); 0 where k_c = 0."""
+    kk = k.astype(float)
+    q = np.clip(mu * kk, lower, upper)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (q - lower) - mu * kk * np.log(q)
+    out = np.where(k > 0, out, 0.0)
+    return np.asarray(out, dtype=np.float64)
+
+
+def _g1(lower: float, upper: float, k: int, mu: float) -> float:
+    """g_c(k, mu) for one subsystem."""
+    if k == 0:
+        return 0.0
+    q = min(max(mu * k, lower), upper)
+    return (q - lower) - mu * k * math.log(q)
+
+
+class _Edges:
+    """The product's choices a path can use: rows from open states, caps above 0, successors
+    not of value 0; and the per-subsystem occurrence bounds K_c."""
+
+    def __init__(self, product: Product, upper: np.ndarray) -> None:
+        prod = product
+        n = prod.n_states
+        known = prod.known
+        row_state = np.repeat(np.arange(n, dtype=np.int64), np.diff(prod.row_group))
+        sub = prod.row_subsystem
+        positive = np.append(upper > 0, False)
+        keep = positive[sub] & (known[row_state] < 0) & (known[prod.row_succ] != 0)
+        self.rows = np.flatnonzero(keep)
+        self.src = row_state[self.rows]
+        self.dst = prod.row_succ[self.rows]
+        self.sub = sub[self.rows]
+        self.n = n
+        self.good = np.flatnonzero(known == 1)
+        self.is_good = known == 1
+        starts = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(self.src, minlength=n), out=starts[1:])
+        self.starts = starts  # the edges of state x: starts[x]:starts[x + 1] (rows grouped by state)
+        # The reversed graph, made once: its entries are the edges in this order (weights float64,
+        # explicit zeros kept: csgraph takes them as edges).
+        index = sp.csr_matrix((np.arange(1, self.rows.size + 1, dtype=np.float64), self.dst, starts),
+                              shape=(n, n)).T.tocsr()
+        self._reverse_edge = index.data.astype(np.int64) - 1
+        self._reverse = index
+        n_sub = len(prod.hlm.subsystems)
+        # Repeatable subsystems: an HLM state where c starts shares a strong component with succ(c).
+        hlm = prod.hlm
+        cs, cc = hlm.choice_state, hlm.choice_subsystem
+        t = hlm.succ_array[cc]
+        ok = (t != hlm.fail) & positive[cc]
+        graph = sp.csr_matrix((np.ones(int(ok.sum())), (cs[ok], t[ok])), shape=(hlm.n_states, hlm.n_states))
+        _, comp = connected_components(graph, directed=True, connection="strong")
+        repeat = np.zeros(n_sub, dtype=bool)
+        repeat[cc[ok & (comp[cs] == comp[t])]] = True
+        # K_c: 1, or (repeatable) the product states where c may run.
+        pairs = np.unique(self.src * n_sub + self.sub)
+        per_sub = np.bincount(pairs % n_sub, minlength=n_sub)
+        self.k_max = np.where(repeat, np.maximum(per_sub, 1), 1)
+        self.repeat = repeat
+
+    def charges(self, lower: np.ndarray, upper: np.ndarray, mu: float) -> np.ndarray:
+        """Per edge, the least increment of g_c up to K_c occurrences at mu (module docstring)."""
+        k = self.k_max
+        last = _g(lower, upper, k, mu) - _g(lower, upper, k - 1, mu)
+        out: np.ndarray = np.maximum(last, 0.0)[self.sub]  # (rounding)
+        return out
+
+    def initial_shares(self) -> np.ndarray:
+        """Per edge, its share alpha of its subsystem: 1, or (repeatable) 1 / its edges."""
+        n_sub = self.k_max.size
+        per_sub = np.bincount(self.sub, minlength=n_sub)
+        out: np.ndarray = np.where(self.repeat[self.sub], 1.0 / np.maximum(per_sub[self.sub], 1), 1.0)
+        return out
+
+    def copy_weights(self, lower: np.ndarray, upper: np.ndarray, mu: float, alpha: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Per edge, min_q alpha (q - lower) - mu log q and its minimiser q (module docstring)."""
+        lo, up = lower[self.sub], upper[self.sub]
+        with np.errstate(divide="ignore"):
+            q = np.where(alpha > 0, np.clip(mu / np.maximum(alpha, 1e-300), lo, up), up)
+        w = alpha * (q - lo) - mu * np.log(q)
+        return np.maximum(w, 0.0), q
+
+    def to_goal(self, weight: np.ndarray) -> np.ndarray:
+        """Least total weight (per edge) from every product state to a state of value 1 (inf: none)."""
+        n = self.n
+        if not self.good.size:
+            return np.full(n, np.inf)
+        self._reverse.data[:] = weight[self._reverse_edge]
+        dist = dijkstra(self._reverse, directed=True, indices=self.good, min_only=True)
+        out: np.ndarray = np.asarray(dist, dtype=np.float64)
+        return out
+
+    def path_to_goal(self, weight: np.ndarray, dist: np.ndarray, start: int) -> list[int]:
+        """The edges of a least-weight path from ``start`` to a state of value 1 (``dist`` from
+        :meth:`to_goal`)."""
+        out: list[int] = []
+        x = start
+        seen = {x}
+        while not self.is_good[x] and math.isfinite(dist[x]):
+            lo, hi = int(self.starts[x]), int(self.starts[x + 1])
+            if hi == lo:
+                break
+            e = lo + int(np.argmin(weight[lo:hi] + dist[self.dst[lo:hi]]))
+            out.append(e)
+            x = int(self.dst[e])
+            if x in seen:
+                break
+            seen.add(x)
+        return out
+
+
+def _golden(fn: Callable[[float], float], a: float, b: float, steps: int) -> tuple[float, float]:
+    """The maximiser (and maximum) of a unimodal function on [a, b] by golden-section search."""
+    r = (math.sqrt(5) - 1) / 2
+    x1, x2 = b - r * (b - a), a + r * (b - a)
+    f1, f2 = fn(x1), fn(x2)
+    for _ in range(steps):
+        if f1 >= f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - r * (b - a)
+            f1 = fn(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + r * (b - a)
+            f2 = fn(x2)
+    return (x1, f1) if f1 >= f2 else (x2, f2)
+
+
+def _best_multiplier(edges: _Edges, weights: Callable[[float], np.ndarray], budget: float, start: int,
+                     hi_mu: float) -> float:
+    """The multiplier maximising the root bound -mu B + dist(start) (concave in mu) for the
+    weights ``weights(mu)``, searched over log mu."""
+    def bound(log_mu: float) -> float:
+        mu = math.exp(log_mu)
+        d = float(edges.to_goal(weights(mu))[start])
+        return -mu * budget + d if math.isfinite(d) else math.inf
+
+    best, _ = _golden(bound, math.log(1e-9), math.log(hi_mu), GOLDEN_STEPS)
+    return math.exp(best)
+
+
+def _shares(edges: _Edges, lower: np.ndarray, upper: np.ndarray, mu: float, budget: float, start: int,
+            target: Callable[[list[int]], float]) -> np.ndarray:
+    """Shares alpha (per edge, summing to 1 over a repeatable subsystem's edges) that make the root
+    bound of the copy weights large: exponentiated supergradient ascent on the concave function
+    alpha -> least path weight, raising the shares of the repeatable edges on the least path (the
+    step shrinks when the bound falls), until the root bound reaches ``target(path)`` (the
+    incumbent less the tolerance, given each least path to price) or stalls."""
+    alpha = edges.initial_shares()
+    rep = edges.repeat[edges.sub]
+    if not rep.any():
+        return alpha
+    n_sub = edges.k_max.size
+    best, best_alpha = -math.inf, alpha
+    step, last, since = 1.0, -math.inf, 0
+    for _ in range(SHARE_STEPS):
+        w, q = edges.copy_weights(lower, upper, mu, alpha)
+        dist = edges.to_goal(w)
+        value = float(dist[start])
+        if not math.isfinite(value):
+            return best_alpha
+        since += 1
+        if value > best + STALL_GAIN:
+            since = 0
+        if value > best:
+            best, best_alpha = value, alpha
+        least = edges.path_to_goal(w, dist, start)
+        if value - mu * budget >= target(least) or since > STALL_STEPS:
+            break
+        if value < last:
+            step *= 0.7
+        last = value
+        path = np.array([e for e in least if rep[e]], dtype=np.int64)
+        if not path.size:
+            break  # the least path has no repeatable edge: its weight does not depend on the shares
+        grad = q[path] - lower[edges.sub[path]]
+        scale = float(grad.max())
+        if scale <= 0:
+            break
+        alpha = alpha.copy()
+        alpha[path] *= np.exp(step * grad / scale)
+        total = np.bincount(edges.sub[rep], weights=alpha[rep], minlength=n_sub)
+        alpha[rep] /= total[edges.sub[rep]]
+    return best_alpha
+
+
+def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndarray,
+           price: Callable[[np.ndarray], float | None], *,
+           incumbent: tuple[float, np.ndarray, tuple[int, ...]] | None = None,
+           tol: float = 1e-9, time_limit: float | None = 60.0, max_labels: int = 2_000_000,
+           t0: float | None = None) -> ExactTaskSearch:
+    """The label search of the module docstring.
+
+    Args:
+        product: The product (no failure satisfies its task).
+        threshold: T, in (0, 1].
+        lower, upper: The bounds on p.
+        price: ``counts -> objective or None`` (exact, for a path's counts; None if infeasible).
+        incumbent: A known (objective, counts, rows), if any.
+        tol: Absolute optimality gap proven.
+        time_limit, max_labels: Where the search stops (status ``limit``).
+        t0: Start of the clock for ``time_limit``.
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    edges = _Edges(product, upper)
+    n_sub = len(product.hlm.subsystems)
+    budget = -math.log(threshold)
+    start = product.initial
+    hi_mu = max(float(np.max(upper)), 1e-12) * 4.0
+    best_obj, best_counts, best_rows = (math.inf, None, ()) if incumbent is None else incumbent
+    # The multiplier: the best for charges of g_c(1) per occurrence (a bound only where no subsystem
+    # repeats, but any multiplier gives valid bounds below). Bound 1: the exact prefix, the completion
+    # charged the least increments; bound 2: the copy weights, with shares made for this multiplier.
+    ones = np.ones(n_sub, dtype=np.int64)
+    mu0 = _best_multiplier(edges, lambda mu: _g(lower, upper, ones, mu)[edges.sub], budget, start, hi_mu)
+    priced: dict[bytes, float | None] = {}
+
+    def target(path: list[int]) -> float:
+        """Price a least path found (a new incumbent where it is better); the incumbent less tol."""
+        nonlocal best_obj, best_counts, best_rows
+        if path and edges.is_good[edges.dst[path[-1]]]:
+            vec = np.bincount(edges.sub[path], minlength=n_sub).astype(np.int64)
+            key = vec.tobytes()
+            if key not in priced:
+                priced[key] = price(vec)
+            obj = priced[key]
+            if obj is not None and obj < best_obj:
+                best_obj, best_counts, best_rows = obj, vec, tuple(edges.rows[path].tolist())
+        return best_obj - tol
+
+    alpha = _shares(edges, lower, upper, mu0, budget, start, target)
+    mus = [mu0 * s for s in SPREAD]
+    mus2 = mus
+    h1 = np.stack([edges.to_goal(edges.charges(lower, upper, mu)) for mu in mus])
+    w2 = np.stack([edges.copy_weights(lower, upper, mu, alpha)[0] for mu in mus2])  # (multipliers, edges)
+    h2 = np.stack([edges.to_goal(w) for w in w2])
+    low_l, up_l = lower.tolist(), upper.tolist()
+    e_dst, e_sub, e_row = edges.dst.tolist(), edges.sub.tolist(), edges.rows.tolist()
+    w2_cols = w2.T.tolist()  # per edge, its copy weight per multiplier
+    starts = edges.starts.tolist()
+    good = edges.is_good.tolist()
+    n_mu = len(mus)
+    mus_budget = [mu * budget for mu in mus]
+    mus2_budget = [mu * budget for mu in mus2]
+    h_cols = np.concatenate([h1 - np.array(mus_budget)[:, None],
+                             h2 - np.array(mus2_budget)[:, None]]).T.tolist()
+
+    # A label: (bound, id); its data by id: state, parent id, row, prefix values per multiplier, counts.
+    state: list[int] = []
+    parent: list[int] = []
+    row_of: list[int] = []
+    prefix: list[list[float]] = []
+    counts: list[dict[int, int]] = []
+
+    n_b = 2 * n_mu
+
+    def make(x: int, par: int, r: int, pre: list[float], cnt: dict[int, int]) -> float:
+        hx = h_cols[x]
+        b: float = max(pre[i] + hx[i] for i in range(n_b))
+        state.append(x)
+        parent.append(par)
+        row_of.append(r)
+        prefix.append(pre)
+        counts.append(cnt)
+        return b
+
+    heap: list[tuple[float, int]] = []
+    b0 = make(start, -1, -1, [0.0] * n_b, {})
+    if math.isfinite(b0):
+        heapq.heappush(heap, (b0, 0))
+    popped = 0
+    status = "optimal"
+    pruned = math.inf  # the least bound of a label left out
+    while heap:
+        b, i = heap[0]
+        if b >= best_obj - tol:
+            break
+        if popped >= max_labels or (time_limit is not None and popped % 256 == 0
+                                     and time.perf_counter() - t0 > time_limit):
+            status = "limit"
+            break
+        heapq.heappop(heap)
+        popped += 1
+        x = state[i]
+        if good[x]:
+            vec = np.zeros(n_sub, dtype=np.int64)
+            for c, k in counts[i].items():
+                vec[c] = k
+            obj = price(vec)
+            if obj is not None and obj < best_obj:
+                rows: list[int] = []
+                j = i
+                while parent[j] >= 0:
+                    rows.append(row_of[j])
+                    j = parent[j]
+                best_obj, best_counts, best_rows = obj, vec, tuple(reversed(rows))
+            continue
+        on_path = set()
+        j = i
+        while j >= 0:
+            on_path.add(state[j])
+            j = parent[j]
+        pre, cnt = prefix[i], counts[i]
+        for e in range(starts[x], starts[x + 1]):
+            y = e_dst[e]
+            if y in on_path:
+                continue
+            c = e_sub[e]
+            k = cnt.get(c, 0)
+            lo, up = low_l[c], up_l[c]
+            we = w2_cols[e]
+            new_pre = [pre[m] + _g1(lo, up, k + 1, mus[m]) - _g1(lo, up, k, mus[m]) for m in range(n_mu)]
+            new_pre += [pre[n_mu + m] + we[m] for m in range(n_mu)]
+            hy = h_cols[y]
+            by = max(new_pre[m] + hy[m] for m in range(n_b))
+            if by >= best_obj - tol:
+                pruned = min(pruned, by)
+                continue
+            new_cnt = dict(cnt)
+            new_cnt[c] = k + 1
+            heapq.heappush(heap, (make(y, i, e_row[e], new_pre, new_cnt), len(state) - 1))
+    # Every path is accounted for: priced, or through a label left (in the heap) or left out.
+    bound = min(heap[0][0] if heap else math.inf, pruned, best_obj)
+    return ExactTaskSearch(status=status, counts=best_counts, path_rows=best_rows, objective=best_obj,
+                           bound=bound, labels=popped)
