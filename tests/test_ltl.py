@@ -598,3 +598,27 @@ def test_the_task_solver_is_chosen_on_the_command_line(tmp_path: Path,
     assert check_main([str(model), "--synthesize", "--threshold", "0.9", "--solver", "minlp",
                        "--seed-minlp"]) == 2
     assert "--seed-minlp seeds the minlp from the structural exact solver" in capsys.readouterr().err
+
+
+def test_the_exact_task_solver_stopped_early_says_so_with_a_valid_bound() -> None:
+    """With one label allowed, a case that needs more ends at ``limit``: its specification still
+    meets the threshold on the product, and its bound lies below the optimum (enumeration)."""
+    from verification.task_synthesis import synthesize_task
+    rng = random.Random(47)
+    stopped = 0
+    for f in _co_safe_formulas(300, seed=47):
+        prod = build_product(build_labelled_hlm(parse_model(_random_model(rng, f))))
+        if prod.failure_satisfies:
+            continue
+        n = len(prod.hlm.subsystems)
+        lower = np.array([rng.choice([0.0, 0.3, 0.6]) for _ in range(n)])
+        upper = np.ones(n)
+        full = synthesize_task(prod, 0.5, lower, upper, upper < 1.0)
+        if full.status != "optimal" or full.nodes < 2:
+            continue
+        cut = synthesize_task(prod, 0.5, lower, upper, upper < 1.0, max_labels=1)
+        assert cut.status == "limit" and cut.spec is not None and cut.check.holds(0.5)
+        expected = _brute_force_objective(prod, 0.5, lower, upper)
+        assert cut.bound <= expected + 1e-12 and cut.objective >= expected - 1e-9
+        stopped += 1
+    assert stopped >= 3
