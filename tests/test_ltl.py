@@ -606,7 +606,7 @@ def test_the_exact_task_solver_stopped_early_says_so_with_a_valid_bound() -> Non
     from verification.task_synthesis import synthesize_task
     rng = random.Random(47)
     stopped = 0
-    for f in _co_safe_formulas(300, seed=47):
+    for f in _co_safe_formulas(600, seed=47):
         prod = build_product(build_labelled_hlm(parse_model(_random_model(rng, f))))
         if prod.failure_satisfies:
             continue
@@ -621,4 +621,4 @@ def test_the_exact_task_solver_stopped_early_says_so_with_a_valid_bound() -> Non
         expected = _brute_force_objective(prod, 0.5, lower, upper)
         assert cut.bound <= expected + 1e-12 and cut.objective >= expected - 1e-9
         stopped += 1
-    assert stopped >= 3
+    assert stopped >= 5
