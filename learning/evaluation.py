@@ -134,7 +134,7 @@ def evaluate(world: EnvAdapter, policy: Policy, subsystem: SubsystemTask, estima
     if isinstance(world, World):
         grid = world
         where: dict[str, Any] = ({"env_factory": lambda: grid.make_env("raw")} if grid.rollout_env
-                                 else {"layout": grid.layout})
+                                 else {"layout": grid.layout, "slip_prob": grid.slip_prob})
         counts = rollout_counts(cast(StatePolicy, policy), subsystem, n_rollouts, seed,
                                 deterministic=deterministic, **where)
     else:

@@ -48,3 +48,14 @@ def test_the_composed_system_through_the_adapter_fails_in_the_avoid_set() -> Non
     assert run_composed(world, WALK, tasks, SPEC.initial, {"go": policy(LOOP)}, 50, seed=0).successes == 50
     free = [replace(t, avoid_states=(), avoid_condition=None) for t in tasks]
     assert run_composed(world, WALK, free, SPEC.initial, {"go": policy({})}, 50, seed=0).successes == 50
+
+
+def test_rollouts_on_the_table_take_the_world_s_slip() -> None:
+    """A world's rollouts on its table slip as the world does (they took the table's default 0.1)."""
+    from learning.evaluation import evaluate
+
+    (go,) = subsystem_tasks(SPEC)
+    calm = evaluate(grid_world(0.0), policy(LOOP), go, "rollouts", 300, seed=0)
+    assert calm.value == 1.0  # nine sure steps
+    slippery = evaluate(grid_world(0.3), policy(LOOP), go, "rollouts", 2000, seed=0)
+    assert within(round(slippery.value * 2000), 2000, (1 - 2 * 0.3 / 3) ** 9)
