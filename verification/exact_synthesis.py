@@ -308,6 +308,25 @@ def _weights(mu: float, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarra
     return np.maximum(w, 0.0), r
 
 
+class _Lagrangian:
+    """:func:`_weights` of the edges; for mu at or above every cap (q = upper, as on the grids,
+    where the multiplier grows past 1) from the resources and costs at the caps, made once."""
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        self.lower, self.upper = lower, upper
+        self.top = float(upper.max()) if upper.size else 0.0
+        self._at_caps: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, mu: float) -> tuple[np.ndarray, np.ndarray]:
+        if mu < self.top or mu <= 0:
+            return _weights(mu, self.lower, self.upper)
+        if self._at_caps is None:
+            with np.errstate(divide="ignore"):
+                self._at_caps = self.upper - self.lower, -np.log(self.upper)
+        cost, r = self._at_caps
+        return np.maximum(cost + mu * r, 0.0), r  # as _weights: clip(mu, lower, upper) = upper
+
+
 def _window_weights(mu: float, lower: np.ndarray, q_lo: np.ndarray, q_hi: np.ndarray) -> np.ndarray:
     """min of q - lower - mu log q over q_lo <= q <= q_hi (q_lo > 0): w_c(mu) for lam in a window."""
     q = np.clip(mu, q_lo, q_hi)
@@ -640,8 +659,10 @@ def solve_exact(problem: SynthesisProblem, *, tol: float = 1e-9, max_labels: int
     labels = 0
     inc = _Incumbent(lower, upper, threshold)
 
+    lagrangian = _Lagrangian(lower, upper)
+
     def evaluate(mu: float) -> tuple[float, float, list[int]]:
-        w, r = _weights(mu, lower, upper)
+        w, r = lagrangian(mu)
         # Any path to the goal (the incumbent's, the one most likely to reach T) is no shorter than
         # the shortest, and Dijkstra can stop there (on the random DAGs and cyclic HLMs it then
         # settles a few hundred states, not 10^5).
