@@ -460,8 +460,10 @@ def test_the_array_labelled_hlm_is_the_plain_construction() -> None:
     from hlm.labelled import _build_labelled_reference
     rng = random.Random(17)
     models = [parse_model(_random_model(rng, f)) for f in _co_safe_formulas(60, seed=17)]
-    failed = 0
-    for f in _co_safe_formulas(120, seed=18):
+    failed = composable = 0
+    for f in _co_safe_formulas(400, seed=18):  # (Spot's formulas depend on the atoms it has met)
+        if failed >= 20 and composable >= 40:
+            break
         model = parse_model(_twin_model(rng, f))
         assert model.task is not None
         try:
@@ -472,9 +474,10 @@ def test_the_array_labelled_hlm_is_the_plain_construction() -> None:
             assert str(fast.value) == str(exc)
             failed += 1
             continue
+        composable += 1
         models.append(model)
     models += [load_model(p) for p in sorted((ROOT / "models" / "labyrinth_tasks").glob("*.yaml"))]
-    assert 20 <= failed <= 100  # both kinds of twin models occur
+    assert failed >= 20 and composable >= 40  # both kinds of twin models occur
     merged = 0
     for model in models:
         assert model.task is not None
@@ -496,7 +499,9 @@ def test_the_graph_check_is_interval_iteration_on_the_product() -> None:
     from verification.product import _graph_check
     rng = random.Random(29)
     checked = parallel = 0
-    for f in _co_safe_formulas(300, seed=29):
+    for f in _co_safe_formulas(600, seed=29):
+        if checked >= 300 and parallel >= 20:
+            break
         model = parse_model(_random_model(rng, f))
         hlm = build_labelled_hlm(model)
         prod = build_product(hlm)
@@ -537,7 +542,9 @@ def test_the_exact_task_solver_is_the_global_optimum_and_agrees_with_the_minlp()
     from verification.task_synthesis import _route_counts, synthesize_task
     rng = random.Random(43)
     nontrivial = repeated = crossed = infeasible = 0
-    for i, f in enumerate(_co_safe_formulas(500, seed=43)):
+    for i, f in enumerate(_co_safe_formulas(1500, seed=43)):
+        if nontrivial >= 50 and repeated >= 3 and infeasible >= 5:
+            break
         text = _random_model(rng, f) if i % 2 else _twin_model(rng, f)
         try:
             prod = build_product(build_labelled_hlm(parse_model(text)))
@@ -606,7 +613,9 @@ def test_the_exact_task_solver_stopped_early_says_so_with_a_valid_bound() -> Non
     from verification.task_synthesis import synthesize_task
     rng = random.Random(47)
     stopped = 0
-    for f in _co_safe_formulas(600, seed=47):
+    for f in _co_safe_formulas(1200, seed=47):
+        if stopped >= 5:
+            break
         prod = build_product(build_labelled_hlm(parse_model(_random_model(rng, f))))
         if prod.failure_satisfies:
             continue

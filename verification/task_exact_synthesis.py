@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import operator
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -359,24 +360,31 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
     counts: list[dict[int, int]] = []
 
     n_b = 2 * n_mu
+    steps: dict[tuple[int, int], list[float]] = {}  # (c, k): g_c(k + 1) - g_c(k) per multiplier
 
-    def make(x: int, par: int, r: int, pre: list[float], cnt: dict[int, int]) -> float:
-        hx = h_cols[x]
-        b: float = max(pre[i] + hx[i] for i in range(n_b))
+    def step(c: int, k: int) -> list[float]:
+        out = steps.get((c, k))
+        if out is None:
+            lo, up = low_l[c], up_l[c]
+            out = steps[(c, k)] = [_g1(lo, up, k + 1, mu) - _g1(lo, up, k, mu) for mu in mus]
+        return out
+
+    def make(x: int, par: int, r: int, pre: list[float], cnt: dict[int, int]) -> None:
         state.append(x)
         parent.append(par)
         row_of.append(r)
         prefix.append(pre)
         counts.append(cnt)
-        return b
 
     heap: list[tuple[float, int]] = []
-    b0 = make(start, -1, -1, [0.0] * n_b, {})
+    make(start, -1, -1, [0.0] * n_b, {})
+    b0 = max(h_cols[start])
     if math.isfinite(b0):
         heapq.heappush(heap, (b0, 0))
     popped = 0
     status = "optimal"
     pruned = math.inf  # the least bound of a label left out
+    add = operator.add
     while heap:
         b, i = heap[0]
         if b >= best_obj - tol:
@@ -407,24 +415,22 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
             on_path.add(state[j])
             j = parent[j]
         pre, cnt = prefix[i], counts[i]
+        cut = best_obj - tol
         for e in range(starts[x], starts[x + 1]):
             y = e_dst[e]
             if y in on_path:
                 continue
             c = e_sub[e]
             k = cnt.get(c, 0)
-            lo, up = low_l[c], up_l[c]
-            we = w2_cols[e]
-            new_pre = [pre[m] + _g1(lo, up, k + 1, mus[m]) - _g1(lo, up, k, mus[m]) for m in range(n_mu)]
-            new_pre += [pre[n_mu + m] + we[m] for m in range(n_mu)]
-            hy = h_cols[y]
-            by = max(new_pre[m] + hy[m] for m in range(n_b))
-            if by >= best_obj - tol:
+            new_pre = list(map(add, pre, step(c, k) + w2_cols[e]))
+            by = max(map(add, new_pre, h_cols[y]))
+            if by >= cut:
                 pruned = min(pruned, by)
                 continue
             new_cnt = dict(cnt)
             new_cnt[c] = k + 1
-            heapq.heappush(heap, (make(y, i, e_row[e], new_pre, new_cnt), len(state) - 1))
+            make(y, i, e_row[e], new_pre, new_cnt)
+            heapq.heappush(heap, (by, len(state) - 1))
     # Every path is accounted for: priced, or through a label left (in the heap) or left out.
     bound = min(heap[0][0] if heap else math.inf, pruned, best_obj)
     return ExactTaskSearch(status=status, counts=best_counts, path_rows=best_rows, objective=best_obj,
