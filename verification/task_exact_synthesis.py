@@ -342,7 +342,7 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
     w2 = np.stack([edges.copy_weights(lower, upper, mu, alpha)[0] for mu in mus2])  # (multipliers, edges)
     h2 = np.stack([edges.to_goal(w) for w in w2])
     low_l, up_l = lower.tolist(), upper.tolist()
-    e_dst, e_sub, e_row = edges.dst.tolist(), edges.sub.tolist(), edges.rows.tolist()
+    e_dst, e_sub = edges.dst.tolist(), edges.sub.tolist()
     w2_cols = w2.T.tolist()  # per edge, its copy weight per multiplier
     starts = edges.starts.tolist()
     good = edges.is_good.tolist()
@@ -352,13 +352,19 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
     h_cols = np.concatenate([h1 - np.array(mus_budget)[:, None],
                              h2 - np.array(mus2_budget)[:, None]]).T.tolist()
 
-    # A label: (bound, id); its data by id: state, parent id, row, prefix values per multiplier, counts.
+    # A label: (bound, id) in the heap; by id its state, parent id, row, prefix values (both
+    # charges, per multiplier), and as bit sets the states on its path and the edges it took.
     state: list[int] = []
     parent: list[int] = []
-    row_of: list[int] = []
+    edge_of: list[int] = []
     prefix: list[list[float]] = []
-    counts: list[dict[int, int]] = []
-
+    visited: list[int] = []
+    taken: list[int] = []
+    repeat_l = edges.repeat.tolist()
+    copies: dict[int, int] = {}  # repeatable c: the bit set of its edges
+    for e, c in enumerate(e_sub):
+        if repeat_l[c]:
+            copies[c] = copies.get(c, 0) | 1 << e
     n_b = 2 * n_mu
     steps: dict[tuple[int, int], list[float]] = {}  # (c, k): g_c(k + 1) - g_c(k) per multiplier
 
@@ -369,15 +375,20 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
             out = steps[(c, k)] = [_g1(lo, up, k + 1, mu) - _g1(lo, up, k, mu) for mu in mus]
         return out
 
-    def make(x: int, par: int, r: int, pre: list[float], cnt: dict[int, int]) -> None:
-        state.append(x)
-        parent.append(par)
-        row_of.append(r)
-        prefix.append(pre)
-        counts.append(cnt)
+    def path_edges(i: int) -> list[int]:
+        out: list[int] = []
+        while parent[i] >= 0:
+            out.append(edge_of[i])
+            i = parent[i]
+        return out[::-1]
 
     heap: list[tuple[float, int]] = []
-    make(start, -1, -1, [0.0] * n_b, {})
+    state.append(start)
+    parent.append(-1)
+    edge_of.append(-1)
+    prefix.append([0.0] * n_b)
+    visited.append(1 << start)
+    taken.append(0)
     b0 = max(h_cols[start])
     if math.isfinite(b0):
         heapq.heappush(heap, (b0, 0))
@@ -397,39 +408,31 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
         popped += 1
         x = state[i]
         if good[x]:
-            vec = np.zeros(n_sub, dtype=np.int64)
-            for c, k in counts[i].items():
-                vec[c] = k
+            path = path_edges(i)
+            vec = np.bincount(edges.sub[path], minlength=n_sub).astype(np.int64)
             obj = price(vec)
             if obj is not None and obj < best_obj:
-                rows: list[int] = []
-                j = i
-                while parent[j] >= 0:
-                    rows.append(row_of[j])
-                    j = parent[j]
-                best_obj, best_counts, best_rows = obj, vec, tuple(reversed(rows))
+                best_obj, best_counts, best_rows = obj, vec, tuple(edges.rows[path].tolist())
             continue
-        on_path = set()
-        j = i
-        while j >= 0:
-            on_path.add(state[j])
-            j = parent[j]
-        pre, cnt = prefix[i], counts[i]
+        pre, seen, used = prefix[i], visited[i], taken[i]
         cut = best_obj - tol
         for e in range(starts[x], starts[x + 1]):
             y = e_dst[e]
-            if y in on_path:
+            if seen >> y & 1:
                 continue
             c = e_sub[e]
-            k = cnt.get(c, 0)
+            k = (used & copies[c]).bit_count() if repeat_l[c] else 0
             new_pre = list(map(add, pre, step(c, k) + w2_cols[e]))
             by = max(map(add, new_pre, h_cols[y]))
             if by >= cut:
                 pruned = min(pruned, by)
                 continue
-            new_cnt = dict(cnt)
-            new_cnt[c] = k + 1
-            make(y, i, e_row[e], new_pre, new_cnt)
+            state.append(y)
+            parent.append(i)
+            edge_of.append(e)
+            prefix.append(new_pre)
+            visited.append(seen | 1 << y)
+            taken.append(used | 1 << e)
             heapq.heappush(heap, (by, len(state) - 1))
     # Every path is accounted for: priced, or through a label left (in the heap) or left out.
     bound = min(heap[0][0] if heap else math.inf, pruned, best_obj)
