@@ -5,6 +5,7 @@ Importing this package needs only numpy and PyYAML.
 
 from hlm.build import HighLevelModel, HLMState, build_hlm
 from hlm.errors import HLMError, ModelFileError, ModelValidationError
+from hlm.graph import Figures, to_networkx
 from hlm.io import load_model, parse_model
 from hlm.model import Condition, Model, RolloutCounts, State, Subsystem
 from hlm.regions import Ball, Box, Region
@@ -21,6 +22,7 @@ __all__ = [
     "Ball",
     "Box",
     "Condition",
+    "Figures",
     "HLMError",
     "HLMState",
     "HighLevelModel",
@@ -36,4 +38,5 @@ __all__ = [
     "load_hlm",
     "load_model",
     "parse_model",
+    "to_networkx",
 ]

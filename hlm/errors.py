@@ -119,6 +119,10 @@ class ParameterError(HLMError):
     """Raised when success probabilities are missing, unknown or outside [0, 1]."""
 
 
+class RouteError(HLMError):
+    """Raised when a route names an unknown subsystem or one that cannot start where the route is."""
+
+
 class ConvergenceError(HLMError):
     """Raised when an iterative solver does not reach its tolerance in max_iter steps."""
 
