@@ -347,8 +347,8 @@ def build_plot_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="the seed of those rollouts (default: the run's seed)")
     p.add_argument("--env", default=None, metavar="SPEC",
-                   help="checked against the run's --env if given (the figures read only the log and "
-                        "import nothing)")
+                   help="checked against the run's --env if given (the figures read only the log and the "
+                        "run's copy of the model file, and import nothing)")
     add_debug_argument(p)
     return p
 

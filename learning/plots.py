@@ -19,6 +19,9 @@
   last column is the run's last iteration, ending at its total steps. The
   estimate rounds down, p_c up, and a p_c equal to its estimate prints as it
   (:mod:`verification.rounding`);
+- ``hlm.png``, for a run folder with its copy of the model file: the final HLM
+  (:mod:`hlm.draw`), its edges labelled with the last record's estimates, caps and synthesized
+  specification, the route of its measured meta-policy in bold;
 - ``maze.png``, for a continuous run only (``--env point-maze[:MAP]``): the
   maze from above with the conditions' regions and composed rollouts of the
   final meta-policy (:mod:`learning.maze_picture`).
@@ -36,10 +39,13 @@ importing this module imports not even matplotlib.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from learning.run_folder import read_log
+import numpy as np
+
+from learning.run_folder import RunFolder, read_log
 from verification.rounding import beside_fixed, lower_fixed, upper_fixed
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
@@ -379,6 +385,53 @@ def specifications_markdown(records: Sequence[dict[str, Any]], at: Sequence[int]
     return "\n".join(lines) + "\n\n" + TABLE_NOTE + "\n\n" + "\n".join(routes) + "\n"
 
 
+@dataclass(frozen=True)
+class _RecordedSpec:
+    """A record's synthesis as :func:`hlm.graph.to_networkx` reads it."""
+
+    spec: np.ndarray | None
+    route: tuple[str, ...]
+
+
+def final_hlm_graph(run: str | Path, records: Sequence[dict[str, Any]]) -> tuple[Any, str]:
+    """The run's final HLM as a graph (:func:`hlm.graph.to_networkx`) and a title: the HLM of its
+    copy of the model file, with the last record's estimates, caps and synthesized specification
+    on the edges and the route of its measured meta-policy.
+
+    Raises:
+        HLMError: The model file does not load, or the records do not fit it.
+    """
+    from hlm.build import build_hlm
+    from hlm.graph import Figures, to_networkx
+    from hlm.io import load_model
+    from hlm.labelled import build_labelled_hlm
+
+    last = records[-1]
+    model = load_model(str(RunFolder(run).model_file))
+    hlm = build_labelled_hlm(model) if model.task is not None else build_hlm(model)
+    caps = {n: float(c["cap"]) for n, c in (last.get("caps") or {}).items()}
+    figures = Figures(estimates=last["estimates"], caps=caps)
+    syn = last.get("synthesis") or {}
+    spec = syn.get("spec")
+    synthesis = None
+    if spec and all(n in spec for n in hlm.subsystems):
+        synthesis = _RecordedSpec(np.array([float(spec[n]) for n in hlm.subsystems]), tuple(syn["route"]))
+    route = tuple(last["route"])
+    graph = to_networkx(hlm, figures, synthesis=synthesis, route=route)
+    shown = " \u2192 ".join(route) or "none"
+    title = (f"{model.name}: the final HLM (iteration {last['iteration']}, {int(last['total_steps']):,} "
+             f"training steps); route {shown}, predicted {float(last['predicted']):.4g}")
+    return graph, title
+
+
+def plot_hlm(run: str | Path, records: Sequence[dict[str, Any]], path: Path) -> Path:
+    """``hlm.png``: the picture (:mod:`hlm.draw`) of :func:`final_hlm_graph`."""
+    from hlm.draw import write_drawing
+
+    graph, title = final_hlm_graph(run, records)
+    return write_drawing(graph, path, title)
+
+
 def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] | None = None,
              trajectories: int = 20, seed: int | None = None) -> list[Path]:
     """Write a run's figures (and ``specifications.md``); returns the paths written.
@@ -409,6 +462,8 @@ def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] |
     md = folder / "specifications.md"
     md.write_text(specifications_markdown(records, at), encoding="utf-8")
     paths.append(md)
+    if RunFolder(run).model_file.exists():
+        paths.append(plot_hlm(run, records, folder / "hlm.png"))
     if trajectories > 0 and isinstance(world, str) and world.split(":")[0] == "point-maze":
         from learning.maze_picture import plot_maze  # torch, SB3 and MuJoCo: only for this picture
 

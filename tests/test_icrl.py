@@ -661,7 +661,7 @@ def test_cli_runs_stops_resumes_and_plots(tmp_path: Path, capsys: pytest.Capture
     assert main(["plot", str(out)]) == 0
     written = capsys.readouterr().out.split()
     assert [Path(p).name for p in written] == ["task_success.png", "schedule.png", "specifications.png",
-                                               "specifications.md"]
+                                               "specifications.md", "hlm.png"]
     for p in written:
         assert Path(p).stat().st_size > 1000 or p.endswith(".md")
     assert (out / "task_success.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

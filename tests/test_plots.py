@@ -207,10 +207,10 @@ def test_plots_of_a_continuous_run_with_its_maze(corridor_run: Path, tmp_path: P
     log = (corridor_run / "log.jsonl").read_text(encoding="utf-8")
     paths = plot_run(corridor_run, out=tmp_path, trajectories=5)
     assert [p.name for p in paths] == ["task_success.png", "schedule.png", "specifications.png",
-                                       "specifications.md", "maze.png"]
+                                       "specifications.md", "hlm.png", "maze.png"]
     for p in paths:
         assert p.exists() and p.stat().st_size > 0
-    for p in (*paths[:3], paths[4]):
+    for p in (*paths[:3], *paths[4:]):
         assert min(png_size(p)) > 100
     assert (corridor_run / "log.jsonl").read_text(encoding="utf-8") == log  # drawn read-only
     records = [json.loads(line) for line in log.splitlines()]
