@@ -2,7 +2,8 @@
 
 Usage: ``hlm-check MODEL.yaml [--threshold P] [--json] [--export-prism FILE]
 [--instantiate [NAME=P,...]] [--synthesize [--solver exact|minlp [--seed-minlp]]]
-[--confidence C [--bound clopper-pearson|hoeffding|anytime] [--accept-pooled]] [--storm]``
+[--confidence C [--bound clopper-pearson|hoeffding|anytime] [--accept-pooled]] [--draw FILE]
+[--storm]``
 
 The command computes result objects (:class:`CheckReport`), takes the exit
 status from them and renders them at the end (:mod:`hlm_cli.check_render`).
@@ -27,6 +28,7 @@ from hlm.build import HighLevelModel, build_hlm
 from hlm.errors import ParameterError
 from hlm.io import load_model
 from hlm.model import State
+from hlm_cli.check_draw import add_draw_argument, draw_report
 from hlm_cli.check_render import print_text, report_json
 from hlm_cli.check_report import AGREEMENT_TOL, CheckReport, StormComparison
 from hlm_cli.check_task import task_report
@@ -110,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="let pooled counts over several entry states bound their subsystem by the "
                         "success rate averaged over the rollouts' entry distribution (a weaker "
                         "statement, and the output says so); default: such counts give lower bound 0")
+    add_draw_argument(p)
     p.add_argument("--storm", action="store_true",
                    help="recompute the result with Storm and fail (exit 2) if it differs by more "
                         f"than {AGREEMENT_TOL:g}")
@@ -202,6 +205,7 @@ def _report(args: argparse.Namespace, hlm: HighLevelModel, out: TextIO) -> int:
         out.write(json.dumps(doc, indent=2) + "\n")
     else:
         print_text(doc, out)
+    draw_report(args, report, out)
     if report.storm is not None and not report.storm.agrees:
         assert report.reachability is not None
         print(f"hlm-check: error: Storm disagrees: ours {report.reachability.value!r}, "

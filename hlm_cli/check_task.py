@@ -27,6 +27,7 @@ import numpy as np
 from hlm.errors import ParameterError
 from hlm.labelled import LabelledHLM, build_labelled_hlm
 from hlm.model import Model
+from hlm_cli.check_draw import draw_task
 from hlm_cli.check_render import print_subsystems
 from hlm_cli.check_report import AGREEMENT_TOL, EXIT_ERROR, EXIT_FAILS, EXIT_HOLDS
 from hlm_cli.common import UsageError, file_values
@@ -178,6 +179,7 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
         out.write(json.dumps(doc, indent=2) + "\n")
     else:
         _print(doc, out)
+    draw_task(args, hlm, result, synthesis, out)
     if doc["storm"] is not None and not doc["storm"]["agrees"]:
         print(f"hlm-check: error: Storm disagrees: ours {doc['check']['max_probability']!r}, Storm "
               f"{doc['storm']['max_probability']!r} (difference {doc['storm']['difference']:.3g} > "
