@@ -32,7 +32,7 @@ or the shortfall below the threshold) and the time over Gurobi's on the same
 instance. Objectives that differ from the exact solver's by more than 1e-6
 (relative) among solvers that report ``optimal`` are flagged with ``!!!``, as
 are exact runs over the targets (10 ms on the paper instances, 0.5 s at
-5,000 and 2 s at 50,000 subsystems).
+5,000, 2 s at 50,000 and 2 s at 500,000 subsystems).
 
 Once per run it also measures the cost of one node LP of the
 branch-and-bound: the McCormick relaxation at the root of the paper's
@@ -79,7 +79,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SIZES = "12,80,100,1000,5000,10500,50000"
 AGREEMENT = 1e-6
 THRESHOLD = 0.95
-TARGETS = {"paper": 0.010, 5000: 0.5, 50000: 2.0}
+TARGETS = {"paper": 0.010, 5000: 0.5, 50000: 2.0, 500000: 2.0}
 """Our exact solver's targets: seconds on the paper instances and at these subsystem counts."""
 
 

@@ -76,6 +76,13 @@ feasible lam is W's level. For a simple path F is the F above.
 (e) Edges. An edge s -> t is left out when the least bound of (d) through
     it (forward distance to s, the edge, reverse distance from t) reaches
     the incumbent less tol / 2, or no walk through it is feasible at lam_K.
+    A walk W with F(W) below the incumbent U has every prefix below U in
+    each of the three sums (Lagrangian, cost, resource), so the tests run
+    in turn, each on the edges the ones before leave, every Dijkstra stops
+    at its limit, and everything after the first pruning (the window of
+    (b), the second pruning, the search) runs on the edges it leaves:
+    distances on fewer edges only grow, and the walks left out either have
+    a bound in ``bound`` or F >= U.
 
 The search pops labels in increasing bound, extends each along the edges
 left, and offers every walk that reaches the goal as a new incumbent. When
@@ -87,8 +94,18 @@ extended, and the status is ``limit``. Dominance allows a slack of 1e-12 per
 step (the sums it compares are rounded), the certificate holds to that
 precision; the returned specification is exact (recomputed on its path).
 
-Each shortest path is one call of scipy's Dijkstra: O((S + C) log S); each
-label costs O(K) to make and O(K) per label it is compared with.
+Each shortest path is one call of scipy's Dijkstra: O((S + C) log S), less
+where it may stop at a limit (a dual step at the length of a path known,
+the incumbent's or the caps' best; a pruning at the incumbent) or runs on
+the pruned edges; each label costs O(K) to make and O(K) per label it is
+compared with. Infeasibility (no path reaches T at the caps) and
+triviality (the estimates do) are decided by one such Dijkstra on -log p
+where the distance is clear of log T by far more than its rounding, and by
+the reachability module's exact verdicts (:func:`infeasible_result`,
+:func:`trivial_result`) otherwise. At 5 x 10^5 subsystems the grids of
+rooms take about 0.8 s (nine dual steps, each a Dijkstra over every state:
+the goal is the farthest corner; a label search of ~2,700 labels; the
+final re-verification), the random DAGs and cyclic HLMs about 0.3-0.4 s.
 """
 
 from __future__ import annotations
@@ -181,15 +198,16 @@ class _Graph:
             pair_src, pair_dst = (np.searchsorted(self._states, a) for a in (pair_src, pair_dst))
             m = self._states.size
         self._m = m
-        self._fwd_indptr = np.searchsorted(pair_src, np.arange(m + 1))
-        self._fwd_indices = pair_dst
+        # int32 indices, as scipy's csgraph takes them (no conversion per Dijkstra).
+        self._fwd_indptr = np.searchsorted(pair_src, np.arange(m + 1)).astype(np.int32)
+        self._fwd_indices = pair_dst.astype(np.int32)
         # Pairs by (dst, src) (they are sorted by src): a stable counting sort by dst, which is
         # what scipy's conversion to CSR does (3 times faster than a stable argsort here).
         by_dst = sp.csr_matrix((np.ones(pair_dst.size, dtype=np.int8), (pair_dst, np.arange(pair_dst.size))),
                                shape=(m, pair_dst.size))
         self._rev = by_dst.indices
-        self._rev_indptr = by_dst.indptr
-        self._rev_indices = pair_src[self._rev]
+        self._rev_indptr = by_dst.indptr.astype(np.int32)
+        self._rev_indices = pair_src[self._rev].astype(np.int32)
 
     def _pair_weights(self, weight: np.ndarray) -> np.ndarray:
         per_edge: np.ndarray = weight[self._order]
