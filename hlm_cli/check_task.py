@@ -158,7 +158,7 @@ def task_report(args: argparse.Namespace, model: Model, out: TextIO) -> int:
             raise UsageError("--seed-minlp seeds the minlp from the structural exact solver of target: "
                              "models; a task: model's solvers are independent (--solver exact or minlp)")
         lower, upper, capped, estimated = model_bounds(model, hlm.subsystems, estimates=args.instantiate)
-        synthesis = synthesize_task(product(), float(threshold), lower, upper, capped,
+        synthesis = synthesize_task(product(), threshold, lower, upper, capped,
                                     time_limit=args.time_limit, solver=getattr(args, "solver", "exact"))
     cert = None
     if args.confidence is not None:
