@@ -102,10 +102,11 @@ compared with. Infeasibility (no path reaches T at the caps) and
 triviality (the estimates do) are decided by one such Dijkstra on -log p
 where the distance is clear of log T by far more than its rounding, and by
 the reachability module's exact verdicts (:func:`infeasible_result`,
-:func:`trivial_result`) otherwise. At 5 x 10^5 subsystems the grids of
-rooms take about 0.8 s (nine dual steps, each a Dijkstra over every state:
-the goal is the farthest corner; a label search of ~2,700 labels; the
-final re-verification), the random DAGs and cyclic HLMs about 0.3-0.4 s.
+:func:`trivial_result`) otherwise. At 5 x 10^5 subsystems
+(``bench/synthesis.py``) the grid of rooms takes 0.7-1.2 s (nine dual
+steps, each a Dijkstra over every state, the goal being the farthest
+corner; a label search of ~2,700 labels; the final re-verification), the
+random DAG and cyclic HLM 0.25-0.7 s, on 2 cores shared with other work.
 """
 
 from __future__ import annotations
