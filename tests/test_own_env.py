@@ -1,6 +1,6 @@
-"""README, "Your own environment": the FrozenLake example runs ICRL to a certified threshold.
+"""docs/environments.md, "Your own environment": the FrozenLake example runs ICRL to a certified threshold.
 
-The example's code block is read from README.md's section "Your own environment", must be
+The example's code block is read from docs/environments.md's section "Your own environment", must be
 examples/frozen_lake.py verbatim, and runs as written in a temporary folder holding
 models/frozen_lake.yaml. Its run must meet the threshold with an exact certificate that holds,
 and the composed system's measured success must agree with the prediction within the
@@ -36,13 +36,13 @@ OPTIMA = {"a": 0.9803, "b": 0.8457, "c": 0.9240}
 
 
 def section_code() -> str:
-    """The first Python block under the README's heading of the section."""
+    """The first Python block under the heading of the section in docs/environments.md."""
     heading = re.compile(rf"^#+ {SECTION}\s*$", re.M)
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "environments.md").read_text()
     found = heading.search(text)
-    assert found, f"README.md has no section '{SECTION}'"
+    assert found, f"docs/environments.md has no section '{SECTION}'"
     block = re.search(r"^```python\n(.*?)^```", text[found.end():], re.S | re.M)
-    assert block, f"README.md: no Python block in the section '{SECTION}'"
+    assert block, f"docs/environments.md: no Python block in the section '{SECTION}'"
     return block.group(1)
 
 
