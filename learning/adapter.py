@@ -140,8 +140,9 @@ def sample_condition(condition: Condition, n: int, rng: np.random.Generator,
         condition: A condition of the model file.
         n: How many.
         rng: The generator (the draws are reproducible from its state).
-        low, high: Bounds of the coordinates a region leaves unconstrained (drawn uniformly
-            between them); a region over every coordinate needs none.
+        low: Lower bounds of the coordinates a region leaves unconstrained (drawn uniformly
+            between ``low`` and ``high``); a region over every coordinate needs none.
+        high: Upper bounds of those coordinates.
 
     Returns:
         A list of states (listed condition) or an (n, dim) float array (region).
