@@ -23,8 +23,9 @@ def _check_json(report: CheckReport) -> dict[str, Any] | None:
     if result is None:
         return None
     position = {c: i + 1 for i, c in enumerate(hlm.route(result.policy))}
-    rows = [{"name": sub.name, "entry": list(sub.entry), "exit": sub.exit, "horizon": sub.horizon,
-             "p": float(result.params[c]), "used": c in position, "route_step": position.get(c)}
+    rows = [{"name": sub.name, "entry": list(sub.entry), "exit": sub.exit, "avoid": sub.avoid,
+             "horizon": sub.horizon, "p": float(result.params[c]), "used": c in position,
+             "route_step": position.get(c)}
             for c, sub in enumerate(hlm.model.subsystems)]
     storm = None
     if report.storm is not None:
@@ -176,8 +177,10 @@ def _up_beside(x: float | None, estimate: float | None, width: int = 8) -> str:
 
 
 def print_subsystems(rows: list[dict[str, Any]], w: Any) -> None:
-    """The check's table: each subsystem's entry and exit, the p used (to nearest) and its route step."""
-    cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" for r in rows]
+    """The check's table: each subsystem's entry and exit (and avoid set), the p used (to nearest) and its
+    route step."""
+    cond = [f"{'+'.join(r['entry'])} -> {r['exit']}" + (f" avoiding {r['avoid']}" if r.get("avoid") else "")
+            for r in rows]
     nw = max(9, *(len(r["name"]) for r in rows))
     cw = max(12, *(len(c) for c in cond))
     w(f"{'subsystem':<{nw}}  {'entry -> exit':<{cw}}  {'p used':>8}  meta-policy\n")

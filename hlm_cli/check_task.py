@@ -67,7 +67,7 @@ def _report_doc(model: Model, hlm: LabelledHLM, result: TaskResult | None, missi
             "max_probability": result.value, "lower": float(result.lower[0]), "upper": float(result.upper[0]),
             "method": ("graph method on the product (Dijkstra: no failure satisfies the task)"
                        if result.method == "graph" else "sound interval iteration on the product"),
-            "subsystems": [{"name": s.name, "entry": list(s.entry), "exit": s.exit,
+            "subsystems": [{"name": s.name, "entry": list(s.entry), "exit": s.exit, "avoid": s.avoid,
                             "p": float(result.params[c]), "used": s.name in step,
                             "route_step": step.get(s.name)} for c, s in enumerate(model.subsystems)],
             "policy": [{"hlm_state": hlm.states[s].label, "hlm_index": s, "automaton_state": q,

@@ -8,7 +8,11 @@ adapter (:func:`learning.rollouts.run_composed`) alike.
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from pathlib import Path
+
+import pytest
 
 from hlm.build import build_hlm
 from hlm.io import parse_model
@@ -59,3 +63,15 @@ def test_rollouts_on_the_table_take_the_world_s_slip() -> None:
     assert calm.value == 1.0  # nine sure steps
     slippery = evaluate(grid_world(0.3), policy(LOOP), go, "rollouts", 2000, seed=0)
     assert within(round(slippery.value * 2000), 2000, (1 - 2 * 0.3 / 3) ** 9)
+
+
+def test_hlm_check_lists_a_subsystem_s_avoid_set(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hlm_cli.check import main
+
+    model = tmp_path / "ring.yaml"
+    model.write_text(MODEL_TEXT.replace("    avoid: middle\n", "    avoid: middle\n    success_prob: 0.9\n"))
+    assert main([str(model)]) == 0
+    assert "go         start -> gate avoiding middle    0.9000  used (step 1)" in capsys.readouterr().out
+    assert main([str(model), "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["check"]["subsystems"]
+    assert (row["exit"], row["avoid"]) == ("gate", "middle")
