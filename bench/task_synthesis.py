@@ -5,15 +5,17 @@ sequence task of ``bench/ltl.py`` (``F (w1 & F (w2 & ... F goal))`` over ``--way
 conditions along the plain check's route). The bounds are random: the lower bound of every
 subsystem its estimate, the upper bound 1 for a third of them and a cap between the estimate
 and 1 for the others; the threshold lies ``--position`` of the way from the task's value at the
-lower bounds to its value at the upper ones. It times :func:`verification.task_synthesis.
-synthesize_task` with the exact solver (the fastest of ``--repeat`` runs, the slowest in
-brackets) and, with ``--minlp``, the McCormick branch-and-bound, and prints the objectives, the
-gaps and the labels (nodes).
+lower bounds to its value at the upper ones (``--fractions`` and ``--seeds``: a sweep over
+several positions and seeds, with a summary of the slowest cases). It times
+:func:`verification.task_synthesis.synthesize_task` with the exact solver (the fastest of
+``--repeat`` runs, the slowest in brackets) and, with ``--minlp``, the McCormick
+branch-and-bound, and prints the objectives, the gaps and the labels (nodes).
 
 Usage::
 
     python bench/task_synthesis.py [--sizes 100,1000] [--families grid,dag,cyclic]
         [--waypoints 4] [--position 0.5] [--seed 0] [--repeat 3] [--minlp]
+        [--fractions 0.3,0.5,0.8] [--seeds 0,1,2,3] [--slow 0.3]
 """
 
 from __future__ import annotations
@@ -98,20 +100,42 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--minlp", action="store_true",
                    help="also time --solver minlp (slow past tens of subsystems)")
+    p.add_argument("--fractions", default=None,
+                   help="comma-separated threshold positions (a sweep; replaces --position)")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds (a sweep; replaces --seed)")
+    p.add_argument("--slow", type=float, default=0.3,
+                   help="the summary lists every case slower than this many seconds")
     args = p.parse_args(argv)
-    print(f"{'family':<7} {'subsystems':>10} {'aut':>4} {'product':>8} {'T':>8} {'exact s':>15} "
-          f"{'labels':>7} {'route':>5}  status, objective, gap"
+    positions = [float(s) for s in args.fractions.split(",")] if args.fractions else [args.position]
+    seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [args.seed]
+    print(f"{'family':<7} {'subsystems':>10} {'seed':>4} {'pos':>4} {'aut':>4} {'product':>8} {'T':>8} "
+          f"{'exact s':>15} {'labels':>7} {'route':>5}  status, objective, gap"
           + ("; minlp s, status, objective" if args.minlp else ""))
+    results = []
     for family in args.families.split(","):
         for size in (int(s) for s in args.sizes.split(",")):
-            r = run(family, size, args.waypoints, args.position, args.seed, args.repeat, args.minlp)
-            secs = f"{r['exact_s']:.3f} ({r['exact_max_s']:.3f})"
-            line = (f"{r['family']:<7} {r['subsystems']:>10,} {r['automaton_states']:>4} "
-                    f"{r['product_states']:>8,} {r['threshold']:>8.5f} {secs:>15} {r['labels']:>7} "
-                    f"{r['route']:>5}  {r['status']}, {r['objective']:.9f}, {r['gap']:.1e}")
-            if args.minlp:
-                line += f"; {r['minlp_s']:.2f}, {r['minlp_status']}, {r['minlp_objective']:.9f}"
-            print(line, flush=True)
+            for seed in seeds:
+                for position in positions:
+                    r = run(family, size, args.waypoints, position, seed, args.repeat, args.minlp)
+                    results.append((seed, position, r))
+                    secs = f"{r['exact_s']:.3f} ({r['exact_max_s']:.3f})"
+                    line = (f"{r['family']:<7} {r['subsystems']:>10,} {seed:>4} {position:>4.2f} "
+                            f"{r['automaton_states']:>4} {r['product_states']:>8,} {r['threshold']:>8.5f} "
+                            f"{secs:>15} {r['labels']:>7} {r['route']:>5}  {r['status']}, "
+                            f"{r['objective']:.9f}, {r['gap']:.1e}")
+                    if args.minlp:
+                        line += f"; {r['minlp_s']:.2f}, {r['minlp_status']}, {r['minlp_objective']:.9f}"
+                    print(line, flush=True)
+    if len(results) > 1:
+        secs_all = [float(r["exact_s"]) for _, _, r in results]
+        optimal = sum(r["status"] == "optimal" for _, _, r in results)
+        print(f"{len(results)} cases, {optimal} optimal; fastest-of-{args.repeat} seconds: "
+              f"max {max(secs_all):.3f}, over 0.5 s: {sum(t > 0.5 for t in secs_all)}, "
+              f"over 1 s: {sum(t > 1.0 for t in secs_all)}")
+        for seed, position, r in results:
+            if float(r["exact_s"]) > args.slow:
+                print(f"  over {args.slow} s: {r['family']} seed {seed} position {position:.2f}: "
+                      f"{float(r['exact_s']):.3f} s, {r['labels']} labels, {r['status']}")
     return 0
 
 

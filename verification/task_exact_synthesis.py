@@ -23,23 +23,42 @@ HLM state where it starts is reachable from its successor (they share a strongly
 component of the HLM's success graph); every other subsystem occurs at most once, and its edges are
 charged g_c(1), exactly. For a *repeatable* one, two valid charges:
 
-1. the last increment ``g_c(K_c) - g_c(K_c - 1)``, K_c the product states where c may run (a
-   bound on its occurrences on a simple path): by concavity every increment up to K_c is at
-   least that. A label keeps its prefix's exact value ``sum_c g_c(n_c)`` and adds these charges
-   for the rest (weak: the increments shrink fast);
+1. the increment of the occurrence it can at most be: a level per product state (the longest
+   path to its strong component in the condensation, :func:`_levels`; a state reachable from x
+   has a level at least x's), and per edge e of c, ``before_e`` the other edges of c whose
+   successor's level is at most e's source's (every c-edge ahead of e on a path leads to a state
+   from which e's source is reached). The occurrence at e is at most the ``before_e + 1``-th, so
+   by concavity it adds at least ``g_c(before_e + 1) - g_c(before_e)`` whatever the prefix (at
+   least the last increment ``g_c(K_c) - g_c(K_c - 1)``, K_c the product states where c may run).
+   A label keeps its prefix's exact value ``sum_c g_c(n_c)`` and adds these charges for the rest;
 2. copy weights: give each of c's edges e a share ``alpha_e >= 0``, the shares of c summing to
    1. As ``p_c - lower_c >= sum_{e used} alpha_e (p_c - lower_c)``, every path's Lagrangian is
    at least the sum over its edges of ``w_e = min_q alpha_e (q - lower_c) - mu log q``: additive.
    The best shares maximise the least path weight, a concave function of alpha: exponentiated
    supergradient ascent raises the shares of the least path's repeatable edges
    (:func:`_shares`); where that path repeats nothing its weight is its exact Lagrangian.
+   A label at x whose prefix ran c k_c times charges its prefix, instead of its edges' w_e, the
+   *share it keeps*: ``beta_c = 1 - (the shares of c's edges not on the prefix whose source's
+   level is at least x's)``, the term ``t_c = min_q beta_c (q - lower_c) - mu k_c log q``. Proof
+   that prefix terms plus copy weights on the completion bound the Lagrangian of every simple
+   path through the label: a completion's edges of c start at states reachable from x (levels at
+   least x's) and are not on the prefix (a simple path), so their shares sum to at most
+   ``1 - beta_c``; as ``q - lower_c >= 0``, ``g_c(k_c + s_c) = min_q (q - lower_c) - mu (k_c +
+   s_c) log q >= min_q [beta_c (q - lower_c) - mu k_c log q + sum_{completion's e of c}
+   (alpha_e (q - lower_c) - mu log q)] >= t_c + sum w_e``; a subsystem that cannot repeat is
+   charged exactly (share 1, at most once on any path). ``beta_c`` is at least the prefix's own
+   shares, so ``t_c`` is at least their copy weights: never weaker than the plain copy prefix, and
+   ``t_c = g_c(k_c)`` once no edge of c is ahead. The terms change only with c's count or with the
+   level (recomputed there); on the bench's grid this took the hardest case from 70,862 labels
+   to 710.
 
 The multiplier is the one maximising the root bound of charges g_c(1) per edge (concave in mu;
 golden-section search on log mu), and the bounds are taken at it and at 0.9 and 1.1 times it (any
 multiplier gives valid bounds). Every least path met on the way is priced exactly: incumbents.
 
 The search. A label is a simple path from the initial product state with its counts and, per
-multiplier, its prefix values under both charges; its bound adds, from where it ends, the least
+multiplier, its prefix values under both charges (the second: copy weights of the subsystems
+that cannot repeat, the kept-share terms of those that can); its bound adds, from where it ends, the least
 charge to a state of value 1 (reverse Dijkstra runs), less mu B, and takes the largest. Every
 extension's later terms are at least the charges, so the bound of a label holds for every simple
 path through it. Labels are popped in increasing bound and extended along the product's choices
@@ -52,11 +71,13 @@ by ``time_limit`` or ``max_labels``, the status is ``limit``.
 Complexity: O((S + R) log S) per Dijkstra run on S product states and R rows, some 200 runs; the
 search is exponential in the worst case (a resource-constrained shortest path; it pops labels until
 the duality gap of the bounds is closed), and each label costs O(path length) to extend (the
-simplicity test walks its parents).
+simplicity test walks its parents), O(its repeatable edges) where it changes level; the levels
+cost O(S + R) once.
 """
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import math
 import operator
@@ -120,6 +141,14 @@ def _g1(lower: float, upper: float, k: int, mu: float) -> float:
     return (q - lower) - mu * k * math.log(q)
 
 
+def _t1(lower: float, upper: float, k: int, share: float, mu: float) -> float:
+    """min over lower <= q <= upper of share (q - lower) - mu k log q (0 where k = 0)."""
+    if k == 0:
+        return 0.0
+    q = upper if share <= 0.0 else min(max(mu * k / share, lower), upper)
+    return max(share * (q - lower) - mu * k * math.log(q), 0.0)  # (rounding)
+
+
 class _Edges:
     """The product's choices a path can use: rows from open states, caps above 0, successors
     not of value 0; and the per-subsystem occurrence bounds K_c."""
@@ -163,12 +192,24 @@ class _Edges:
         per_sub = np.bincount(pairs % n_sub, minlength=n_sub)
         self.k_max = np.where(repeat, np.maximum(per_sub, 1), 1)
         self.repeat = repeat
+        # Levels (only where some subsystem repeats: else no bound reads them) and, per edge of a
+        # repeatable subsystem, the edges of its subsystem that can come before it.
+        self.level = _levels(n, self.src, self.dst) if repeat.any() else np.zeros(n, dtype=np.int64)
+        self.before = np.zeros(self.rows.size, dtype=np.int64)
+        lev_src, lev_dst = self.level[self.src], self.level[self.dst]
+        order = np.lexsort((lev_dst, self.sub))
+        for c in np.flatnonzero(repeat).tolist():
+            lo, hi = np.searchsorted(self.sub[order], [c, c + 1])
+            mine = order[lo:hi]  # c's edges, by the level they lead to
+            ahead = np.searchsorted(lev_dst[mine], lev_src[mine], side="right")
+            self.before[mine] = ahead - (lev_dst[mine] <= lev_src[mine])  # less the edge itself
 
     def charges(self, lower: np.ndarray, upper: np.ndarray, mu: float) -> np.ndarray:
-        """Per edge, the least increment of g_c up to K_c occurrences at mu (module docstring)."""
-        k = self.k_max
-        last = _g(lower, upper, k, mu) - _g(lower, upper, k - 1, mu)
-        out: np.ndarray = np.maximum(last, 0.0)[self.sub]  # (rounding)
+        """Per edge e of c, the increment of g_c at mu to occurrence ``before_e + 1`` (and at
+        most K_c), the least its occurrence can cost (module docstring)."""
+        k = np.minimum(self.before + 1, self.k_max[self.sub])
+        lo, up = lower[self.sub], upper[self.sub]
+        out: np.ndarray = np.maximum(_g(lo, up, k, mu) - _g(lo, up, k - 1, mu), 0.0)  # (rounding)
         return out
 
     def initial_shares(self) -> np.ndarray:
@@ -214,6 +255,34 @@ class _Edges:
                 break
             seen.add(x)
         return out
+
+
+def _levels(n: int, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Per state, the length of the longest path to its strong component in the condensation of
+    the graph ``src -> dst`` (Kahn's order): a state reachable from x has a level at least x's,
+    larger where it lies in another component. O(S + E)."""
+    graph = sp.csr_matrix((np.ones(src.size), (src, dst)), shape=(n, n))
+    n_comp, comp = connected_components(graph, directed=True, connection="strong")
+    a, b = comp[src], comp[dst]
+    cross = a != b
+    pairs = np.unique(a[cross].astype(np.int64) * n_comp + b[cross])
+    tails = (pairs % n_comp).tolist()
+    first = np.zeros(n_comp + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pairs // n_comp, minlength=n_comp), out=first[1:])  # pairs sorted by head
+    waiting = np.bincount(pairs % n_comp, minlength=n_comp).tolist()
+    first_l = first.tolist()
+    level = [0] * n_comp
+    ready = [k for k in range(n_comp) if waiting[k] == 0]
+    while ready:
+        k = ready.pop()
+        for j in range(first_l[k], first_l[k + 1]):
+            t = tails[j]
+            level[t] = max(level[t], level[k] + 1)
+            waiting[t] -= 1
+            if not waiting[t]:
+                ready.append(t)
+    out: np.ndarray = np.asarray(level, dtype=np.int64)[comp]
+    return out
 
 
 def _golden(fn: Callable[[float], float], a: float, b: float, steps: int) -> tuple[float, float]:
@@ -347,13 +416,16 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
     starts = edges.starts.tolist()
     good = edges.is_good.tolist()
     n_mu = len(mus)
+    zeros = [0.0] * n_mu
     mus_budget = [mu * budget for mu in mus]
     mus2_budget = [mu * budget for mu in mus2]
     h_cols = np.concatenate([h1 - np.array(mus_budget)[:, None],
                              h2 - np.array(mus2_budget)[:, None]]).T.tolist()
 
-    # A label: (bound, id) in the heap; by id its state, parent id, row, prefix values (both
-    # charges, per multiplier), and as bit sets the states on its path and the edges it took.
+    # A label: (bound, id) in the heap; by id its state, parent id, row, prefix values per
+    # multiplier (the exact prefix; the copy weights of its edges of subsystems that do not repeat;
+    # the terms of its repeatable subsystems with their shares left, at its state's level), and as
+    # bit sets the states on its path and the edges it took.
     state: list[int] = []
     parent: list[int] = []
     edge_of: list[int] = []
@@ -365,14 +437,60 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
     for e, c in enumerate(e_sub):
         if repeat_l[c]:
             copies[c] = copies.get(c, 0) | 1 << e
-    n_b = 2 * n_mu
+    rep_mask = sum(copies.values())
+    level = edges.level.tolist()
+    src_level = edges.level[edges.src].tolist()
+    alpha_l = alpha.tolist()
+    # Per repeatable c: the levels of its edges' sources, ascending, and the shares at those levels
+    # and above (the shares a completion from a state of a level can still use).
+    ahead_levels: dict[int, list[int]] = {}
+    ahead_shares: dict[int, list[float]] = {}
+    by_sub = np.lexsort((edges.level[edges.src], edges.sub))
+    bounds = np.searchsorted(edges.sub[by_sub], np.arange(n_sub + 1))
+    for c in copies:
+        own = by_sub[bounds[c]:bounds[c + 1]]
+        ahead_levels[c] = edges.level[edges.src[own]].tolist()
+        ahead_shares[c] = np.append(np.cumsum(alpha[own][::-1])[::-1], 0.0).tolist()
     steps: dict[tuple[int, int], list[float]] = {}  # (c, k): g_c(k + 1) - g_c(k) per multiplier
+    terms: dict[tuple[int, int, float], list[float]] = {}
 
     def step(c: int, k: int) -> list[float]:
         out = steps.get((c, k))
         if out is None:
             lo, up = low_l[c], up_l[c]
             out = steps[(c, k)] = [_g1(lo, up, k + 1, mu) - _g1(lo, up, k, mu) for mu in mus]
+        return out
+
+    def term(c: int, k: int, share: float) -> list[float]:
+        """min_q share (q - lower_c) - mu k log q per multiplier (the prefix's k copies of c)."""
+        key = (c, k, share)
+        out = terms.get(key)
+        if out is None:
+            out = terms[key] = [_t1(low_l[c], up_l[c], k, share, mu) for mu in mus]
+        return out
+
+    def share_left(c: int, mine: int, lev: int) -> float:
+        """The share of c a prefix whose edges of c are ``mine`` keeps at a state of level ``lev``:
+        1 less the shares of c's edges a completion may still use (module docstring)."""
+        ahead = ahead_shares[c][bisect.bisect_left(ahead_levels[c], lev)]
+        while mine:
+            low = mine & -mine
+            e = low.bit_length() - 1
+            if src_level[e] >= lev:
+                ahead -= alpha_l[e]
+            mine ^= low
+        return min(1.0, max(0.0, 1.0 - ahead))
+
+    def repeat_terms(used: int, lev: int) -> list[float]:
+        """The terms of the repeatable subsystems of a prefix with edges ``used`` at level ``lev``."""
+        out = [0.0] * n_mu
+        rest = used & rep_mask
+        while rest:
+            low = rest & -rest
+            c = e_sub[low.bit_length() - 1]
+            mine = used & copies[c]
+            rest &= ~mine
+            out = list(map(add, out, term(c, mine.bit_count(), share_left(c, mine, lev))))
         return out
 
     def path_edges(i: int) -> list[int]:
@@ -382,11 +500,12 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
             i = parent[i]
         return out[::-1]
 
+    add = operator.add
     heap: list[tuple[float, int]] = []
     state.append(start)
     parent.append(-1)
     edge_of.append(-1)
-    prefix.append([0.0] * n_b)
+    prefix.append([0.0] * (3 * n_mu))
     visited.append(1 << start)
     taken.append(0)
     b0 = max(h_cols[start])
@@ -395,7 +514,6 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
     popped = 0
     status = "optimal"
     pruned = math.inf  # the least bound of a label left out
-    add = operator.add
     while heap:
         b, i = heap[0]
         if b >= best_obj - tol:
@@ -415,22 +533,41 @@ def search(product: Product, threshold: float, lower: np.ndarray, upper: np.ndar
                 best_obj, best_counts, best_rows = obj, vec, tuple(edges.rows[path].tolist())
             continue
         pre, seen, used = prefix[i], visited[i], taken[i]
+        exact, single, repeated = pre[:n_mu], pre[n_mu:2 * n_mu], pre[2 * n_mu:]
+        lev_x = level[x]
         cut = best_obj - tol
         for e in range(starts[x], starts[x + 1]):
             y = e_dst[e]
             if seen >> y & 1:
                 continue
             c = e_sub[e]
-            k = (used & copies[c]).bit_count() if repeat_l[c] else 0
-            new_pre = list(map(add, pre, step(c, k) + w2_cols[e]))
-            by = max(map(add, new_pre, h_cols[y]))
+            lev_y = level[y]
+            if repeat_l[c]:
+                mine = used & copies[c]
+                k = mine.bit_count()
+                new_exact = list(map(add, exact, step(c, k)))
+                new_single = single
+                if lev_y == lev_x:  # only c's term changes (its edge e leaves what is ahead)
+                    kept = share_left(c, mine, lev_x)
+                    grown = term(c, k + 1, min(1.0, kept + alpha_l[e]))
+                    old = term(c, k, kept) if k else zeros
+                    new_rep = list(map(add, repeated, map(operator.sub, grown, old)))
+                else:
+                    new_rep = repeat_terms(used | 1 << e, lev_y)
+            else:
+                new_exact = list(map(add, exact, step(c, 0)))
+                new_single = list(map(add, single, w2_cols[e]))
+                new_rep = repeated if lev_y == lev_x else repeat_terms(used, lev_y)
+            hy = h_cols[y]
+            by = max(max(map(add, new_exact, hy[:n_mu])),
+                     max(map(add, map(add, new_single, new_rep), hy[n_mu:])))
             if by >= cut:
                 pruned = min(pruned, by)
                 continue
             state.append(y)
             parent.append(i)
             edge_of.append(e)
-            prefix.append(new_pre)
+            prefix.append(new_exact + new_single + new_rep)
             visited.append(seen | 1 << y)
             taken.append(used | 1 << e)
             heapq.heappush(heap, (by, len(state) - 1))
