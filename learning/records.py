@@ -202,7 +202,8 @@ class CertificateRecord:
     Attributes:
         value: The certified (or guiding) lower bound on the task's success.
         route: The subsystems its meta-policy runs.
-        policy: Its meta-policy (subsystem index per HLM state, or None).
+        policy: Its meta-policy (subsystem index, or None, per HLM state; per product state of
+            the task's automaton for a ``task:`` model: :mod:`learning.planning`).
         lower: Per subsystem, its lower bound.
         confidence: The run's confidence (exact certificates: the certificate's).
         statement: The certificate in words.
