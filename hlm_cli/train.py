@@ -3,7 +3,7 @@
 Usage::
 
     hlm-train MODEL --out runs/NAME
-        [--env labyrinth|small|MAP.txt|point-maze[:MAP.txt]|FILE.py:NAME|module.path:NAME|gym:ID]
+        [--env labyrinth|small|MAP.txt|point-maze[:MAP.txt]|rooms[:blocked]|FILE.py:NAME|module:NAME|gym:ID]
         [--threshold 0.95] [--seed S]
         [--n-train 50000] [--n-max 500000] [--rollouts 300] [--confidence C] [--resume] ...
     hlm-train plot runs/NAME [--at STEPS,...] [--env SPEC]
@@ -230,7 +230,7 @@ def config_from_args(args: argparse.Namespace, world: World | ContinuousWorld | 
     """The :class:`ICRLConfig` of parsed flags (an adapter without a ``train_horizon`` of its own
     trains on each subsystem's horizon)."""
     paper = bool(args.paper)
-    continuous = world.name.startswith("point-maze")
+    continuous = world.name.split(":")[0] in ("point-maze", "rooms")  # continuous states, no MDP
     ppo = DEFAULTS.ppo
     horizon = args.train_horizon
     ppo = replace(
@@ -276,7 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="environment: labyrinth (default), small, a map file of your own gridworld "
                         "(rows of # wall, . floor, L lava, G goal; the model's initial state is the "
                         "start), point-maze (the continuous labyrinth on MuJoCo), point-maze:MAP (any "
-                        "map, 1 m cells, with a model in metres), or your own: FILE.py:NAME or "
+                        "map, 1 m cells, with a model in metres), rooms or rooms:blocked (DiRL's 16 "
+                        "rooms, every door open or its env-4 doors closed), or your own: FILE.py:NAME or "
                         "module.path:NAME (NAME() returns the EnvAdapter; the current directory is on "
                         "the import path), gym:ID (a toy-text Gymnasium id: FrozenLake-v1, "
                         "CliffWalking-v1, Taxi-v4). The run folder records it; with --resume a spec "

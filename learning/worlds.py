@@ -417,11 +417,23 @@ def continuous_world(spec: str = POINT_MAZE, reward: str = "progress") -> Contin
                            map_text="\n".join(rows) + "\n")
 
 
-WORLDS: Mapping[str, Callable[[], World]] = {
+def _rooms(blocked: bool) -> Callable[[], EnvAdapter]:
+    def make() -> EnvAdapter:
+        from learning.envs.rooms import rooms_world
+
+        return rooms_world(blocked)
+
+    return make
+
+
+WORLDS: Mapping[str, Callable[[], World | EnvAdapter]] = {
     "labyrinth": labyrinth_world,
     "small": cache(lambda: layout_world(SMALL_LAYOUT, "small")),
+    "rooms": _rooms(False),
+    "rooms:blocked": _rooms(True),
 }
-"""The ``--env`` choices."""
+"""The ``--env`` choices: the gridworlds, and DiRL's 16 rooms with every door open (``rooms``) or
+with its env-4 doors closed (``rooms:blocked``; :mod:`learning.envs.rooms`)."""
 
 
 def get_world(name: str, initial_state: State | None = None, model: Model | None = None

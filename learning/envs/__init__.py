@@ -1,10 +1,11 @@
 """Gymnasium environments of the benchmarks, registered on import.
 
 ``import learning.envs`` registers ``hlm/Labyrinth-v0`` (MiniGrid-backed),
-``hlm/LabyrinthFast-v0`` (table-backed) and ``hlm/ContinuousLabyrinth-v0``
+``hlm/LabyrinthFast-v0`` (table-backed), ``hlm/ContinuousLabyrinth-v0``
 (the continuous labyrinth on gymnasium-robotics' PointMaze, imported only when
-made); ``gymnasium.make`` also finds them as
-``"learning.envs:hlm/LabyrinthFast-v0"`` without a prior import.
+made) and ``hlm/Rooms-v0`` (DiRL's 16 rooms, :mod:`learning.envs.rooms`);
+``gymnasium.make`` also finds them as ``"learning.envs:hlm/LabyrinthFast-v0"``
+without a prior import.
 Keyword arguments of ``gymnasium.make`` go to the environment's constructor
 (see :mod:`learning.envs.labyrinth`).
 """
@@ -16,6 +17,7 @@ from gymnasium.envs.registration import register, registry
 LABYRINTH_ID = "hlm/Labyrinth-v0"
 LABYRINTH_FAST_ID = "hlm/LabyrinthFast-v0"
 CONTINUOUS_LABYRINTH_ID = "hlm/ContinuousLabyrinth-v0"
+ROOMS_ID = "hlm/Rooms-v0"
 
 
 def register_envs() -> None:
@@ -24,6 +26,7 @@ def register_envs() -> None:
         LABYRINTH_ID: "learning.envs.labyrinth:LabyrinthEnv",
         LABYRINTH_FAST_ID: "learning.envs.labyrinth:FastLabyrinthEnv",
         CONTINUOUS_LABYRINTH_ID: "learning.envs.point_maze:ContinuousMazeEnv",
+        ROOMS_ID: "learning.envs.rooms:RoomsEnv",
     }
     for env_id, entry_point in entry_points.items():
         if env_id not in registry:
@@ -32,4 +35,4 @@ def register_envs() -> None:
 
 register_envs()
 
-__all__ = ["CONTINUOUS_LABYRINTH_ID", "LABYRINTH_FAST_ID", "LABYRINTH_ID", "register_envs"]
+__all__ = ["CONTINUOUS_LABYRINTH_ID", "LABYRINTH_FAST_ID", "LABYRINTH_ID", "ROOMS_ID", "register_envs"]
