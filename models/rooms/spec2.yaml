@@ -1,0 +1,44 @@
+# DiRL's 16-rooms benchmark (Jothimurugan et al., NeurIPS 2021; docs/rooms.md):
+# spec 2 on env 3 (rooms: every door open).
+# Spec 2: spec 1, then reach (2,2).
+# State (y, x, crashed): y the rooms' row direction, x their column direction; room (r, c) is
+# [10r, 10r+8] x [10c, 10c+8]; crashed is 1 after a step into a wall (a failure). Every condition is
+# a room's centre region, the 2 x 2 box [10r+3, 10r+5] x [10c+3, 10c+5], with crashed bounded to 0.
+#
+# Decomposition: DiRL's abstract graph, one subsystem per edge of the spec (a waypoint room's centre
+# to the next one's, through one room or none between them), named s<from>_<to>. A "reach" is an
+# HLM state (the centre is an exit set); an "avoid" centre lies on no subsystem's entry or exit, so
+# the HLM cannot see it: the subsystems of its until-phase carry it as avoid:, and the formula
+# names it as well (an atom no HLM state satisfies, true throughout at the HLM level).
+# Horizons: at most 1 unit per step; 15 steps for a neighbouring room (10 units centre to centre),
+# 25 for two rooms (20 units), 30 for a two-room way that bends around an avoided centre; the
+# longest route of spec 5 takes 30+25+15+15+25+30+25+15 = 180 steps, DiRL's horizon, so a composed
+# run never outlasts DiRL's episode. No success figures: hlm-train measures its own (or pass
+# --instantiate NAME=P to hlm-check).
+version: 1
+name: rooms_spec2
+state: [y, x, crashed]
+initial: [4.0, 4.0, 0.0]     # the centre of room (0, 0)
+task: '(!centre_1_0 U (centre_2_0 & F centre_2_2)) | F(centre_0_2 & F centre_2_2)'
+threshold: 0.9
+conditions:
+  centre_0_0:
+    region:
+      - {box: [y, x, crashed], low: [3, 3, 0], high: [5, 5, 0]}
+  centre_0_2:
+    region:
+      - {box: [y, x, crashed], low: [3, 23, 0], high: [5, 25, 0]}
+  centre_1_0:
+    region:
+      - {box: [y, x, crashed], low: [13, 3, 0], high: [15, 5, 0]}
+  centre_2_0:
+    region:
+      - {box: [y, x, crashed], low: [23, 3, 0], high: [25, 5, 0]}
+  centre_2_2:
+    region:
+      - {box: [y, x, crashed], low: [23, 23, 0], high: [25, 25, 0]}
+subsystems:
+  s00_20: {entry: centre_0_0, exit: centre_2_0, horizon: 30, avoid: centre_1_0}   # (0, 0) -> (2, 0) (through (1, 0))
+  s00_02: {entry: centre_0_0, exit: centre_0_2, horizon: 25}   # (0, 0) -> (0, 2) (through (0, 1))
+  s20_22: {entry: centre_2_0, exit: centre_2_2, horizon: 25}   # (2, 0) -> (2, 2) (through (2, 1))
+  s02_22: {entry: centre_0_2, exit: centre_2_2, horizon: 25}   # (0, 2) -> (2, 2) (through (1, 2))
