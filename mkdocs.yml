@@ -17,6 +17,7 @@ nav:
   - hlm-train: train.md
   - Your own environment: environments.md
   - The labyrinth: labyrinth.md
+  - The 16 rooms (DiRL): rooms.md
   - Reusing subsystems: reuse.md
   - Many cores, many machines: scale-out.md
   - Files from others: trust.md
