@@ -31,7 +31,7 @@ import numpy as np
 
 from hlm.io import load_model
 from hlm.model import Condition
-from learning.adapter import sample_condition
+from learning.core.adapter import sample_condition
 from learning.envs.point_maze import ContinuousMazeEnv
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -41,9 +41,9 @@ from typing import Any
 import torch
 
 from hlm_cli.train import add_config_arguments, config_from_args, format_record
-from learning.icrl import ICRLRun
-from learning.records import IterationRecord
-from learning.worlds import ContinuousWorld, get_world
+from learning.adapters.worlds import ContinuousWorld, get_world
+from learning.icrl.loop import ICRLRun
+from learning.runs.records import IterationRecord
 
 PAPER_MEDIAN_STEPS = {"labyrinth": 1_400_000, "small": 1_400_000, "point-maze": 800_000}
 """The paper's ICRL runs met 0.95 in 1.05 M to 1.6 M steps (median about 1.4 M) over 10 seeds on the
@@ -53,7 +53,7 @@ MODELS = {"labyrinth": "models/labyrinth.yaml", "small": "models/small_labyrinth
 
 
 class _Lines:
-    """Prints one line per iteration (a :class:`learning.icrl.Reporter`)."""
+    """Prints one line per iteration (a :class:`learning.icrl.loop.Reporter`)."""
 
     def training(self, iteration: int, name: str, done: int, target: int) -> None:
         """Nothing during training."""

@@ -22,13 +22,13 @@ import torch
 
 from hlm.io import load_model
 from hlm.library import load_library
-from learning.distributed import RayPool
-from learning.estimate import TabularPolicy
-from learning.evaluation import evaluate
-from learning.run_folder import load_policy_table
-from learning.tasks import subsystem_tasks
-from learning.train import SB3PPOTrainer
-from learning.worlds import World, get_world
+from learning.adapters.worlds import World, get_world
+from learning.core.tasks import subsystem_tasks
+from learning.distributed.ray_pool import RayPool
+from learning.estimation.estimate import TabularPolicy
+from learning.estimation.evaluation import evaluate
+from learning.runs.run_folder import load_policy_table
+from learning.training.train import SB3PPOTrainer
 
 ROOT = Path(__file__).resolve().parent.parent
 

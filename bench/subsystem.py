@@ -45,12 +45,12 @@ import numpy as np
 import torch
 
 from hlm.io import load_model
-from learning.config import OBSERVATIONS, ICRLConfig
-from learning.estimate import exact_values
-from learning.jobs import freeze, make_trainer
-from learning.rollouts import estimate_counts
-from learning.tasks import SubsystemTask, subsystem_tasks
-from learning.worlds import CONTINUOUS_REWARDS, ContinuousWorld, World, get_world
+from learning.adapters.worlds import CONTINUOUS_REWARDS, ContinuousWorld, World, get_world
+from learning.core.config import OBSERVATIONS, ICRLConfig
+from learning.core.tasks import SubsystemTask, subsystem_tasks
+from learning.estimation.estimate import exact_values
+from learning.estimation.rollouts import estimate_counts
+from learning.training.jobs import freeze, make_trainer
 from verification.whitebox import ExplicitMDP, policy_chain
 
 

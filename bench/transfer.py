@@ -45,8 +45,8 @@ from hlm.build import build_hlm
 from hlm.io import dump_model, load_model
 from hlm.model import Model
 from hlm_cli.train import add_config_arguments, config_from_args
-from learning.icrl import ICRLRun
-from learning.worlds import ContinuousWorld, get_world
+from learning.adapters.worlds import ContinuousWorld, get_world
+from learning.icrl.loop import ICRLRun
 from verification.certify import certify_hlm
 from verification.reachability import max_reach_graph
 from verification.synthesis import synthesize

@@ -3,10 +3,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from learning.adapter import GymAdapter
-from learning.config import ICRLConfig, PPOConfig
-from learning.icrl import ICRLRun
-from learning.report import LiveDisplay
+from learning.core.adapter import GymAdapter
+from learning.core.config import ICRLConfig, PPOConfig
+from learning.icrl.loop import ICRLRun
+from learning.icrl.report import LiveDisplay
 from verification.whitebox import explicit_mdp
 
 HOLES = [5, 7, 11, 12]  # map SFFF/FHFH/FFFH/HFFG; states 0..15, row by row; the goal is 15

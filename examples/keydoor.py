@@ -90,8 +90,8 @@ class KeyDoorEnv(gym.Env[np.int64, np.int64]):
 
 
 def adapter() -> Any:
-    """The :class:`learning.adapter.GymAdapter` of the world, with its explicit MDP."""
-    from learning.adapter import GymAdapter
+    """The :class:`learning.core.adapter.GymAdapter` of the world, with its explicit MDP."""
+    from learning.core.adapter import GymAdapter
     from verification.whitebox import explicit_mdp
 
     def start(env: Any, state: Any, seed: int | None) -> int:

@@ -13,12 +13,12 @@ The first form starts a run in ``runs/NAME`` (or, with ``--resume``,
 continues a killed one from its last checkpoint with its saved settings)
 and shows its progress live: the subsystem in training and its steps, then
 per iteration the estimates, the predicted and the measured task success.
-The second writes PNGs beside the run's log (:mod:`learning.plots`). The
+The second writes PNGs beside the run's log (:mod:`learning.plots.figures`). The
 third copies the run's subsystem library (``subsystems.yaml``, kept at
-every checkpoint; :mod:`learning.library`) with its files, for other tasks'
+every checkpoint; :mod:`learning.icrl.library`) with its files, for other tasks'
 model files (``library:``, ``{from: LIB}``); ``--reuse RUN|LIB`` starts a
 new task's run from such a library. ``--env FILE.py:NAME``, ``module.path:NAME``
-and ``gym:ID`` train one's own environment (:mod:`learning.user_env`); the run
+and ``gym:ID`` train one's own environment (:mod:`learning.adapters.user_env`); the run
 folder records the spec, and a resume, plot or export imports recorded code only
 when the same ``--env`` is passed again.
 
@@ -53,16 +53,16 @@ from hlm_cli.common import (
     guarded,
     probability_arg,
 )
-from learning.config import OBSERVATIONS, PAPER_PPO, PAPER_SETTINGS, ICRLConfig
-from learning.report import LiveDisplay
-from learning.report import format_record as format_record  # re-exported: bench/icrl.py, tests
-from learning.report import horizon_note as horizon_note
-from learning.report import verdict_line as verdict_line
+from learning.core.config import OBSERVATIONS, PAPER_PPO, PAPER_SETTINGS, ICRLConfig
+from learning.icrl.report import LiveDisplay
+from learning.icrl.report import format_record as format_record  # re-exported: bench/icrl.py, tests
+from learning.icrl.report import horizon_note as horizon_note
+from learning.icrl.report import verdict_line as verdict_line
 
 if TYPE_CHECKING:  # the environments import Gymnasium; --help and plot do without
-    from learning.adapter import EnvAdapter
-    from learning.icrl import ICRLRun
-    from learning.worlds import ContinuousWorld, World
+    from learning.adapters.worlds import ContinuousWorld, World
+    from learning.core.adapter import EnvAdapter
+    from learning.icrl.loop import ICRLRun
 
 EXIT_MET, EXIT_NOT_MET, EXIT_ERROR = 0, 1, 2
 DEFAULT_ENV = "labyrinth"
@@ -370,7 +370,7 @@ def reused_line(run: ICRLRun) -> str:
 
 def env_flag(run: ICRLRun) -> str:
     """`` --env SPEC`` where continuing ``run`` needs it (it was made from code), else ""."""
-    from learning.user_env import code_spec
+    from learning.adapters.user_env import code_spec
 
     spec = run.env_spec
     made = code_spec(spec) if spec is not None else None
@@ -381,9 +381,9 @@ def _train(argv: Sequence[str]) -> int:
     import torch
 
     from hlm.io import load_model
-    from learning.icrl import ICRLRun
-    from learning.library import library_of
-    from learning.worlds import ContinuousWorld, get_world
+    from learning.adapters.worlds import ContinuousWorld, get_world
+    from learning.icrl.library import library_of
+    from learning.icrl.loop import ICRLRun
 
     torch.set_num_threads(1)
     args = build_parser().parse_args(argv)
@@ -414,7 +414,7 @@ def _train(argv: Sequence[str]) -> int:
     if args.ray_address is not None and run.config.workers == 1:
         raise UsageError("--ray-address needs --workers N with N > 1")
     if run.config.workers > 1:
-        from learning.distributed import RayPool
+        from learning.distributed.ray_pool import RayPool
 
         run.pool = RayPool(run.config.workers, args.ray_address)
         print(f"parallel ICRL: up to {run.config.workers} subsystems per iteration on Ray "
@@ -426,7 +426,7 @@ def _train(argv: Sequence[str]) -> int:
                   "firewall (README, 'Many cores, many machines')", file=sys.stderr)
     board = None
     if args.tensorboard is not None:
-        from learning.tensorboard import TensorBoardLog
+        from learning.icrl.tensorboard import TensorBoardLog
 
         run.tensorboard = str(Path(args.tensorboard).resolve())
         board = TensorBoardLog(run.tensorboard, display)
@@ -447,7 +447,7 @@ def _train(argv: Sequence[str]) -> int:
 
 
 def _plot(argv: Sequence[str]) -> int:
-    from learning.plots import plot_run
+    from learning.plots.figures import plot_run
 
     args = build_plot_parser().parse_args(argv)
     at = None
@@ -460,8 +460,8 @@ def _plot(argv: Sequence[str]) -> int:
         if value is not None and value < 0:
             raise UsageError(f"{flag}: expected an integer >= 0, found {value}")
     if args.env is not None:  # nothing is imported: only a different spec is refused
-        from learning.run_folder import RunFolder
-        from learning.user_env import spec_to_load
+        from learning.adapters.user_env import spec_to_load
+        from learning.runs.run_folder import RunFolder
 
         saved = RunFolder(args.run).load()
         spec_to_load(args.run, saved.env, args.env, saved.env_file)
@@ -473,8 +473,8 @@ def _plot(argv: Sequence[str]) -> int:
 def _export(argv: Sequence[str]) -> int:
     import torch
 
-    from learning.icrl import ICRLRun
-    from learning.library import export_library
+    from learning.icrl.library import export_library
+    from learning.icrl.loop import ICRLRun
 
     torch.set_num_threads(1)
     args = build_export_parser().parse_args(argv)

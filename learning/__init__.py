@@ -1,29 +1,33 @@
 """The learning adapter: environments, subsystem training, estimates, and the ICRL loop.
 
-Modules, from the bottom up (each imports only modules above it in this list):
+Subpackages, from the bottom up; each imports only those before it in this list, never a later
+one (``tests/test_architecture.py`` holds the allowed imports and checks them):
 
-- :mod:`learning.tasks`: :class:`~learning.tasks.SubsystemTask`, a subsystem's entry and exit
-  conditions (listed states or regions) and horizon;
-- :mod:`learning.config`: the settings of a run (``ICRLConfig``) and of its trainers (``PPOConfig``);
-- :mod:`learning.records`, :mod:`learning.progress`, :mod:`learning.run_folder`: the typed records
-  of a run's iterations and their JSON, what a run keeps per subsystem, and the run folder
-  (checkpoint, log, trainer zips, policy tables; :func:`~learning.run_folder.read_log`);
-- :mod:`learning.adapter`: the :class:`~learning.adapter.EnvAdapter` protocol, all ICRL needs from
-  an environment, and :class:`~learning.adapter.GymAdapter` for your own;
-- :mod:`learning.envs`, :mod:`learning.subtask`, :mod:`learning.estimate`, :mod:`learning.rollouts`,
-  :mod:`learning.train`, :mod:`learning.worlds`, :mod:`learning.evaluation`: environments
-  (gridworlds, the labyrinth, the continuous labyrinth on PointMaze), a subsystem's training
-  environment, policies and their counts or exact values on gridworlds, batched rollouts on any
-  adapter, PPO trainers, the built-in adapters, a policy's estimate and the composed system's
-  measurement;
-- :mod:`learning.report`: a run's live display and closing summary (``hlm-train``'s, and the
-  Python API's: :meth:`learning.icrl.ICRLRun.summary`);
-- :mod:`learning.looks`, :mod:`learning.icrl`: when a run certifies, and the loop (Algorithm 1);
-- :mod:`learning.plots`, :mod:`learning.maze_picture`: a run's figures, from its log; a continuous
-  run drawn from above.
+- :mod:`learning.core`: the settings (``ICRLConfig``, ``PPOConfig``), a subsystem as a training
+  task (:class:`~learning.core.tasks.SubsystemTask`), the
+  :class:`~learning.core.adapter.EnvAdapter` protocol, and what a run plans on (the HLM or the
+  task's product); imports nothing of ``learning``;
+- :mod:`learning.runs`: a run's typed records and their JSON, its per-subsystem progress and its
+  run folder (checkpoint, log, trainer zips, policy tables;
+  :func:`~learning.runs.run_folder.read_log`); imports ``core``;
+- :mod:`learning.envs`: the environments (gridworlds, the labyrinth, the continuous labyrinth on
+  PointMaze), registered with Gymnasium; imports ``core``;
+- :mod:`learning.adapters`: the built-in adapters and one's own (``hlm-train --env``); imports
+  ``core``, ``runs``, ``envs``;
+- :mod:`learning.estimation`: a subsystem's training environment, rollout counts and exact values,
+  batched rollouts, a policy's estimate and the composed system's measurement; imports ``core``,
+  ``envs``, ``adapters``;
+- :mod:`learning.training`: the PPO trainer and one subsystem's training as a job; imports
+  ``core``, ``runs``, ``adapters``, ``estimation``;
+- :mod:`learning.distributed`: Ray, parallel training and measurement; imports ``adapters``,
+  ``estimation``, ``training`` (and those below);
+- :mod:`learning.icrl`: the loop (Algorithm 1, :class:`learning.icrl.loop.ICRLRun`), when it
+  certifies, the advice for an infeasible end, the subsystem library, the live display and
+  summary, TensorBoard; imports all of the above;
+- :mod:`learning.plots`: a run's figures from its log, and a continuous run drawn from above.
 
 Needs the ``learning`` extra (``pip install 'hlm-toolkit[learning]'``) for the environments and
-the trainers. Reading a run's log (:mod:`learning.run_folder`, :mod:`learning.records`) and its
-plots import neither torch, Stable-Baselines3 nor Gymnasium; :mod:`learning.envs`,
-:mod:`learning.subtask` and :mod:`learning.estimate` import no torch.
+the trainers. ``import learning`` imports no subpackage. Reading a run's log (:mod:`learning.runs`)
+and its plots import neither torch, Stable-Baselines3 nor Gymnasium; :mod:`learning.envs`,
+:mod:`learning.adapters` and :mod:`learning.estimation` import no torch.
 """

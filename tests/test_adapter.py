@@ -23,11 +23,11 @@ from hlm.build import build_hlm
 from hlm.io import parse_model
 from hlm.model import Condition
 from hlm.regions import Ball, Region
-from learning.adapter import EnvCopies, GymAdapter, condition_contains, sample_condition
-from learning.planning import ReachPlanner
-from learning.rollouts import estimate_counts, run_composed
-from learning.subtask import SubtaskEnv
-from learning.tasks import subsystem_tasks
+from learning.core.adapter import EnvCopies, GymAdapter, condition_contains, sample_condition
+from learning.core.planning import ReachPlanner
+from learning.core.tasks import subsystem_tasks
+from learning.estimation.rollouts import estimate_counts, run_composed
+from learning.estimation.subtask import SubtaskEnv
 
 
 class Chain(gym.Env[np.int64, np.int64]):

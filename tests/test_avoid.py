@@ -31,7 +31,7 @@ from hlm.errors import ModelSchemaError, ModelValidationError, ParameterError
 from hlm.io import dump_model, model_data, parse_model
 from hlm.library import Figures, Library, LibrarySubsystem, dump_library, library_data, parse_library
 from hlm.model import Condition
-from learning.tasks import SubsystemTask, subsystem_tasks
+from learning.core.tasks import SubsystemTask, subsystem_tasks
 from verification.whitebox import (
     exact_subsystem_value,
     optimal_subsystem_value,
@@ -43,7 +43,8 @@ pytest.importorskip("gymnasium", reason="needs gymnasium: pip install 'hlm-toolk
 
 import gymnasium as gym
 
-from learning.adapter import GymAdapter
+from learning.adapters.worlds import World, check_world
+from learning.core.adapter import GymAdapter
 from learning.envs.gridworld import (
     FORWARD,
     TURN_LEFT,
@@ -52,12 +53,11 @@ from learning.envs.gridworld import (
     GridWorldEnv,
     optimal_values,
 )
-from learning.estimate import TabularPolicy, exact_values, rollout_counts
-from learning.evaluation import evaluate
-from learning.library import _matches
-from learning.rollouts import estimate_counts, run_subsystem
-from learning.subtask import SubtaskEnv
-from learning.worlds import World, check_world
+from learning.estimation.estimate import TabularPolicy, exact_values, rollout_counts
+from learning.estimation.evaluation import evaluate
+from learning.estimation.rollouts import estimate_counts, run_subsystem
+from learning.estimation.subtask import SubtaskEnv
+from learning.icrl.library import _matches
 
 RING = GridLayout.from_text("ring", "#####\n#...#\n#.#.#\n#...#\n#####", (1, 1, 0))
 START = (1, 1, 0)
@@ -341,7 +341,7 @@ def test_a_gridworld_takes_only_live_avoid_states() -> None:
 def test_a_trainer_file_keeps_the_avoid_states(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3", reason="needs stable-baselines3: pip install "
                         "'hlm-toolkit[learning]'")
-    from learning.train import PPOConfig, SB3PPOTrainer
+    from learning.training.train import PPOConfig, SB3PPOTrainer
 
     env = {"env_factory": lambda: GridWorldEnv(RING, slip_prob=SLIP), "observe": RING.observer("raw")}
     config = PPOConfig(seed=0, n_envs=1, net_arch=(8,), steps_per_update=64, batch_size=32)

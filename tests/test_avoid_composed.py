@@ -2,8 +2,8 @@
 
 On the ring of :mod:`tests.test_avoid` (a one-subsystem task whose short route to the exit crosses
 the avoid cell): the straight policy never succeeds, the long route succeeds with its exact value
-q^9, on the gridworld's table (:func:`learning.evaluation.composite_rollouts`) and through the
-adapter (:func:`learning.rollouts.run_composed`) alike.
+q^9, on the gridworld's table (:func:`learning.estimation.evaluation.composite_rollouts`) and through the
+adapter (:func:`learning.estimation.rollouts.run_composed`) alike.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import pytest
 
 from hlm.build import build_hlm
 from hlm.io import parse_model
-from learning.evaluation import composite_rollouts
-from learning.planning import ReachPlanner
-from learning.rollouts import run_composed
-from learning.tasks import subsystem_tasks
+from learning.core.planning import ReachPlanner
+from learning.core.tasks import subsystem_tasks
+from learning.estimation.evaluation import composite_rollouts
+from learning.estimation.rollouts import run_composed
 
 from .test_avoid import LOOP, MODEL_TEXT, SLIP, Q, grid_world, policy
 
@@ -56,7 +56,7 @@ def test_the_composed_system_through_the_adapter_fails_in_the_avoid_set() -> Non
 
 def test_rollouts_on_the_table_take_the_world_s_slip() -> None:
     """A world's rollouts on its table slip as the world does (they took the table's default 0.1)."""
-    from learning.evaluation import evaluate
+    from learning.estimation.evaluation import evaluate
 
     (go,) = subsystem_tasks(SPEC)
     calm = evaluate(grid_world(0.0), policy(LOOP), go, "rollouts", 300, seed=0)

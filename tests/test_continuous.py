@@ -99,9 +99,9 @@ def test_a_resumed_run_repeats_the_uninterrupted_one(tmp_path: Path) -> None:
 
 def test_deterministic_policies_on_deterministic_physics_certify_nothing(tmp_path: Path) -> None:
     """A composed rollout of a deterministic policy from the one initial state is one trajectory."""
-    from learning.config import ICRLConfig
-    from learning.icrl import ICRLRun, RunError
-    from learning.worlds import get_world
+    from learning.adapters.worlds import get_world
+    from learning.core.config import ICRLConfig
+    from learning.icrl.loop import ICRLRun, RunError
 
     world = get_world(f"point-maze:{MODELS / 'small_maze_map.txt'}")
     config = ICRLConfig(confidence=0.95, estimator="rollouts", deterministic=True)

@@ -114,8 +114,8 @@ inner = pytest.mark.skipif(not INNER, reason="runs inside test_ray_scenarios_in_
 @pytest.fixture(scope="module")
 def ray_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """A local Ray cluster of 2 CPUs for the module; a fault marker that, once deleted, kills one job."""
-    from learning.distributed import RayPool
-    from learning.jobs import FAULT_ONCE
+    from learning.distributed.ray_pool import RayPool
+    from learning.training.jobs import FAULT_ONCE
 
     marker = tmp_path_factory.mktemp("fault") / "marker"
     marker.write_text("disarmed\n")
@@ -129,7 +129,7 @@ def ray_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 @pytest.fixture(scope="module")
 def whole(ray_session: Path, tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, Any]]:
     from hlm_cli.train import main
-    from learning.run_folder import read_log
+    from learning.runs.run_folder import read_log
 
     out = tmp_path_factory.mktemp("whole") / "run"
     assert main([*ARGS, "--out", str(out), "--max-iterations", "3"]) == 1
@@ -139,7 +139,7 @@ def whole(ray_session: Path, tmp_path_factory: pytest.TempPathFactory) -> list[d
 @inner
 def test_inner_a_parallel_run_repeats_itself(whole: list[dict[str, Any]], tmp_path: Path) -> None:
     from hlm_cli.train import main
-    from learning.run_folder import read_log
+    from learning.runs.run_folder import read_log
 
     assert main([*ARGS, "--out", str(tmp_path / "again"), "--max-iterations", "3"]) == 1
     assert strip(read_log(tmp_path / "again")) == strip(whole)
@@ -153,7 +153,7 @@ def test_inner_a_parallel_run_repeats_itself(whole: list[dict[str, Any]], tmp_pa
 def test_inner_a_killed_worker_is_retried(whole: list[dict[str, Any]], ray_session: Path,
                                           tmp_path: Path) -> None:
     from hlm_cli.train import main
-    from learning.run_folder import read_log
+    from learning.runs.run_folder import read_log
 
     ray_session.unlink()  # armed: the next job kills its worker process once
     assert main([*ARGS, "--out", str(tmp_path / "faulty"), "--max-iterations", "3"]) == 1
@@ -164,7 +164,7 @@ def test_inner_a_killed_worker_is_retried(whole: list[dict[str, Any]], ray_sessi
 @inner
 def test_inner_resume_after_a_stop_and_after_a_kill(whole: list[dict[str, Any]], tmp_path: Path) -> None:
     from hlm_cli.train import main
-    from learning.run_folder import read_log
+    from learning.runs.run_folder import read_log
 
     split = tmp_path / "split"
     assert main([*ARGS, "--out", str(split), "--max-iterations", "1"]) == 1
@@ -209,7 +209,7 @@ def test_inner_two_nodes_give_the_results_of_one(whole: list[dict[str, Any]], tm
     from ray.cluster_utils import Cluster
 
     from hlm_cli.train import main
-    from learning.run_folder import read_log
+    from learning.runs.run_folder import read_log
 
     ray.shutdown()
     # Ray would turn the loopback address into the machine's outside one, where nothing listens here
@@ -231,10 +231,10 @@ def test_inner_two_nodes_give_the_results_of_one(whole: list[dict[str, Any]], tm
 @inner
 def test_inner_ones_own_environment_from_a_file_trains_on_workers(ray_session: Path, tmp_path: Path) -> None:
     """--env FILE.py:NAME with --workers: the workers cannot import the file's module, so its functions
-    travel by value (learning.user_env.loaded_modules); before, the first job failed with
+    travel by value (learning.adapters.user_env.loaded_modules); before, the first job failed with
     "No module named 'hlm_env_keydoor'"."""
     from hlm_cli.train import main
-    from learning.run_folder import read_log
+    from learning.runs.run_folder import read_log
 
     out = tmp_path / "keydoor"
     assert main([str(MODELS / "keydoor.yaml"), "--env", str(ROOT / "examples" / "keydoor.py") + ":adapter",

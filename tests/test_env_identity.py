@@ -33,19 +33,19 @@ import torch
 
 from hlm.library import LIBRARY_FILE, load_library, stamp_library_file
 from hlm_cli.train import main as train
-from learning.config import ICRLConfig, PPOConfig
-from learning.estimate import exact_values
-from learning.icrl import ICRLRun
-from learning.library import (
+from learning.adapters.worlds import get_world
+from learning.core.config import ICRLConfig, PPOConfig
+from learning.core.tasks import subsystem_tasks
+from learning.estimation.estimate import exact_values
+from learning.icrl.library import (
     NAME_ONLY_NOTE,
     environment_identity,
     export_library,
     library_of,
     same_environment,
 )
-from learning.run_folder import RunError, read_log
-from learning.tasks import subsystem_tasks
-from learning.worlds import get_world
+from learning.icrl.loop import ICRLRun
+from learning.runs.run_folder import RunError, read_log
 from tests.conftest import MODELS, ROOT
 from verification.whitebox import explicit_mdp, mdp_sha256
 

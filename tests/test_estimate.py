@@ -1,4 +1,4 @@
-"""learning.estimate: rollout counts per entry state and exact values, against closed forms (one
+"""learning.estimation.estimate: rollout counts per entry state and exact values, against closed forms (one
 slip-or-not step; no slips; a horizon below the shortest path), against each other (within 4
 standard errors, deterministic and sampled stochastic policies, on the table and through
 SubtaskEnv on both labyrinth implementations), their use by verification.certify, validation
@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from hlm import load_hlm
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts
+from learning.core.tasks import SubsystemTask
 from learning.envs.labyrinth import (
     FORWARD,
     LAYOUT,
@@ -36,13 +37,12 @@ from learning.envs.labyrinth import (
     shortest_path_policy,
     state_index,
 )
-from learning.estimate import (
+from learning.estimation.estimate import (
     StatePolicy,
     TabularPolicy,
     exact_values,
     rollout_counts,
 )
-from learning.tasks import SubsystemTask
 from verification.certify import certify
 from verification.reachability import max_reach_probability
 from verification.subsystem_bounds import subsystem_bound

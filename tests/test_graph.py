@@ -250,7 +250,7 @@ subsystems:
 
 
 def test_hlm_train_plot_draws_the_final_hlm(tmp_path: Path) -> None:
-    from learning.plots import final_hlm_graph, plot_run
+    from learning.plots.figures import final_hlm_graph, plot_run
     from tests.test_plots import SAMPLED_RUN, fake_run
 
     run = fake_run(tmp_path / "run", SAMPLED_RUN)

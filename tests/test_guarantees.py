@@ -239,9 +239,9 @@ def test_items1_and_4_icrl_certifies_measured_values_and_measures_the_certified_
     pytest.importorskip("minigrid")
     from dataclasses import replace
 
-    from learning.estimate import exact_values
-    from learning.icrl import ICRLConfig, ICRLRun, get_world
-    from learning.train import PPOConfig
+    from learning.estimation.estimate import exact_values
+    from learning.icrl.loop import ICRLConfig, ICRLRun, get_world
+    from learning.training.train import PPOConfig
 
     text = (MODELS / "small_labyrinth.yaml").read_text()
     text = re.sub(r"(    horizon: \d+\n)", r"\1    success_prob: 0.999\n", text)

@@ -1,4 +1,4 @@
-"""learning.icrl, learning.envs.gridworld, hlm_cli.train (hlm-train) and learning.plots.
+"""learning.icrl.loop, learning.envs.gridworld, hlm_cli.train (hlm-train) and learning.plots.figures.
 
 Reference facts: the labyrinth rebuilt as a generic gridworld is the labyrinth's table;
 the finite-horizon optimum of a one-step corridor in closed form; the table simulation of the
@@ -33,18 +33,18 @@ from hlm.build import build_hlm
 from hlm.errors import ParameterError
 from hlm.io import load_model
 from hlm_cli.train import main
-from learning.config import ICRLConfig
+from learning.adapters.worlds import get_world
+from learning.core.config import ICRLConfig
+from learning.core.planning import ReachPlanner
+from learning.core.tasks import subsystem_tasks
 from learning.envs import labyrinth as lab
 from learning.envs.gridworld import SMALL_LAYOUT, GridLayout, GridWorldEnv, optimal_values
-from learning.estimate import TabularPolicy, exact_values
-from learning.evaluation import CompositeCounts, composite_rollouts, evaluate
-from learning.icrl import ICRLRun
-from learning.planning import ReachPlanner
-from learning.progress import SubsystemProgress
-from learning.run_folder import RunError, RunFolder, read_log
-from learning.tasks import subsystem_tasks
-from learning.train import PPOConfig
-from learning.worlds import get_world
+from learning.estimation.estimate import TabularPolicy, exact_values
+from learning.estimation.evaluation import CompositeCounts, composite_rollouts, evaluate
+from learning.icrl.loop import ICRLRun
+from learning.runs.progress import SubsystemProgress
+from learning.runs.run_folder import RunError, RunFolder, read_log
+from learning.training.train import PPOConfig
 from verification.certify import look_confidence
 from verification.reachability import max_reach_graph
 
@@ -539,7 +539,7 @@ def test_rollout_certificates_look_with_spent_confidence_and_bound_the_true_valu
     shutil.copytree(run.out, old)
     downgrade_to_format_1(old)  # the previous version's checkpoint: the looks are recounted once
     assert RunFolder(old).load().looks == len(looks)
-    from learning.plots import plot_run
+    from learning.plots.figures import plot_run
 
     assert all(p.stat().st_size > 1000 for p in plot_run(run.out, out=tmp_path / "plots")
                if p.suffix == ".png")
@@ -718,7 +718,7 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_plots_of_the_fast_run(fast_run: ICRLRun, tmp_path: Path) -> None:
-    from learning.plots import plot_run, specifications_markdown
+    from learning.plots.figures import plot_run, specifications_markdown
 
     paths = plot_run(fast_run.out, out=tmp_path)
     assert all(p.stat().st_size > 0 for p in paths)

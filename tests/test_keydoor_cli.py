@@ -28,8 +28,8 @@ from hlm.errors import ParameterError
 from hlm.io import load_model
 from hlm_cli.check import main as check_main
 from hlm_cli.train import main
-from learning.tasks import subsystem_tasks
-from learning.user_env import code_spec, gym_adapter, same_spec
+from learning.adapters.user_env import code_spec, gym_adapter, same_spec
+from learning.core.tasks import subsystem_tasks
 from tests.conftest import MODELS, ROOT
 from tests.test_own_env import OPTIMA, optimum
 
@@ -170,8 +170,8 @@ def test_a_run_started_from_python_exports_with_the_code_passed(tmp_path: Path,
     """A run started from Python records no spec: its export needs --env, and the adapter made must
     have the recorded name."""
     from examples.keydoor import adapter
-    from learning.config import ICRLConfig
-    from learning.icrl import ICRLRun
+    from learning.core.config import ICRLConfig
+    from learning.icrl.loop import ICRLRun
 
     monkeypatch.chdir(ROOT)
     run = ICRLRun.start(tmp_path / "py", "models/keydoor.yaml", adapter(), ICRLConfig(threshold=0.8))
@@ -229,7 +229,7 @@ def test_bad_specs_are_located_errors(tmp_path: Path, monkeypatch: pytest.Monkey
 def test_a_module_spec_imports_from_the_current_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     """``--env examples.keydoor:adapter`` from the repository root is the file's adapter."""
-    from learning.worlds import get_world
+    from learning.adapters.worlds import get_world
 
     monkeypatch.chdir(ROOT)
     world = get_world("examples.keydoor:adapter")

@@ -1,4 +1,4 @@
-"""learning.looks: look k gets alpha / (k (k + 1)); the run looks (draws the look's counts) only when
+"""learning.icrl.looks: look k gets alpha / (k (k + 1)); the run looks (draws the look's counts) only when
 the guiding bounds meet the threshold; the counter counts the recorded looks; exact certificates
 never look. On the fast scenario's HLM with counts chosen by hand (all successes or none)."""
 
@@ -11,9 +11,9 @@ import pytest
 from hlm.build import build_hlm
 from hlm.io import load_model
 from hlm.model import RolloutCounts
-from learning.looks import Looks, exact_certificate, rollout_certificate
-from learning.planning import ReachPlanner
-from learning.tasks import subsystem_tasks
+from learning.core.planning import ReachPlanner
+from learning.core.tasks import subsystem_tasks
+from learning.icrl.looks import Looks, exact_certificate, rollout_certificate
 from verification.certify import look_confidence
 
 from .conftest import MODELS

@@ -88,8 +88,8 @@ def test_a_target_off_the_floor_or_a_bad_resolution_is_an_error() -> None:
 
 def test_the_path_reward_goes_round_the_lava() -> None:
     from hlm.io import load_model
-    from learning.tasks import subsystem_tasks
-    from learning.worlds import continuous_world
+    from learning.adapters.worlds import continuous_world
+    from learning.core.tasks import subsystem_tasks
 
     tasks = {t.name: t for t in subsystem_tasks(load_model(MODELS / "continuous_labyrinth.yaml"))}
     exit_c4 = tasks["c4"].exit_condition  # the lava room's lower door (5.5, 10.5)
@@ -111,9 +111,9 @@ def test_the_path_reward_goes_round_the_lava() -> None:
 def test_progress_adds_up_to_the_way_gained_over_an_episode() -> None:
     pytest.importorskip("gymnasium_robotics", reason="needs gymnasium-robotics and MuJoCo")
     from hlm.io import load_model
-    from learning.subtask import SubtaskEnv
-    from learning.tasks import subsystem_tasks
-    from learning.worlds import continuous_world
+    from learning.adapters.worlds import continuous_world
+    from learning.core.tasks import subsystem_tasks
+    from learning.estimation.subtask import SubtaskEnv
 
     world = continuous_world("point-maze", reward="progress")
     task = {t.name: t for t in subsystem_tasks(load_model(MODELS / "continuous_labyrinth.yaml"))}["c8"]

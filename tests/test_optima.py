@@ -27,14 +27,14 @@ pytest.importorskip("stable_baselines3",
 
 from hlm.build import build_hlm
 from hlm.io import load_model
-from learning.advice import OPTIMUM_TOL, Cap, infeasible_advice
-from learning.config import ICRLConfig, PPOConfig
+from learning.adapters.worlds import get_world
+from learning.core.config import ICRLConfig, PPOConfig
+from learning.core.planning import ReachPlanner
+from learning.core.tasks import SubsystemTask, subsystem_tasks
 from learning.envs.gridworld import optimal_values
-from learning.icrl import ICRLRun
-from learning.planning import ReachPlanner
-from learning.run_folder import RunError
-from learning.tasks import SubsystemTask, subsystem_tasks
-from learning.worlds import get_world
+from learning.icrl.advice import OPTIMUM_TOL, Cap, infeasible_advice
+from learning.icrl.loop import ICRLRun
+from learning.runs.run_folder import RunError
 from tests.conftest import MODELS, ROOT
 from verification.reachability import max_reach_graph
 from verification.rounding import upper_sig

@@ -25,7 +25,7 @@ pytest.importorskip("stable_baselines3",
                     reason="needs stable-baselines3: pip install 'hlm-toolkit[learning]'")
 
 from hlm.io import load_model
-from learning.tasks import subsystem_tasks
+from learning.core.tasks import subsystem_tasks
 from tests.conftest import MODELS, ROOT
 from verification.whitebox import ExplicitMDP
 

@@ -41,7 +41,7 @@ def run_records(n: int, *, infeasible_end: bool = False) -> list[dict[str, Any]]
 
 
 def test_a_cap_set_a_second_time_gets_its_marker_too() -> None:
-    from learning.plots import _pyplot, cap_events, task_success_figure
+    from learning.plots.figures import _pyplot, cap_events, task_success_figure
 
     records = run_records(6)
     records[2]["caps"] = {"a": {"cap": 0.2, "reason": "plateau"}}
@@ -61,7 +61,7 @@ def test_a_cap_set_a_second_time_gets_its_marker_too() -> None:
 
 
 def test_the_legends_cover_no_line() -> None:
-    from learning.plots import _pyplot, task_success_figure
+    from learning.plots.figures import _pyplot, task_success_figure
 
     fig = task_success_figure(run_records(8), 0.9)
     try:
@@ -91,7 +91,7 @@ def no_training_run() -> list[dict[str, Any]]:
 
 
 def test_a_run_without_training_is_drawn_against_its_iterations_and_says_so(tmp_path: Path) -> None:
-    from learning.plots import _pyplot, plot_run, schedule_figure, task_success_figure
+    from learning.plots.figures import _pyplot, plot_run, schedule_figure, task_success_figure
 
     records = no_training_run()
     fig = task_success_figure(records, 0.9)
@@ -122,7 +122,7 @@ def test_a_run_without_training_is_drawn_against_its_iterations_and_says_so(tmp_
 def test_the_last_column_is_the_runs_last_iteration_at_its_total_steps(infeasible_end: bool) -> None:
     """The issue's run: 13 trainings of 4,096 steps (53,248 in all); ended infeasible, its last
     iteration (14) trained nothing."""
-    from learning.plots import _table_rows, column_label, specifications_markdown, table_points
+    from learning.plots.figures import _table_rows, column_label, specifications_markdown, table_points
     from verification.rounding import lower_fixed
 
     records = run_records(14, infeasible_end=infeasible_end)

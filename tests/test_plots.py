@@ -1,4 +1,4 @@
-"""learning.plots and learning.maze_picture: the figures of discrete and continuous runs.
+"""learning.plots.figures and learning.plots.maze_picture: the figures of discrete and continuous runs.
 
 The figure tests build a run folder from records (no training); one test trains a tiny continuous
 run (a corridor of two subsystems, one iteration of 512 steps: about 15 s here) and draws its maze.
@@ -96,7 +96,7 @@ SAMPLED_RUN = [record(0, 0.1, 0.2, end_to_end=0.01), record(1, 0.5, 0.2, end_to_
 
 
 def test_figures_of_a_run_with_sampled_and_end_to_end_certificates(tmp_path: Path) -> None:
-    from learning.plots import plot_run
+    from learning.plots.figures import plot_run
 
     run = fake_run(tmp_path / "run", SAMPLED_RUN)
     paths = plot_run(run, out=tmp_path / "plots")
@@ -108,7 +108,7 @@ def test_figures_of_a_run_with_sampled_and_end_to_end_certificates(tmp_path: Pat
 
 
 def test_a_continuous_run_asked_for_no_trajectories_reads_only_its_log(tmp_path: Path) -> None:
-    from learning.plots import plot_run
+    from learning.plots.figures import plot_run
 
     run = fake_run(tmp_path / "run", SAMPLED_RUN, world="point-maze:corridor.txt")
     paths = plot_run(run, out=tmp_path / "plots", trajectories=0)  # no policies: the maze would fail
@@ -123,7 +123,7 @@ def test_a_continuous_run_asked_for_no_trajectories_reads_only_its_log(tmp_path:
     ([None], "certified lower bound"),
 ])
 def test_the_certificate_line_is_labelled_by_its_kind(kinds: list[str | None], words: str) -> None:
-    from learning.plots import certificate_label
+    from learning.plots.figures import certificate_label
 
     records = [record(i, 0.5, 0.5, kind="exact") for i in range(len(kinds))]
     for r, kind in zip(records, kinds, strict=True):
@@ -135,7 +135,7 @@ def test_the_certificate_line_is_labelled_by_its_kind(kinds: list[str | None], w
 
 def test_the_task_success_figure_draws_the_end_to_end_bound_where_records_have_it(tmp_path: Path) -> None:
     """Old records (schema 1 style: no kind, no end-to-end record) and partial end-to-end records draw."""
-    from learning.plots import plot_task_success
+    from learning.plots.figures import plot_task_success
 
     records = [record(0, 0.1, 0.2, kind=None), record(1, 0.3, 0.2, end_to_end=0.02),
                record(2, 0.9, 0.9, kind="rollouts", look=True)]
@@ -148,7 +148,7 @@ def test_the_task_success_figure_draws_the_end_to_end_bound_where_records_have_i
 
 
 def test_position_shapes_of_balls_boxes_and_listed_states() -> None:
-    from learning.maze_picture import position_shape
+    from learning.plots.maze_picture import position_shape
 
     spec = parse_model(CORRIDOR)
     start = position_shape(spec.conditions["start"], 7.0, 3.0)
@@ -171,7 +171,7 @@ def test_position_shapes_of_balls_boxes_and_listed_states() -> None:
 
 def test_draw_maze_of_a_scene_without_a_run(tmp_path: Path) -> None:
     """Walls, lava, a goal cell, every outcome's colour; no torch needed."""
-    from learning.maze_picture import MazeScene, draw_maze
+    from learning.plots.maze_picture import MazeScene, draw_maze
 
     spec = parse_model(CORRIDOR)
     scene = MazeScene(
@@ -202,7 +202,7 @@ def corridor_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_plots_of_a_continuous_run_with_its_maze(corridor_run: Path, tmp_path: Path) -> None:
-    from learning.plots import plot_run
+    from learning.plots.figures import plot_run
 
     log = (corridor_run / "log.jsonl").read_text(encoding="utf-8")
     paths = plot_run(corridor_run, out=tmp_path, trajectories=5)
@@ -218,7 +218,7 @@ def test_plots_of_a_continuous_run_with_its_maze(corridor_run: Path, tmp_path: P
 
 
 def test_the_maze_trajectories_start_at_the_initial_state(corridor_run: Path) -> None:
-    from learning.maze_picture import composed_scene
+    from learning.plots.maze_picture import composed_scene
 
     scene = composed_scene(corridor_run, n_paths=6, seed=3)
     assert len(scene.paths) == len(scene.outcomes) == 6

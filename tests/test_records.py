@@ -1,4 +1,4 @@
-"""learning.records and learning.run_folder's log: typed records round-trip through their JSON with
+"""learning.runs.records and learning.runs.run_folder's log: typed records round-trip through their JSON with
 the keys the previous version wrote; records of schema 1 (no ``schema`` key, and older ones
 without the newest fields) still load; a newer schema is refused with the file and line; reading a
 log imports neither torch, Stable-Baselines3 nor Gymnasium; no learning module imports one that
@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
-from learning.records import SCHEMA, CertificateRecord, IterationRecord, LookRecord
-from learning.run_folder import LOG_FILE, RunError, read_log, read_records
+from learning.runs.records import SCHEMA, CertificateRecord, IterationRecord, LookRecord
+from learning.runs.run_folder import LOG_FILE, RunError, read_log, read_records
 
 from .conftest import ROOT
 
@@ -125,9 +125,9 @@ def test_reading_a_log_imports_neither_torch_nor_stable_baselines3(tmp_path: Pat
     folder = write_log(tmp_path / "run", json.dumps(SCHEMA_1), json.dumps(older(SCHEMA_1)))
     code = (
         "import sys\n"
-        "from learning.run_folder import read_log, read_records\n"
-        "import learning, learning.plots\n"
-        "from learning.plots import specifications_markdown\n"
+        "from learning.runs.run_folder import read_log, read_records\n"
+        "import learning, learning.plots.figures\n"
+        "from learning.plots.figures import specifications_markdown\n"
         "records = read_log(sys.argv[1])\n"
         "assert len(records) == 2 and len(read_records(sys.argv[1])) == 2\n"
         "assert 'route at' in specifications_markdown(records)\n"
@@ -156,7 +156,7 @@ def test_no_learning_module_imports_one_that_imports_it_back() -> None:
     for path in (ROOT / "learning").rglob("*.py"):
         parts = path.relative_to(ROOT).with_suffix("").parts
         graph[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = _imports(path)
-    assert "learning.estimate" in graph and "learning.subtask" in graph
+    assert "learning.estimation.estimate" in graph and "learning.estimation.subtask" in graph
     for start in graph:
         seen: set[str] = set()
         todo = list(graph[start])

@@ -90,7 +90,7 @@ def spec_run(spec: dict[str, float], lower: dict[str, float]) -> list[dict[str, 
 
 
 def test_the_specification_table_prints_an_equal_specification_and_estimate_alike() -> None:
-    from learning.plots import TABLE_NOTE, _table_rows, specifications_markdown
+    from learning.plots.figures import TABLE_NOTE, _table_rows, specifications_markdown
 
     records = spec_run({"a": ISSUE_VALUE, "b": 0.9669}, {"a": ISSUE_VALUE, "b": ISSUE_VALUE})
     _, rows, _ = _table_rows(records, records[1:])
@@ -162,7 +162,7 @@ def test_hlm_checks_certificate_table_prints_an_exact_value_once_rounded(
 
 
 def test_a_lifted_cap_equal_to_the_estimate_prints_as_it() -> None:
-    from learning.report import format_record
+    from learning.icrl.report import format_record
 
     r = record(3, 0.96241, 0.5)
     r["lifted"] = {"a": 0.96241, "b": 0.50001}

@@ -31,7 +31,7 @@ from learning.envs.labyrinth import (
     labyrinth_mdp,
     shortest_path_policy,
 )
-from learning.subtask import SubtaskEnv
+from learning.estimation.subtask import SubtaskEnv
 from verification.whitebox import exact_subsystem_value
 
 ENVS = (LabyrinthEnv, FastLabyrinthEnv)

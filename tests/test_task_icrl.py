@@ -1,6 +1,6 @@
 """ICRL on ``task:`` models: the planner on the product, the composed system with memory, the runs.
 
-The planner (:mod:`learning.planning`) of ``task: F goal`` must be the plain one (same value,
+The planner (:mod:`learning.core.planning`) of ``task: F goal`` must be the plain one (same value,
 route, specification, composed rollouts draw for draw); a task whose meta-policy needs memory
 (the same HLM state handled differently before and after a condition was visited) must be
 followed by the composed rollouts as the product says; and ``hlm-train`` must run a task model
@@ -24,14 +24,14 @@ import torch
 from hlm.build import build_hlm
 from hlm.io import parse_model
 from hlm_cli.train import main as train_main
-from learning.config import ICRLConfig, PPOConfig
-from learning.estimate import exact_values
-from learning.evaluation import composite_rollouts
-from learning.icrl import ICRLRun
-from learning.planning import ReachPlanner, TaskPlanner
-from learning.run_folder import RunError
-from learning.tasks import subsystem_tasks
-from learning.worlds import get_world
+from learning.adapters.worlds import get_world
+from learning.core.config import ICRLConfig, PPOConfig
+from learning.core.planning import ReachPlanner, TaskPlanner
+from learning.core.tasks import subsystem_tasks
+from learning.estimation.estimate import exact_values
+from learning.estimation.evaluation import composite_rollouts
+from learning.icrl.loop import ICRLRun
+from learning.runs.run_folder import RunError
 
 from .conftest import MODELS
 from .test_icrl import greedy_policy

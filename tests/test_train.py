@@ -1,4 +1,4 @@
-"""learning.train: the paper's hyperparameters reach Stable-Baselines3, steps are counted exactly,
+"""learning.training.train: the paper's hyperparameters reach Stable-Baselines3, steps are counted exactly,
 seeds reproduce parameters, zips round-trip, snapshots are frozen copies, the policy's two
 versions agree with SB3 and with their rollouts, and a short run learns a short subtask. The
 slow test trains subsystem c0 to the paper's 0.95."""
@@ -24,6 +24,7 @@ import torch
 from stable_baselines3 import PPO
 
 from hlm.errors import ParameterError
+from learning.core.tasks import SubsystemTask
 from learning.envs.labyrinth import (
     LAYOUT,
     SUBSYSTEMS,
@@ -35,9 +36,8 @@ from learning.envs.labyrinth import (
     observation_table,
     transition_table,
 )
-from learning.estimate import StatePolicy, exact_values, rollout_counts
-from learning.tasks import SubsystemTask
-from learning.train import (
+from learning.estimation.estimate import StatePolicy, exact_values, rollout_counts
+from learning.training.train import (
     BestSnapshot,
     PPOConfig,
     SB3Policy,

@@ -21,7 +21,7 @@ from hlm.io import dump_model, load_model, parse_model
 from hlm.library import LIBRARY_FILE, library_data, load_library, parse_library, stamp_library_file
 from hlm_cli.check import main as check
 from hlm_cli.train import main as train
-from learning.run_folder import read_log
+from learning.runs.run_folder import read_log
 from verification.certify import certify_hlm
 
 from .conftest import MODELS

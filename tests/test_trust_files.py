@@ -1,7 +1,7 @@
 """Untrusted files (issue 22): a library, a run folder or a Ray payload is data, never code.
 
 Item 1: trainer and policy files are this project's own format (``meta.json`` and ``.npy`` arrays,
-:mod:`learning.train`), read without unpickling anything. A genuine Stable-Baselines3 zip whose
+:mod:`learning.training.train`), read without unpickling anything. A genuine Stable-Baselines3 zip whose
 ``data`` entry carries a pickle that creates a marker file when unpickled is refused, with an error
 that names the file, on every path that reads one, and the marker never appears. Zip bombs,
 tensor-shape mismatches and malformed policy tables are refused too; the package sources call no
@@ -42,7 +42,9 @@ from hlm.errors import ParameterError
 from hlm.io import load_model
 from hlm.library import sha256_of, stamp_library_file
 from hlm_cli.train import main as train
-from learning.config import ICRLConfig
+from learning.adapters.worlds import World, get_world
+from learning.core.config import ICRLConfig
+from learning.core.tasks import subsystem_tasks
 from learning.envs.labyrinth import (
     SUBSYSTEMS,
     FastLabyrinthEnv,
@@ -50,12 +52,10 @@ from learning.envs.labyrinth import (
     labyrinth_observer,
     transition_table,
 )
-from learning.evaluation import Evaluation
-from learning.jobs import TrainJob, TrainOutcome, make_trainer, run_job
-from learning.run_folder import MAX_ZIP_BYTES, RunError, load_policy_table, read_zip
-from learning.tasks import subsystem_tasks
-from learning.train import META_FILE, PPOConfig, SB3PPOTrainer, TrainerFileError, check_file
-from learning.worlds import World, get_world
+from learning.estimation.evaluation import Evaluation
+from learning.runs.run_folder import MAX_ZIP_BYTES, RunError, load_policy_table, read_zip
+from learning.training.jobs import TrainJob, TrainOutcome, make_trainer, run_job
+from learning.training.train import META_FILE, PPOConfig, SB3PPOTrainer, TrainerFileError, check_file
 
 from .conftest import MODELS, ROOT
 
@@ -573,7 +573,7 @@ def _can_unshare() -> bool:
 
 
 def test_item_11_the_connect_timeout_is_read_and_checked(monkeypatch: pytest.MonkeyPatch) -> None:
-    from learning.distributed import CONNECT_TIMEOUT_S, DistributedError, connect_timeout
+    from learning.distributed.ray_pool import CONNECT_TIMEOUT_S, DistributedError, connect_timeout
 
     monkeypatch.delenv("HLM_RAY_TIMEOUT", raising=False)
     assert connect_timeout() == CONNECT_TIMEOUT_S == 60.0
@@ -586,7 +586,7 @@ def test_item_11_the_connect_timeout_is_read_and_checked(monkeypatch: pytest.Mon
 
 @pytest.mark.skipif(not _has_ray(), reason="needs Ray: pip install 'hlm-toolkit[distributed]'")
 def test_item_11_an_address_where_nothing_listens_fails_at_once() -> None:
-    from learning.distributed import DistributedError, RayPool
+    from learning.distributed.ray_pool import DistributedError, RayPool
 
     with socket.socket() as s:  # a loopback port that was free a moment ago: nothing listens there
         s.bind(("127.0.0.1", 0))
@@ -606,7 +606,7 @@ def test_item_11_an_address_where_nothing_listens_fails_at_once() -> None:
 SCRIPT = """
 import sys, time
 t0 = time.perf_counter()
-import learning.distributed as d
+import learning.distributed.ray_pool as d
 if sys.argv[1] == "no-precheck":
     d.check_reachable = lambda address, timeout: None
 try:

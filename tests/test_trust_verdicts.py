@@ -30,11 +30,11 @@ from hlm.library import dump_library, load_library
 from hlm_cli.check import main as check
 from hlm_cli.train import main as train
 from hlm_cli.train import verdict_line
-from learning.adapter import GymAdapter
-from learning.config import ICRLConfig
-from learning.icrl import ICRLRun
-from learning.run_folder import read_log
-from learning.train import PPOConfig
+from learning.core.adapter import GymAdapter
+from learning.core.config import ICRLConfig
+from learning.icrl.loop import ICRLRun
+from learning.runs.run_folder import read_log
+from learning.training.train import PPOConfig
 
 from .conftest import MODELS
 
@@ -256,7 +256,7 @@ def test_point5_hlm_train_internal_errors_and_interrupts(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     """Point 5: hlm-train: an unexpected exception exits 2 in one line (--debug: the traceback), in
     the training form and in plot and export; Ctrl-C exits 130, never 1 (not met)."""
-    import learning.plots
+    import learning.plots.figures
 
     base = [CORRIDOR, "--env", "labyrinth", "--out", str(tmp_path / "run"), *FAST]
     monkeypatch.setattr(ICRLRun, "start", _raise(ValueError("bad\nthing")))
@@ -271,7 +271,7 @@ def test_point5_hlm_train_internal_errors_and_interrupts(
     monkeypatch.setattr(ICRLRun, "start", _raise(KeyboardInterrupt()))
     assert train(base) == 130
     assert "interrupted: nothing was decided; continue with --resume" in capsys.readouterr().err
-    monkeypatch.setattr(learning.plots, "plot_run", _raise(IndexError("list index out of range")))
+    monkeypatch.setattr(learning.plots.figures, "plot_run", _raise(IndexError("list index out of range")))
     assert train(["plot", str(tmp_path)]) == 2
     assert capsys.readouterr().err.startswith("hlm-train: internal error: IndexError: list index")
     monkeypatch.setattr(ICRLRun, "resume", _raise(TypeError("nope")))

@@ -11,9 +11,9 @@ Three forms of ``--env`` name an environment that is not built in:
   ``{state: {action: [(probability, next state, reward, done), ...]}}`` over integer states and
   whose ``unwrapped.s`` is the state, which can be set (:func:`gym_adapter`).
 
-``NAME()`` must return an :class:`~learning.adapter.EnvAdapter`, most simply a
-:class:`~learning.adapter.GymAdapter` (``examples/keydoor.py``); anything else is a
-:class:`~hlm.errors.ParameterError` naming the spec. :func:`learning.worlds.get_world` tells
+``NAME()`` must return an :class:`~learning.core.adapter.EnvAdapter`, most simply a
+:class:`~learning.core.adapter.GymAdapter` (``examples/keydoor.py``); anything else is a
+:class:`~hlm.errors.ParameterError` naming the spec. :func:`learning.adapters.worlds.get_world` tells
 the forms apart, in this order: a built-in name and ``point-maze[:MAP]``; ``gym:ID``; a spec whose
 part before the last ``:`` ends in ``.py`` (a file); an existing file (a gridworld map); ``a.b:c``
 (a module) (:func:`code_spec`).
@@ -41,8 +41,8 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from hlm.errors import ParameterError
-from learning.adapter import EnvAdapter, GymAdapter
-from learning.run_folder import RunError
+from learning.core.adapter import EnvAdapter, GymAdapter
+from learning.runs.run_folder import RunError
 
 if TYPE_CHECKING:
     from hlm.model import Model
@@ -147,7 +147,7 @@ def load_adapter(spec: EnvSpec, model: Model | None = None) -> EnvAdapter:
                                  f"{exc}") from exc
     if not isinstance(adapter, EnvAdapter):
         raise ParameterError(f"--env {spec.text}: {spec.name}() returned an object of type "
-                             f"{type(adapter).__name__}, not an EnvAdapter (learning.adapter; e.g. a "
+                             f"{type(adapter).__name__}, not an EnvAdapter (learning.core.adapter; e.g. a "
                              "GymAdapter: README, 'Your own environment')")
     return adapter
 
@@ -170,7 +170,7 @@ _LOADED: dict[str, Any] = {}
 
 
 def loaded_modules() -> list[Any]:
-    """The modules environment specs loaded here (:func:`learning.distributed.RayPool` sends their
+    """The modules environment specs loaded here (:func:`learning.distributed.ray_pool.RayPool` sends their
     functions to Ray workers by value: a file's module, or one found in the driver's current
     directory, cannot be imported on a worker)."""
     return list(_LOADED.values())
@@ -223,7 +223,7 @@ def _import_module(spec: EnvSpec) -> Any:
 
 
 def gym_adapter(env_id: str, model: Model | None = None) -> GymAdapter:
-    """A :class:`~learning.adapter.GymAdapter` of a toy-text Gymnasium environment (``--env gym:ID``).
+    """A :class:`~learning.core.adapter.GymAdapter` of a toy-text Gymnasium environment (``--env gym:ID``).
 
     States are Gymnasium's integers (the model file's states), the policy observes them (SB3
     one-hot encodes a ``Discrete`` space), an episode starts at a state by resetting and setting

@@ -22,15 +22,15 @@ import numpy as np
 
 from hlm.errors import ParameterError, RegionError, did_you_mean
 from hlm.model import Condition, Model, State
-from learning.adapter import EnvAdapter, StateBatch, condition_contains, sample_condition
+from learning.core.adapter import EnvAdapter, StateBatch, condition_contains, sample_condition
+from learning.core.tasks import SubsystemTask
 from learning.envs.gridworld import SLIP_PROB, SMALL_LAYOUT, GridLayout, TransitionTable
-from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP
 
 
 @dataclass(frozen=True)
 class World:
-    """A gridworld (the labyrinth's kind of dynamics) as an :class:`~learning.adapter.EnvAdapter`.
+    """A gridworld (the labyrinth's kind of dynamics) as an :class:`~learning.core.adapter.EnvAdapter`.
 
     Its transition table gives ICRL exact values, fast vectorised rollouts and the composed
     system's measurement; conditions are listed (x, y, dir) states.
@@ -41,8 +41,8 @@ class World:
         slip_prob: Probability that the chosen action is replaced by a uniform one.
         env_maker: A new Gymnasium environment with the given observation encoding.
         rollout_env: False: rollouts run on the table
-            (:func:`learning.estimate.rollout_counts`' fast path); True: through
-            :class:`learning.subtask.SubtaskEnv` on ``make_env("raw")``.
+            (:func:`learning.estimation.estimate.rollout_counts`' fast path); True: through
+            :class:`learning.estimation.subtask.SubtaskEnv` on ``make_env("raw")``.
         train_horizon: The default training episode length (None: each
             subsystem's horizon).
         map_text: For a gridworld drawn in a map file (``--env FILE``), the
@@ -183,7 +183,7 @@ its start less that at its end) or ``sparse`` (1 at the exit)."""
 
 @dataclass(frozen=True)
 class ContinuousWorld:
-    """The continuous labyrinth (or any map) on PointMaze, as an :class:`~learning.adapter.EnvAdapter`.
+    """The continuous labyrinth (or any map) on PointMaze, as an :class:`~learning.core.adapter.EnvAdapter`.
 
     States are (x, y, vx, vy) in the map frame (metres, origin at the map's top-left corner, y
     down; :mod:`learning.envs.point_maze` converts to and from MuJoCo's frame); conditions are
@@ -354,7 +354,8 @@ class ContinuousWorld:
 
 
 class _MazeSimulator:
-    """:class:`~learning.envs.point_maze.PointMazeBatch` as a :class:`~learning.adapter.BatchSimulator`."""
+    """:class:`~learning.envs.point_maze.PointMazeBatch` as a
+    :class:`~learning.core.adapter.BatchSimulator`."""
 
     def __init__(self, batch: Any) -> None:
         self.batch = batch
@@ -431,7 +432,7 @@ def get_world(name: str, initial_state: State | None = None, model: Model | None
     In this order: a built-in world (:data:`WORLDS`); ``point-maze`` or ``point-maze:MAP``
     (:func:`continuous_world`); ``gym:ID``, ``FILE.py:NAME`` (a spec whose part before the last
     ``:`` ends in ``.py``) and, unless ``name`` is an existing file, ``module.path:NAME``: one's own
-    environment (:mod:`learning.user_env`, which imports the code); an existing file: the gridworld
+    environment (:mod:`learning.adapters.user_env`, which imports the code); an existing file: the gridworld
     drawn in it (:func:`map_world`, starting at ``initial_state``: the model file's initial state).
 
     Args:
@@ -447,7 +448,7 @@ def get_world(name: str, initial_state: State | None = None, model: Model | None
         return WORLDS[name]()
     if name == POINT_MAZE or name.startswith(POINT_MAZE + ":"):
         return continuous_world(name)
-    from learning.user_env import FORMS, code_spec, load_adapter
+    from learning.adapters.user_env import FORMS, code_spec, load_adapter
 
     spec = code_spec(name)
     if spec is not None:

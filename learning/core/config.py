@@ -157,7 +157,7 @@ class ICRLConfig:
     end_to_end_confidence: float | None = None
     """If set, certify the composed system itself every iteration, from its measured rollouts from the
     initial state, at this confidence for all iterations together
-    (:func:`learning.looks.end_to_end_certificate`).
+    (:func:`learning.icrl.looks.end_to_end_certificate`).
     Default: ``confidence`` on models with region conditions (whose HLM certificate can only bound
     averaged successes; the run then stops on this certificate), else none."""
     end_to_end_threshold: float | None = None
@@ -206,8 +206,9 @@ class ICRLConfig:
     seed: int = 0
     """Seeds everything: trainers, rollouts, composite measurements."""
     workers: int = 1
-    """Subsystems trained per iteration (parallel ICRL, on Ray: :mod:`learning.distributed`): up to this
-    many with the largest gaps the specification uses, each with its own seed. 1: Algorithm 1."""
+    """Subsystems trained per iteration (parallel ICRL, on Ray:
+    :mod:`learning.distributed.ray_pool`): up to this many with the largest gaps the specification
+    uses, each with its own seed. 1: Algorithm 1."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO settings of every subsystem (its ``seed`` is replaced by one derived from ``seed``)."""
 

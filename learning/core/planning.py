@@ -1,6 +1,6 @@
 """What an ICRL run plans on: the HLM of a ``target:`` model, or the product of a ``task:`` model.
 
-ICRL (:mod:`learning.icrl`) needs five things of the high level, each at the current estimates,
+ICRL (:mod:`learning.icrl.loop`) needs five things of the high level, each at the current estimates,
 lower bounds or caps: the best meta-policy and its value, a given meta-policy's value, the
 decomposition (subtask specifications), a certificate from counts or exact values, and the
 meta-policy as the composed system follows it (:class:`MetaWalk`, for the composed rollouts). A

@@ -1,8 +1,8 @@
 """A subsystem as a training task: where it starts, where it should end, how long it may take.
 
-:class:`SubsystemTask` is what training (:mod:`learning.train`), the
-subsystem's training environment (:mod:`learning.subtask`) and its
-evaluation (:mod:`learning.estimate`) need of a subsystem: its entry states,
+:class:`SubsystemTask` is what training (:mod:`learning.training.train`), the
+subsystem's training environment (:mod:`learning.estimation.subtask`) and its
+evaluation (:mod:`learning.estimation.estimate`) need of a subsystem: its entry states,
 exit states, avoid states and horizon as explicit environment states. The model file's
 :class:`hlm.model.Subsystem` names conditions instead; :func:`subsystem_tasks`
 resolves them. This module imports nothing of the learning stack, so every
@@ -32,7 +32,7 @@ class SubsystemTask:
             unsuccessful, as in a failure state.
         avoid_condition: The model file's avoid condition (listed states or a region), or None.
             A region avoid set is known by this only (test membership with
-            :meth:`learning.adapter.EnvAdapter.contains`).
+            :meth:`learning.core.adapter.EnvAdapter.contains`).
     """
 
     name: str

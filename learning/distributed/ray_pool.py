@@ -1,14 +1,14 @@
 """Scale-out on Ray: subsystems trained, and measured, in parallel on one machine or a cluster.
 
-Parallel ICRL (``ICRLConfig.workers`` = N > 1; :mod:`learning.icrl`) trains,
+Parallel ICRL (``ICRLConfig.workers`` = N > 1; :mod:`learning.icrl.loop`) trains,
 in each iteration, up to N subsystems with the largest gaps at once, each as
-one Ray task running :func:`learning.jobs.run_job`; the driver then applies
+one Ray task running :func:`learning.training.jobs.run_job`; the driver then applies
 the outcomes in the order of the gaps, re-estimates, refines and re-plans
 once. A job carries its trainer's file and returns the new trainer and
 policy as bytes, through Ray's object store: nothing is read from a shared
-disk. What a worker returns is plain data (bytes of :mod:`learning.train`'s
-format, numbers, strings, lists: :func:`learning.jobs.run_job_plain`,
-:func:`learning.evaluation.evaluate_plain`), checked and decoded by the
+disk. What a worker returns is plain data (bytes of :mod:`learning.training.train`'s
+format, numbers, strings, lists: :func:`learning.training.jobs.run_job_plain`,
+:func:`learning.estimation.evaluation.evaluate_plain`), checked and decoded by the
 driver with the project's own loaders; no file is ever unpickled. Ray's
 transport itself pickles what it carries, which this project cannot change:
 the cluster's nodes must be trusted (as Ray's security notes say). The run
@@ -66,8 +66,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from hlm.errors import HLMError
-from learning.evaluation import Evaluation, evaluate_plain
-from learning.jobs import TrainJob, TrainOutcome, run_job_plain
+from learning.estimation.evaluation import Evaluation, evaluate_plain
+from learning.training.jobs import TrainJob, TrainOutcome, run_job_plain
 
 __all__ = ["DistributedError", "RayPool"]
 
@@ -223,7 +223,7 @@ class RayPool:
             raise DistributedError("--workers needs Ray: pip install 'hlm-toolkit[distributed]'") from None
         self._ray = ray
         self.workers = workers
-        from learning.user_env import loaded_modules
+        from learning.adapters.user_env import loaded_modules
 
         for module in loaded_modules():  # --env FILE.py:NAME: workers cannot import the file's module
             ray.cloudpickle.register_pickle_by_value(module)  # type: ignore[no-untyped-call]
@@ -250,14 +250,14 @@ class RayPool:
 
     def train(self, jobs: Sequence[TrainJob]) -> list[TrainOutcome]:
         """Run the jobs as tasks; their outcomes in the jobs' order, checked
-        (:meth:`learning.jobs.TrainOutcome.from_plain`)."""
+        (:meth:`learning.training.jobs.TrainOutcome.from_plain`)."""
         refs = [self._train.remote(job) for job in jobs]
         results = self._ray.get(refs)
         return [TrainOutcome.from_plain(data, job) for data, job in zip(results, jobs, strict=True)]
 
     def evaluate(self, calls: Sequence[tuple[Any, ...]]) -> list[Evaluation]:
-        """Run :func:`learning.evaluation.evaluate` once per argument tuple; results in order, checked
-        (:meth:`learning.evaluation.Evaluation.from_plain`)."""
+        """Run :func:`learning.estimation.evaluation.evaluate` once per argument tuple; results in
+        order, checked (:meth:`learning.estimation.evaluation.Evaluation.from_plain`)."""
         refs = [self._eval.remote(*args) for args in calls]
         results = self._ray.get(refs)
         return [Evaluation.from_plain(data, f"the evaluation of {getattr(args[2], 'name', '?')!r} by a Ray "

@@ -7,6 +7,13 @@ made); ``gymnasium.make`` also finds them as
 ``"learning.envs:hlm/LabyrinthFast-v0"`` without a prior import.
 Keyword arguments of ``gymnasium.make`` go to the environment's constructor
 (see :mod:`learning.envs.labyrinth`).
+
+The subpackage holds the environments themselves: gridworlds of any map
+(:mod:`learning.envs.gridworld`), the labyrinth on them
+(:mod:`learning.envs.labyrinth`), the continuous labyrinth
+(:mod:`learning.envs.point_maze`) and the shortest way through a maze map
+(:mod:`learning.envs.maze_distance`). May import: :mod:`learning.core`, nothing
+else of ``learning``.
 """
 
 from __future__ import annotations

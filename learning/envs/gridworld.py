@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from hlm.errors import ParameterError
-from learning.config import OBSERVATIONS
+from learning.core.config import OBSERVATIONS
 from verification.whitebox import ExplicitMDP, explicit_mdp
 
 GridState = tuple[int, int, int]

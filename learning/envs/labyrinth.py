@@ -45,8 +45,9 @@ from minigrid.core.world_object import Goal, Lava
 from minigrid.minigrid_env import MiniGridEnv
 
 from hlm.errors import ParameterError
-from learning.config import OBSERVATIONS as OBSERVATIONS
-from learning.config import Observation
+from learning.core.config import OBSERVATIONS as OBSERVATIONS
+from learning.core.config import Observation
+from learning.core.tasks import SubsystemTask
 from learning.envs.gridworld import DIR_TO_VEC as DIR_TO_VEC  # the labyrinth's, re-exported
 from learning.envs.gridworld import FORWARD as FORWARD
 from learning.envs.gridworld import N_ACTIONS as N_ACTIONS
@@ -58,7 +59,6 @@ from learning.envs.gridworld import GridLayout, _check_slip
 from learning.envs.gridworld import TransitionTable as TransitionTable
 from learning.envs.gridworld import executed_action_probs as executed_action_probs
 from learning.envs.gridworld import slip_action as slip_action
-from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP
 
 WIDTH = 20

@@ -23,9 +23,9 @@ Rollouts on a gridworld (``layout=``, e.g. ``learning.envs.labyrinth.LAYOUT``)
 run on its transition table with the dynamics of its environments, all
 rollouts of an entry state advancing together; the policy is evaluated once
 at every state before the first step. Any other environment runs through
-:class:`learning.subtask.SubtaskEnv` (``env_factory=``), ``batch`` copies in
+:class:`learning.estimation.subtask.SubtaskEnv` (``env_factory=``), ``batch`` copies in
 lockstep; environments with conditions of any kind (regions) through
-:mod:`learning.rollouts`. Nothing defaults to a particular environment.
+:mod:`learning.estimation.rollouts`. Nothing defaults to a particular environment.
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ import numpy as np
 
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
+from learning.core.tasks import SubsystemTask
 from learning.envs.gridworld import N_ACTIONS, SLIP_PROB, GridLayout, executed_action_probs
-from learning.tasks import SubsystemTask
 from verification.whitebox import ExplicitMDP, WhiteBoxValue, exact_subsystem_value
 
 EnvFactory = Callable[[], Any]
@@ -203,7 +203,7 @@ def _entry_exit(subsystem: SubsystemTask, horizon: int | None
             problems.append(f"{what} states that are avoid states: {shown}")
     if subsystem.avoid_region and subsystem.avoid_condition is not None:
         problems.append(f"the avoid condition '{subsystem.avoid_condition.name}' is a region; these take "
-                        "listed avoid states (regions: learning.rollouts)")
+                        "listed avoid states (regions: learning.estimation.rollouts)")
     if problems:
         raise ParameterError("invalid subsystem:\n  " + "\n  ".join(problems))
     return entry, exits, avoid, int(h)
@@ -247,7 +247,7 @@ def rollout_counts(policy: StatePolicy, subsystem: SubsystemTask, n_rollouts: in
             evaluated at every walkable state outside lava).
         env_factory: Instead of ``layout``: a function returning a new
             environment whose unwrapped environment is a
-            :class:`learning.subtask.StatefulEnv`.
+            :class:`learning.estimation.subtask.StatefulEnv`.
         slip_prob: The gridworld's slip probability (default
             :data:`learning.envs.gridworld.SLIP_PROB`); only with ``layout``.
         batch: Environments stepped in lockstep (only with ``env_factory``).
@@ -334,7 +334,7 @@ def _table_rollouts(layout: GridLayout, policy: StatePolicy, entry: tuple[State,
 def _env_rollouts(policy: StatePolicy, env_factory: EnvFactory, start: State, exits: tuple[State, ...],
                   avoid: tuple[State, ...], horizon: int, n: int, rng: np.random.Generator,
                   deterministic: bool, batch: int) -> int:
-    from learning.subtask import SubtaskEnv
+    from learning.estimation.subtask import SubtaskEnv
 
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ParameterError(f"batch must be a positive integer, found {batch!r}")

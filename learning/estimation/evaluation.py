@@ -1,7 +1,7 @@
 """Evaluation for ICRL: a subsystem policy's estimate, and the composed system's measurement.
 
-On a gridworld (:class:`learning.worlds.World`) both run on its transition table; on any other
-:class:`~learning.adapter.EnvAdapter` through :mod:`learning.rollouts` (batched; entry states
+On a gridworld (:class:`learning.adapters.worlds.World`) both run on its transition table; on any other
+:class:`~learning.core.adapter.EnvAdapter` through :mod:`learning.estimation.rollouts` (batched; entry states
 drawn from region conditions give pooled counts).
 """
 
@@ -16,14 +16,14 @@ import numpy as np
 
 from hlm.errors import ParameterError
 from hlm.model import Model, RolloutCounts, State
-from learning.adapter import EnvAdapter
-from learning.config import Estimator
+from learning.adapters.worlds import World
+from learning.core.adapter import EnvAdapter
+from learning.core.config import Estimator
+from learning.core.planning import MetaWalk
+from learning.core.tasks import SubsystemTask, subsystem_tasks
 from learning.envs.gridworld import N_ACTIONS
-from learning.estimate import StatePolicy, TabularPolicy, exact_values, rollout_counts
-from learning.planning import MetaWalk
-from learning.rollouts import ComposedRollouts, Policy, estimate_counts, run_composed
-from learning.tasks import SubsystemTask, subsystem_tasks
-from learning.worlds import World
+from learning.estimation.estimate import StatePolicy, TabularPolicy, exact_values, rollout_counts
+from learning.estimation.rollouts import ComposedRollouts, Policy, estimate_counts, run_composed
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,8 @@ def evaluate(world: EnvAdapter, policy: Policy, subsystem: SubsystemTask, estima
 
 
 CompositeCounts = ComposedRollouts
-"""Outcomes of meta-policy rollouts of the composed system (:class:`learning.rollouts.ComposedRollouts`)."""
+"""Outcomes of meta-policy rollouts of the composed system
+(:class:`learning.estimation.rollouts.ComposedRollouts`)."""
 
 
 def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies: Mapping[str, Policy],
@@ -155,7 +156,7 @@ def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies
     """Run the composed system: the meta-policy picks a subsystem, whose policy runs to its exit, and so on.
 
     From the model's initial state, the subsystem of the walk's current node
-    (:class:`learning.planning.MetaWalk`: an HLM state, or a product state of a
+    (:class:`learning.core.planning.MetaWalk`: an HLM state, or a product state of a
     task) runs until it reaches its exit set (then the walk moves to the
     node's successor: a goal node ends the rollout as a success), lava or its
     horizon (failures), or enters the subsystem's avoid set (a failure). A rollout also fails
@@ -169,7 +170,7 @@ def composite_rollouts(world: EnvAdapter, model: Model, walk: MetaWalk, policies
     with ``seed`` (the tests hold the two to the same trajectories).
 
     On an adapter other than a gridworld the same rules run through
-    :func:`learning.rollouts.run_composed` (batched, with its own random streams).
+    :func:`learning.estimation.rollouts.run_composed` (batched, with its own random streams).
 
     Complexity: O(total steps) vectorised, plus one table look-up per
     subsystem policy.

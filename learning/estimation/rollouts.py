@@ -1,8 +1,8 @@
-"""Batched rollouts on any :class:`~learning.adapter.EnvAdapter`: a subsystem's, and the composed system's.
+"""Batched rollouts on any :class:`~learning.core.adapter.EnvAdapter`: a subsystem's and the composed one's.
 
 Every rollout of a batch advances in lockstep: each step evaluates the policy once for all the
 active rollouts (one network forward pass) and steps them through the adapter's batched
-simulator (:func:`learning.adapter.simulator`; one copy per rollout). A subsystem's rollout
+simulator (:func:`learning.core.adapter.simulator`; one copy per rollout). A subsystem's rollout
 succeeds when its state enters the exit condition within the horizon, and fails at a failure
 state (lava), on entering its avoid condition (the model file's ``avoid:``; the rollout stops
 there), at the horizon, or never.
@@ -14,7 +14,8 @@ bound on the success probability averaged over that entry distribution, not over
 state (``docs/labyrinth.md``; :mod:`verification.subsystem_bounds`).
 
 The gridworlds' transition tables keep their own, faster implementation
-(:func:`learning.estimate.rollout_counts`, :func:`learning.evaluation.composite_rollouts`).
+(:func:`learning.estimation.estimate.rollout_counts`,
+:func:`learning.estimation.evaluation.composite_rollouts`).
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ import numpy as np
 
 from hlm.errors import ParameterError
 from hlm.model import RolloutCounts, State
-from learning.adapter import EnvAdapter, StateBatch, as_rows, put, simulator, take
-from learning.planning import MetaWalk
-from learning.tasks import SubsystemTask
+from learning.core.adapter import EnvAdapter, StateBatch, as_rows, put, simulator, take
+from learning.core.planning import MetaWalk
+from learning.core.tasks import SubsystemTask
 from verification.bounds import lower_bound, upper_bound
 
 
@@ -178,7 +179,7 @@ def run_composed(adapter: EnvAdapter, walk: MetaWalk, tasks: Sequence[SubsystemT
                  max_steps: int | None = None, batch: int = 256, keep_paths: int = 0) -> ComposedRollouts:
     """The composed system from ``initial``: the walk's subsystem runs to its exit, and so on.
 
-    The walk (:class:`learning.planning.MetaWalk`) is the meta-policy node by node (HLM states, or a
+    The walk (:class:`learning.core.planning.MetaWalk`) is the meta-policy node by node (HLM states, or a
     task's product states). A rollout succeeds at a goal node; it fails in a failure state, in the
     running subsystem's avoid set, at a subsystem's horizon, where the walk (or a policy) has no
     subsystem, after more subsystem runs than the walk has nodes (a cycle), or after ``max_steps``

@@ -24,8 +24,8 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from hlm.errors import ParameterError
-from learning.adapter import EnvAdapter, ShapedReward
-from learning.tasks import SubsystemTask
+from learning.core.adapter import EnvAdapter, ShapedReward
+from learning.core.tasks import SubsystemTask
 
 
 @runtime_checkable
@@ -104,13 +104,13 @@ class SubtaskEnv(gym.Wrapper[Any, Any, Any, Any]):
     @classmethod
     def for_adapter(cls, adapter: EnvAdapter, task: SubsystemTask, horizon: int | None = None,
                     seed: int | None = None) -> SubtaskEnv:
-        """A subsystem's training environment on any :class:`~learning.adapter.EnvAdapter`.
+        """A subsystem's training environment on any :class:`~learning.core.adapter.EnvAdapter`.
 
         Episodes start at a state drawn from the task's entry conditions (a condition uniformly,
-        then :meth:`~learning.adapter.EnvAdapter.sample_states`), succeed when the state enters
+        then :meth:`~learning.core.adapter.EnvAdapter.sample_states`), succeed when the state enters
         its exit condition and fail at the adapter's failure states and in its avoid condition
         (``task.avoid_condition``, a failure for the reward too). The reward is the adapter's
-        :meth:`~learning.adapter.ShapedReward.subtask_reward` if it has one, else 1.0 at the exit.
+        :meth:`~learning.core.adapter.ShapedReward.subtask_reward` if it has one, else 1.0 at the exit.
 
         Raises:
             ParameterError: The task has no conditions or a bad horizon.

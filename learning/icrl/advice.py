@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from learning.planning import Planner
+from learning.core.planning import Planner
 from verification.rounding import lower_sig, upper_sig
 
 REASONS = {"n_max": "its budget is spent", "plateau": "its estimate stopped improving",
@@ -27,7 +27,7 @@ REASONS = {"n_max": "its budget is spent", "plateau": "its estimate stopped impr
 """Why a subsystem was capped, in words, per cap reason."""
 OPTIMUM_TOL = 1e-4
 """A subsystem whose exact value is within this of its optimum is at its optimum: ICRL caps it
-there (reason ``optimal``) and trains it no further (:mod:`learning.icrl`)."""
+there (reason ``optimal``) and trains it no further (:mod:`learning.icrl.loop`)."""
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def infeasible_advice(planner: Planner, threshold: float, caps: Mapping[str, Cap
     what to try (which subsystem needs how much, and the most the caps allow).
 
     Args:
-        planner: The task's high level: its HLM, or a formula's product (:mod:`learning.planning`).
+        planner: The task's high level: its HLM, or a formula's product (:mod:`learning.core.planning`).
         threshold: Its threshold T.
         caps: The capped subsystems.
         optima: The optimum of each subsystem where the MDP is known (a cap's own ``optimum``

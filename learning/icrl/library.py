@@ -14,7 +14,7 @@ library with ``{from: LIB}`` is reused, and with ``hlm-train --reuse SRC``
 so is every subsystem of the model equal *by value* to one of SRC's (same
 entry conditions, exit condition and horizon). The environment must be the
 one the library was trained on (:func:`environment_identity`), else
-:class:`learning.run_folder.RunError`.
+:class:`learning.runs.run_folder.RunError`.
 
 Environment identity (:func:`environment_identity`): the kind of world, the
 SHA-256 of its map and what changes its dynamics (a gridworld's slip
@@ -49,11 +49,11 @@ from hlm.library import (
     sha256_of,
 )
 from hlm.model import Model, RolloutCounts, Subsystem
-from learning.adapter import EnvAdapter
-from learning.config import ICRLConfig
-from learning.progress import SubsystemProgress
-from learning.run_folder import RunError, write_atomic
-from learning.worlds import ContinuousWorld, World
+from learning.adapters.worlds import ContinuousWorld, World
+from learning.core.adapter import EnvAdapter
+from learning.core.config import ICRLConfig
+from learning.runs.progress import SubsystemProgress
+from learning.runs.run_folder import RunError, write_atomic
 from verification.whitebox import mdp_sha256
 
 __all__ = ["ReuseSource", "environment_identity", "environment_mismatch", "export_library", "library_text",
@@ -235,7 +235,7 @@ def export_library(library: Library, out: str | Path, *, trainers: bool = True) 
     exported = replace(library, file=str(out), subsystems=subs)
     write_atomic(out, dump_library(exported, header=(
         f"Subsystem library exported with copies of its files (by hlm-train export or "
-        f"learning.library.export_library; format: hlm/library.py); its files are in {files.name}/.")))
+        f"learning.icrl.library.export_library; format: hlm/library.py); its files are in {files.name}/.")))
     return out
 
 
@@ -301,7 +301,8 @@ def reuse_sources(model: Model, world: EnvAdapter, reuse: Library | None, *,
     other subsystem equal by value to one of its subsystems (the first such, in file order).
     File hashes are checked, and so is each library's environment against ``world``'s
     (:func:`same_environment`), unless ``accept_env_change``: the run then measures every reused
-    policy on ``world`` before its figures count, as it always does (:meth:`learning.icrl.ICRLRun.start`).
+    policy on ``world`` before its figures count, as it always does
+    (:meth:`learning.icrl.loop.ICRLRun.start`).
 
     Raises:
         RunError: A library was trained on another environment than ``world`` (naming the model
@@ -340,7 +341,7 @@ def figures_fit(figures: Figures, config: ICRLConfig) -> bool:
     """Whether a library's figures were obtained as this run obtains its own (estimator, actions).
 
     Such figures are comparable with the run's own measurement of the stored policy; they are
-    never taken in its place (a run measures every policy it loads, :meth:`learning.icrl.ICRLRun.start`).
+    never taken in its place (a run measures every policy it loads, :meth:`learning.icrl.loop.ICRLRun.start`).
     """
     return figures.estimator == config.estimator and figures.actions == _actions(config) and \
         figures.estimate is not None

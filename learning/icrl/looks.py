@@ -37,8 +37,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from hlm.model import RolloutCounts
-from learning.planning import Planner
-from learning.records import CertificateKind, CertificateRecord, EndToEndRecord, LookRecord
+from learning.core.planning import Planner
+from learning.runs.records import CertificateKind, CertificateRecord, EndToEndRecord, LookRecord
 from verification.bounds import BoundMethod, lower_bound
 from verification.certify import Certificate, look_confidence
 from verification.rounding import lower_sig
@@ -89,7 +89,7 @@ def exact_certificate(planner: Planner, measured: Mapping[str, float], confidenc
                       bound: BoundMethod, threshold: float) -> CertificateRecord:
     """Theorem 1 at the exact values ``measured`` (never the model file's guesses, which no policy
     was measured to attain); no statistics, no look. On the HLM or, for a task, on the product
-    (:mod:`learning.planning`)."""
+    (:mod:`learning.core.planning`)."""
     cert = planner.certify({}, confidence, bound, exact=measured)
     return certificate_record(cert, confidence=cert.confidence, statement=cert.statement,
                               holds=cert.holds(threshold), look=None, kind="exact",
@@ -102,7 +102,7 @@ def rollout_certificate(planner: Planner, looks: Looks, confidence: float, bound
     """The guiding bound at the next look's level and, when it meets ``threshold``, the look.
 
     Args:
-        planner: The HLM, or a task's product (:mod:`learning.planning`).
+        planner: The HLM, or a task's product (:mod:`learning.core.planning`).
         looks: The looks taken so far.
         confidence: The run's confidence (for all its looks together).
         bound: The one-sided bound per entry state.

@@ -11,10 +11,10 @@ The loop, one *iteration* at a time:
    workers, up to N with the largest positive gaps, and where fewer than N
    gaps are positive, route subsystems that can still improve fill the idle
    workers (:meth:`~verification.synthesis.SynthesisResult.training_picks`);
-3. train it ``n_train`` more steps with PPO (:class:`learning.train.SB3PPOTrainer`);
+3. train it ``n_train`` more steps with PPO (:class:`learning.training.train.SB3PPOTrainer`);
 4. re-estimate it: exact per-entry-state values on the environment's MDP
-   (``estimator="exact"``, :func:`learning.estimate.exact_values`) or rollout
-   counts (``"rollouts"``, :func:`learning.estimate.rollout_counts`), the
+   (``estimator="exact"``, :func:`learning.estimation.estimate.exact_values`) or rollout
+   counts (``"rollouts"``, :func:`learning.estimation.estimate.rollout_counts`), the
    minimum over entry states (Theorem 1); with ``keep_best`` the estimate is
    that of the best-evaluated snapshot so far, and that snapshot is the
    subsystem's policy;
@@ -26,31 +26,31 @@ The loop, one *iteration* at a time:
    ``restart_patience``, a subsystem that has not learned restarts from a
    fresh network, and with ``plateau_restart`` so does one that the run
    trains although it has stalled; an infeasible end says which caps bind
-   and what each capped subsystem would need (:mod:`learning.advice`);
+   and what each capped subsystem would need (:mod:`learning.icrl.advice`);
 6. re-plan the meta-policy on the estimates
    (:func:`verification.reachability.max_reach_graph`) and predict the task's
    success probability;
 7. measure the composed system: meta-policy rollouts from the initial state,
    each subsystem run until its exit set, lava or its horizon
-   (:func:`learning.evaluation.composite_rollouts`); with ``confidence``,
-   certify the task (:mod:`learning.looks`: exact values every iteration;
+   (:func:`learning.estimation.evaluation.composite_rollouts`); with ``confidence``,
+   certify the task (:mod:`learning.icrl.looks`: exact values every iteration;
    with rollouts, a look only when the guiding bounds meet T, look k at
    alpha / (k (k + 1)) of the error);
 8. stop when the prediction meets T (with ``confidence``: when the
    certificate does), else go on.
 
-Every iteration ends in a typed record (:class:`learning.records.IterationRecord`)
-committed to the run folder (:class:`learning.run_folder.RunFolder`): the
+Every iteration ends in a typed record (:class:`learning.runs.records.IterationRecord`)
+committed to the run folder (:class:`learning.runs.run_folder.RunFolder`): the
 checkpoint ``state.json`` (settings, per-subsystem progress
-:class:`learning.progress.SubsystemProgress`, the look counter, every
+:class:`learning.runs.progress.SubsystemProgress`, the look counter, every
 record), one line of ``log.jsonl``, each trainer's Stable-Baselines3 zip and
 each policy in use as a table. A run killed at any moment resumes
 (:meth:`ICRLRun.resume`) from its last committed iteration. Randomness is
 derived from ``(seed, iteration, purpose)`` (:func:`derive_seed`) and every
 trainer is reloaded from its zip before it trains, so a resumed run repeats
 the iterations an uninterrupted run would have done, record for record (wall
-times aside). Settings are :class:`learning.config.ICRLConfig`; environments
-:class:`learning.worlds.World` adapters.
+times aside). Settings are :class:`learning.core.config.ICRLConfig`; environments
+:class:`learning.adapters.worlds.World` adapters.
 """
 
 from __future__ import annotations
@@ -68,14 +68,26 @@ import numpy as np
 from hlm.io import dump_model, load_model
 from hlm.library import Library
 from hlm.model import Model, RolloutCounts
-from learning.adapter import EnvAdapter
-from learning.advice import OPTIMUM_TOL, Cap, infeasible_advice
-from learning.config import ICRLConfig
+from learning.adapters.user_env import spec_file, spec_to_load
+from learning.adapters.worlds import (
+    POINT_MAZE,
+    WORLDS,
+    World,
+    check_world,
+    get_world,
+    map_world,
+    without_success_figures,
+)
+from learning.core.adapter import EnvAdapter
+from learning.core.config import ICRLConfig
+from learning.core.planning import Decomposition, Planner, PlannerError, planner_for
+from learning.core.tasks import subsystem_tasks
 from learning.envs.gridworld import optimal_values
-from learning.estimate import TabularPolicy
-from learning.evaluation import CompositeCounts, Evaluation, composite_rollouts, evaluate
-from learning.jobs import TrainJob, TrainOutcome, freeze, make_trainer, policy_bytes, run_job
-from learning.library import (
+from learning.estimation.estimate import TabularPolicy
+from learning.estimation.evaluation import CompositeCounts, Evaluation, composite_rollouts, evaluate
+from learning.estimation.rollouts import Policy
+from learning.icrl.advice import OPTIMUM_TOL, Cap, infeasible_advice
+from learning.icrl.library import (
     ReuseSource,
     environment_identity,
     environment_mismatch,
@@ -85,10 +97,10 @@ from learning.library import (
     run_library,
     same_environment,
 )
-from learning.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
-from learning.planning import Decomposition, Planner, PlannerError, planner_for
-from learning.progress import SubsystemProgress
-from learning.records import (
+from learning.icrl.looks import Looks, end_to_end_certificate, exact_certificate, rollout_certificate
+from learning.icrl.report import summary_lines
+from learning.runs.progress import SubsystemProgress
+from learning.runs.records import (
     CapRecord,
     CertificateRecord,
     CheckRecord,
@@ -101,28 +113,16 @@ from learning.records import (
     Status,
     SynthesisRecord,
 )
-from learning.report import summary_lines
-from learning.rollouts import Policy
-from learning.run_folder import Checkpoint, RunError, RunFolder
-from learning.tasks import subsystem_tasks
-from learning.train import PolicySnapshot, SB3PPOTrainer
-from learning.user_env import spec_file, spec_to_load
-from learning.worlds import (
-    POINT_MAZE,
-    WORLDS,
-    World,
-    check_world,
-    get_world,
-    map_world,
-    without_success_figures,
-)
+from learning.runs.run_folder import Checkpoint, RunError, RunFolder
+from learning.training.jobs import TrainJob, TrainOutcome, freeze, make_trainer, policy_bytes, run_job
+from learning.training.train import PolicySnapshot, SB3PPOTrainer
 from verification.rounding import lower_sig, upper_sig
 from verification.whitebox import optimal_subsystem_value
 
 if TYPE_CHECKING:  # Ray is imported only by a run with workers
-    from learning.distributed import RayPool
+    from learning.distributed.ray_pool import RayPool
 
-__all__ = [  # ICRLConfig, RunError and get_world live in learning.config, .run_folder and .worlds
+__all__ = [  # ICRLConfig, RunError and get_world live in learning.core.config, .run_folder and .worlds
     "ICRLConfig", "ICRLRun", "Reporter", "RunError", "derive_seed", "get_world"]
 
 
@@ -156,7 +156,7 @@ class ICRLRun:
         world: The environment.
         config: The settings.
         model_spec: The run's copy of the model file, as read.
-        planner: The high level it plans on (:mod:`learning.planning`): the HLM of a ``target:``
+        planner: The high level it plans on (:mod:`learning.core.planning`): the HLM of a ``target:``
             model, the product with the formula's automaton of a ``task:`` one; built without the
             model file's success figures (the run measures its own; ``start_from_file`` starts
             the estimates and caps from them).
@@ -213,17 +213,17 @@ class ICRLRun:
         """Create the run folder, the trainers and the initial evaluation (iteration 0).
 
         Subsystems the model takes from a library (``{from: LIB}``), and with ``reuse`` those equal
-        by value to one of its subsystems (:func:`learning.library.reuse_sources`), start from the
+        by value to one of its subsystems (:func:`learning.icrl.library.reuse_sources`), start from the
         stored policy and trainer, and the policy is measured as the run measures its own (the
         library's figures are kept for comparison only); the others from untrained networks. A model that
         names libraries is kept in the run folder written out by value, so that the run needs
         nothing outside it. ``env`` is the ``--env`` spec that made ``world``
-        (:func:`learning.worlds.get_world`), kept in the checkpoint so that a resume, a plot and
+        (:func:`learning.adapters.worlds.get_world`), kept in the checkpoint so that a resume, a plot and
         an export can make it again (one that imports code only when it is passed again:
-        :func:`learning.user_env.spec_to_load`); None: the world came from Python.
+        :func:`learning.adapters.user_env.spec_to_load`); None: the world came from Python.
 
         A library trained on another environment than ``world`` (its recorded identity,
-        :func:`learning.library.environment_identity`, differs) is refused, unless
+        :func:`learning.icrl.library.environment_identity`, differs) is refused, unless
         ``accept_env_change``: the run then goes on, measuring every reused policy on ``world``
         before any figure counts (as it always does), marks the library's figures as not
         comparable, and says so in the message of iteration 0.
@@ -279,7 +279,7 @@ class ICRLRun:
             env: The ``--env`` spec to make the environment from; needed, and equal to the
                 recorded one, where the run was made from code (``FILE.py:NAME``,
                 ``module:NAME``), which a run folder never imports unasked
-                (:func:`learning.user_env.spec_to_load`); a built-in world, a map and
+                (:func:`learning.adapters.user_env.spec_to_load`); a built-in world, a map and
                 ``gym:ID`` need none.
 
         Raises:
@@ -320,7 +320,7 @@ class ICRLRun:
 
     def summary(self, resume: str | None = None, limit: str = "max_iterations") -> list[str]:
         """The closing summary ``hlm-train`` prints, one string per line
-        (:func:`learning.report.summary_lines`): status and figures, certificates, the thresholds
+        (:func:`learning.icrl.report.summary_lines`): status and figures, certificates, the thresholds
         checked, and last, for an infeasible end, the reason and what to try.
 
         Args:
@@ -337,7 +337,7 @@ class ICRLRun:
 
     def library(self, rollouts: int | None = None, seed: int | None = None,
                 only: Sequence[str] | None = None) -> Library:
-        """The run's subsystem library (:func:`learning.library.run_library`).
+        """The run's subsystem library (:func:`learning.icrl.library.run_library`).
 
         Args:
             rollouts: Also measure this many fresh rollouts per entry state of every policy in
@@ -506,7 +506,7 @@ class ICRLRun:
         exact values, the values the run measured (capped: never the model
         file's guesses, which the certificate does not use either), and the
         certificate is Theorem 1 at them; with rollouts, the bounds of the certificate of
-        :func:`learning.looks.rollout_certificate` (the guide's, or the look's)
+        :func:`learning.icrl.looks.rollout_certificate` (the guide's, or the look's)
         where no cap holds a subsystem.
         """
         cfg = self.config
@@ -694,9 +694,9 @@ class ICRLRun:
 
     def _picks(self, synthesis: Decomposition) -> tuple[list[tuple[str, float]], bool]:
         """What this iteration trains, and whether only for the end-to-end certificate: the largest
-        gaps (:meth:`~learning.planning.Decomposition.training_picks`); if no gap is positive but
+        gaps (:meth:`~learning.core.planning.Decomposition.training_picks`); if no gap is positive but
         the run needs an end-to-end certificate that the last look did not give, the route's
-        subsystems with the most room (:meth:`~learning.planning.Decomposition.room_on_route`)."""
+        subsystems with the most room (:meth:`~learning.core.planning.Decomposition.room_on_route`)."""
         picks = synthesis.training_picks(self.config.workers)
         if picks or not self._end_to_end_short():
             return picks, False
@@ -767,7 +767,7 @@ class ICRLRun:
 
     def _train_parallel(self, names: tuple[str, ...], iteration: int, timings: dict[str, float],
                         reporter: Reporter | None) -> bool:
-        """Train these subsystems at once, one Ray task each (:mod:`learning.distributed`), and apply
+        """Train these subsystems at once, one Ray task each (:mod:`learning.distributed.ray_pool`), and apply
         their outcomes in this order; whether any trainer restarted.
 
         Each job's training seed is derived from (seed, iteration, subsystem), so the outcome does not
@@ -795,14 +795,15 @@ class ICRLRun:
     def _pool(self) -> RayPool:
         """The Ray pool of a run with workers (started on first use, on the loopback interface)."""
         if self.pool is None:
-            from learning.distributed import RayPool
+            from learning.distributed.ray_pool import RayPool
 
             self.pool = RayPool(self.config.workers)
         return self.pool
 
     def _evaluate_all(self, calls: list[tuple[Any, ...]]) -> list[Evaluation]:
-        """:func:`learning.evaluation.evaluate` per argument tuple: in Ray tasks with workers, off gridworlds
-        (on a gridworld an evaluation costs less than a task); the same results either way."""
+        """:func:`learning.estimation.evaluation.evaluate` per argument tuple: in Ray tasks with
+        workers, off gridworlds (on a gridworld an evaluation costs less than a task); the same results
+        either way."""
         if self.config.workers > 1 and self.grid is None and len(calls) > 1:
             return self._pool().evaluate(calls)
         return [evaluate(*args) for args in calls]
@@ -894,7 +895,7 @@ class ICRLRun:
         return lifted
 
     def _cap_at_optimum(self, progress: SubsystemProgress) -> bool:
-        """Cap a subsystem whose measured exact value is within :data:`learning.advice.OPTIMUM_TOL`
+        """Cap a subsystem whose measured exact value is within :data:`learning.icrl.advice.OPTIMUM_TOL`
         of its optimum, at that value (reason ``optimal``): no training can raise it by more, so
         it is trained no further; whether it is so capped.
 
@@ -937,7 +938,7 @@ class ICRLRun:
 
     def _infeasible_advice(self) -> str:
         """The message of an infeasible end: binding caps, best achievable, what to try
-        (:func:`learning.advice.infeasible_advice`)."""
+        (:func:`learning.icrl.advice.infeasible_advice`)."""
         optima = {n: v for n in self.progress if (v := self._optimum(self.planner.index[n])) is not None}
         caps = {n: Cap(float(p.cap), p.cap_reason or "", p.policy_steps, optima.get(n))
                 for n, p in self.progress.items() if p.cap is not None}
@@ -962,7 +963,7 @@ class ICRLRun:
         """Iterate until the run ends, or for at most ``max_iterations`` more (then status ``stopped``).
 
         Args:
-            reporter: Receives the progress; :class:`learning.report.LiveDisplay` shows it as
+            reporter: Receives the progress; :class:`learning.icrl.report.LiveDisplay` shows it as
                 ``hlm-train`` does (a bar for the training in progress, a line per iteration).
             max_iterations: Stop after this many more iterations (resumable). The run's step limit
                 is its ``config.max_total_steps`` (status ``budget``).
@@ -1012,7 +1013,7 @@ def _synthesis_record(synthesis: Decomposition, names: tuple[str, ...]) -> Synth
 
 
 def _planner(spec: Model) -> Planner:
-    """The run's planner (:func:`learning.planning.planner_for`), without the file's success figures.
+    """The run's planner (:func:`learning.core.planning.planner_for`), without the file's success figures.
 
     Raises:
         RunError: A task that a failure can satisfy.
@@ -1027,13 +1028,13 @@ def _saved_world(folder: RunFolder, saved: Checkpoint, env: str | None) -> EnvAd
     """The environment of a run being reopened, made from its checkpoint's record.
 
     A recorded spec that imports code is imported only when ``env`` passes it again, and an ``env``
-    other than the recorded one is refused (:func:`learning.user_env.spec_to_load`); the adapter
+    other than the recorded one is refused (:func:`learning.adapters.user_env.spec_to_load`); the adapter
     made must have the recorded name. A built-in world, a map (the folder's copy) and ``gym:ID``
     need no ``env``; a world that came from Python (no spec recorded) needs the ``env`` of the code
     that makes it.
 
     Raises:
-        RunError: As :func:`~learning.user_env.spec_to_load`, an adapter of another name, or a
+        RunError: As :func:`~learning.adapters.user_env.spec_to_load`, an adapter of another name, or a
             world made in Python without an ``env``.
         ParameterError: The spec cannot be loaded.
     """

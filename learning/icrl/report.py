@@ -1,10 +1,10 @@
 """A run's progress and its final summary, as ``hlm-train`` shows them (and the Python API).
 
-:class:`LiveDisplay` is an :class:`~learning.icrl.Reporter`: on stderr, a bar for the training in
+:class:`LiveDisplay` is an :class:`~learning.icrl.loop.Reporter`: on stderr, a bar for the training in
 progress and one line per iteration (:func:`format_record`). :func:`summary_lines` is the closing
 summary ``hlm-train`` prints after a run: its status, figures, certificate, the thresholds checked
 (:func:`verdict_line`) and, for an infeasible end, the reason and what to try, last.
-:meth:`learning.icrl.ICRLRun.summary` gives the same lines from Python. This module imports tqdm
+:meth:`learning.icrl.loop.ICRLRun.summary` gives the same lines from Python. This module imports tqdm
 (in :class:`LiveDisplay`) and nothing heavier.
 """
 
@@ -15,11 +15,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from learning.config import ICRLConfig
+from learning.core.config import ICRLConfig
 from verification.rounding import beside_fixed, lower_fixed, upper_fixed
 
 if TYPE_CHECKING:
-    from learning.records import IterationRecord
+    from learning.runs.records import IterationRecord
 
 __all__ = ["LiveDisplay", "format_record", "horizon_note", "summary_lines", "verdict_line"]
 
@@ -115,7 +115,7 @@ def verdict_line(record: Mapping[str, Any]) -> str:
     E.g. ``met: certificate P(task) >= 0.991 >= T = 0.99; end-to-end bound 0.93 >= the end-to-end
     threshold 0.2``; ``not met: ...`` where one falls short.
     """
-    from learning.records import CheckRecord
+    from learning.runs.records import CheckRecord
 
     checks = [CheckRecord(**c) for c in record.get("checks") or ()]
     met = bool(checks) and all(c.holds for c in checks)

@@ -1,12 +1,12 @@
 """ICRL's figures per iteration for TensorBoard (``hlm-train --tensorboard DIR``).
 
-:class:`TensorBoardLog` is a :class:`learning.icrl.Reporter` that writes,
+:class:`TensorBoardLog` is a :class:`learning.icrl.loop.Reporter` that writes,
 after every committed iteration, at the run's total training steps: the
 predicted and the measured task success (with its 99% interval), the
 certified bound (and the end-to-end one), each subsystem's estimate and
 lower bound, and its training steps, under ``DIR/icrl``. Each subsystem's
 PPO training logs itself through Stable-Baselines3's logger, under
-``DIR/NAME_1`` (:class:`learning.jobs.TrainJob`'s ``tensorboard``), in the
+``DIR/NAME_1`` (:class:`learning.training.jobs.TrainJob`'s ``tensorboard``), in the
 driver or in a Ray worker alike. Needs the ``tensorboard`` package.
 """
 
@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from learning.records import IterationRecord
+from learning.runs.records import IterationRecord
 
 __all__ = ["TensorBoardLog"]
 

@@ -1,4 +1,4 @@
-"""Figures of an ICRL run, drawn from its ``log.jsonl`` (:func:`learning.run_folder.read_log`).
+"""Figures of an ICRL run, drawn from its ``log.jsonl`` (:func:`learning.runs.run_folder.read_log`).
 
 :func:`plot_run` writes these PNGs into the run folder:
 
@@ -24,7 +24,7 @@
   specification, the route of its measured meta-policy in bold;
 - ``maze.png``, for a continuous run only (``--env point-maze[:MAP]``): the
   maze from above with the conditions' regions and composed rollouts of the
-  final meta-policy (:mod:`learning.maze_picture`).
+  final meta-policy (:mod:`learning.plots.maze_picture`).
 
 The task-success figure draws, besides the measurement, the HLM certificate's
 value per iteration, labelled by its kind (``exact``; ``rollouts``, certified
@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.run_folder import RunFolder, read_log
+from learning.runs.run_folder import RunFolder, read_log
 from verification.rounding import beside_fixed, lower_fixed, upper_fixed
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
@@ -76,7 +76,7 @@ _KIND_LABELS = {
     "rollouts": "HLM lower bound from rollouts (certified at looks, o)",
     "sampled": "HLM lower bound on success averaged over\nsampled entry states (certified at looks, o)",
 }
-"""The legend of the HLM certificate's line, by its kind (:data:`learning.records.CertificateKind`)."""
+"""The legend of the HLM certificate's line, by its kind (:data:`learning.runs.records.CertificateKind`)."""
 
 
 def certificate_label(records: Sequence[dict[str, Any]]) -> str:
@@ -437,7 +437,7 @@ def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] |
     """Write a run's figures (and ``specifications.md``); returns the paths written.
 
     A continuous run (``--env point-maze[:MAP]``) also gets ``maze.png``
-    (:func:`learning.maze_picture.plot_maze`): the maze from above with ``trajectories``
+    (:func:`learning.plots.maze_picture.plot_maze`): the maze from above with ``trajectories``
     composed rollouts of its final meta-policy (0: no picture), which reopens the run's policies
     and so needs the ``continuous`` extra; the other figures read only the log.
 
@@ -465,7 +465,7 @@ def plot_run(run: str | Path, out: str | Path | None = None, at: Sequence[int] |
     if RunFolder(run).model_file.exists():
         paths.append(plot_hlm(run, records, folder / "hlm.png"))
     if trajectories > 0 and isinstance(world, str) and world.split(":")[0] == "point-maze":
-        from learning.maze_picture import plot_maze  # torch, SB3 and MuJoCo: only for this picture
+        from learning.plots.maze_picture import plot_maze  # torch, SB3 and MuJoCo: only for this picture
 
         paths.append(plot_maze(run, folder / "maze.png", n_paths=trajectories, seed=seed))
     return paths

@@ -2,7 +2,7 @@
 
 :func:`plot_maze` reopens a run on the continuous labyrinth (``--env
 point-maze[:MAP]``) read-only, runs the composed system of its final
-meta-policy :func:`learning.rollouts.run_composed` a few times from the
+meta-policy :func:`learning.estimation.rollouts.run_composed` a few times from the
 model's initial state, and draws (:func:`draw_maze`):
 
 - the map: walls (``#``), lava (``L``) and the map's goal cells (``G``), 1 m
@@ -18,10 +18,10 @@ model's initial state, and draws (:func:`draw_maze`):
   subsystem ran out of steps), other (no subsystem, a cycle, the step limit).
 
 The meta-policy is the one the run measured at its last iteration
-(:meth:`learning.icrl.ICRLRun._record`): the certificate's where the last
+(:meth:`learning.icrl.loop.ICRLRun._record`): the certificate's where the last
 record has a certificate with a route, else the plan at the last estimates
 (:func:`verification.reachability.max_reach_graph`). Reopening is read-only:
-unlike :meth:`learning.icrl.ICRLRun.resume` it does not rewrite the log, so a
+unlike :meth:`learning.icrl.loop.ICRLRun.resume` it does not rewrite the log, so a
 picture may be drawn while the run goes on.
 
 :func:`draw_maze` needs only matplotlib and numpy; :func:`composed_scene`
@@ -44,8 +44,8 @@ OUTCOME_STYLES: Mapping[str, tuple[str, str, str]] = {
     "failure": ("failure (lava)", "tab:red", "X"),
     "horizon": ("horizon (out of steps)", "tab:orange", "s"),
 }
-"""Per outcome of :func:`learning.rollouts.run_composed`: its legend, colour and end marker; any other
-outcome (``no subsystem``, ``cycle``, ``steps``) is drawn as ``other``."""
+"""Per outcome of :func:`learning.estimation.rollouts.run_composed`: its legend, colour and end
+marker; any other outcome (``no subsystem``, ``cycle``, ``steps``) is drawn as ``other``."""
 OTHER_STYLE = ("other (no subsystem, cycle, step limit)", "tab:gray", "v")
 
 
@@ -139,7 +139,7 @@ class MazeScene:
         initial: The initial state (x, y, ...).
         route: The subsystems the meta-policy runs from the initial state.
         paths: Per rollout, the states it visited, the initial state first.
-        outcomes: Per rollout, how it ended (:func:`learning.rollouts.run_composed`).
+        outcomes: Per rollout, how it ended (:func:`learning.estimation.rollouts.run_composed`).
         title: The picture's title.
         task: The formula of a ``task:`` model (its atoms drawn as conditions), or None.
     """
@@ -297,11 +297,11 @@ def composed_scene(run: str | Path, n_paths: int = 20, seed: int | None = None) 
         RunError: No readable checkpoint, a run with no record, or a run not on the continuous labyrinth.
         MissingDependencyError: The ``continuous`` extra is not installed.
     """
-    from learning.icrl import ICRLRun
-    from learning.rollouts import run_composed
-    from learning.run_folder import RunError, RunFolder
-    from learning.train import SB3PPOTrainer
-    from learning.worlds import POINT_MAZE, ContinuousWorld, get_world
+    from learning.adapters.worlds import POINT_MAZE, ContinuousWorld, get_world
+    from learning.estimation.rollouts import run_composed
+    from learning.icrl.loop import ICRLRun
+    from learning.runs.run_folder import RunError, RunFolder
+    from learning.training.train import SB3PPOTrainer
 
     folder = RunFolder(run)
     saved = folder.load()

@@ -1,7 +1,7 @@
 """What an ICRL run keeps per subsystem between iterations: :class:`SubsystemProgress`.
 
-The loop (:mod:`learning.icrl`) updates it after every training and
-evaluation; the run folder (:mod:`learning.run_folder`) saves it in the
+The loop (:mod:`learning.icrl.loop`) updates it after every training and
+evaluation; the run folder (:mod:`learning.runs.run_folder`) saves it in the
 checkpoint as :meth:`SubsystemProgress.to_json` and reads it back with
 :meth:`SubsystemProgress.from_json`.
 """
@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from hlm.model import State
-from learning.records import plain, tupled
+from learning.runs.records import plain, tupled
 
 
 @dataclass

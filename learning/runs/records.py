@@ -1,14 +1,14 @@
 """Typed records of an ICRL run's iterations, and their JSON form (one line each of ``log.jsonl``).
 
 An :class:`IterationRecord` is what one iteration of
-:class:`learning.icrl.ICRLRun` did and measured: the training it spent, the
+:class:`learning.icrl.loop.ICRLRun` did and measured: the training it spent, the
 estimates, caps and lower bounds after it, the synthesized specification
 (:class:`SynthesisRecord`), the meta-policy's plan at the estimates
 (:class:`PlanRecord`), the composed system's measured rollouts
 (:class:`MeasuredRollouts`) and, with a confidence, the certificate
 (:class:`CertificateRecord`, with its :class:`LookRecord` when the run
 looked). The loop's control flow reads these typed fields; the log, the
-checkpoint, the plots (:mod:`learning.plots`), the benchmark and
+checkpoint, the plots (:mod:`learning.plots.figures`), the benchmark and
 ``hlm-train``'s printing read the JSON of :meth:`IterationRecord.to_json`.
 
 Schema versions. Every record this version writes carries ``"schema": 2``
@@ -197,13 +197,13 @@ class LookRecord:
 
 @dataclass(frozen=True)
 class CertificateRecord:
-    """The iteration's certificate (:mod:`learning.looks`), or the bound that guides the synthesis.
+    """The iteration's certificate (:mod:`learning.icrl.looks`), or the bound that guides the synthesis.
 
     Attributes:
         value: The certified (or guiding) lower bound on the task's success.
         route: The subsystems its meta-policy runs.
         policy: Its meta-policy (subsystem index, or None, per HLM state; per product state of
-            the task's automaton for a ``task:`` model: :mod:`learning.planning`).
+            the task's automaton for a ``task:`` model: :mod:`learning.core.planning`).
         lower: Per subsystem, its lower bound.
         confidence: The run's confidence (exact certificates: the certificate's).
         statement: The certificate in words.
@@ -240,7 +240,7 @@ class CertificateRecord:
 
 @dataclass(frozen=True)
 class EndToEndRecord:
-    """The composed system's own certificate at one iteration (:func:`learning.looks.end_to_end_certificate`).
+    """The composed system's own certificate at one iteration (:func:`learning.icrl.looks.end_to_end_certificate`).
 
     Attributes:
         value: The lower bound on the composed system's success from the initial state.

@@ -5,9 +5,9 @@ Layout::
     model.yaml                the run's copy of the model file (a resume needs no original)
     map.txt                   the map, for a gridworld drawn in a file (``--env FILE``)
     state.json                the checkpoint (:class:`Checkpoint`), replaced atomically
-    log.jsonl                 one record per line (:mod:`learning.records`)
-    subsystems.yaml           the subsystem library of the policies in use (:mod:`learning.library`)
-    trainers/NAME.IIII.zip    each subsystem's trainer after iteration IIII (:mod:`learning.train`'s format)
+    log.jsonl                 one record per line (:mod:`learning.runs.records`)
+    subsystems.yaml           the subsystem library of the policies in use (:mod:`learning.icrl.library`)
+    trainers/NAME.IIII.zip    each subsystem's trainer after iteration IIII (:mod:`learning.training.train`'s format)
     policies/NAME.IIII.npz    the table of each subsystem's policy in use (or ``.zip``: a network)
 
 Every iteration is committed in one order (:meth:`RunFolder.commit`): its
@@ -55,9 +55,9 @@ import numpy as np
 
 from hlm.errors import HLMError
 from hlm.library import LIBRARY_FILE
-from learning.config import ICRLConfig
-from learning.progress import SubsystemProgress
-from learning.records import IterationRecord, Status, record_schema
+from learning.core.config import ICRLConfig
+from learning.runs.progress import SubsystemProgress
+from learning.runs.records import IterationRecord, Status, record_schema
 
 STATE_FILE = "state.json"
 LOG_FILE = "log.jsonl"
@@ -227,17 +227,17 @@ class Checkpoint:
         status: The run's status.
         elapsed: Seconds the run has spent, over all sessions.
         lower: The lower bounds the next synthesis starts from.
-        looks: Looks a rollout-certifying run has taken (:class:`learning.looks.Looks`).
+        looks: Looks a rollout-certifying run has taken (:class:`learning.icrl.looks.Looks`).
         records: Every committed iteration's record.
         subsystems: Each subsystem's progress, by name.
         world_settings: The environment's settings besides its name (the continuous labyrinth's
             reward), for a resume to make the same environment.
-        env: The ``--env`` spec the run was made from (:mod:`learning.user_env`; None: an
+        env: The ``--env`` spec the run was made from (:mod:`learning.adapters.user_env`; None: an
             environment passed from Python, or a checkpoint written before it was recorded).
             A resume imports a spec that names code only when it is passed again.
         env_file: For ``--env FILE.py:NAME``, the file's absolute path (the spec may name it
             relative to another directory).
-        environment: The environment's identity (:func:`learning.library.environment_identity`),
+        environment: The environment's identity (:func:`learning.icrl.library.environment_identity`),
             which a resume checks; None in checkpoints written before it was recorded.
     """
 
@@ -432,7 +432,7 @@ def read_log(out: str | Path) -> list[dict[str, Any]]:
     """The records of a run folder's ``log.jsonl`` as JSON data (a torn last line is ignored).
 
     Records of schema 1 (the previous version's, without a ``schema`` key) and 2 are read as
-    they are; :meth:`learning.records.IterationRecord.from_json` makes typed records of them.
+    they are; :meth:`learning.runs.records.IterationRecord.from_json` makes typed records of them.
 
     Raises:
         RunError: No log, or a record of a schema this version does not read.

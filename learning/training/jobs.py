@@ -2,14 +2,14 @@
 
 A :class:`TrainJob` holds everything the training needs: the environment
 adapter, the settings, the subsystem's task, its trainer as the bytes of
-its trainer file (:mod:`learning.train`'s format; None: a fresh network),
+its trainer file (:mod:`learning.training.train`'s format; None: a fresh network),
 the steps to train and the seeds. :func:`run_job` builds the trainer (the
-bytes read by the checked loader, :meth:`learning.train.SB3PPOTrainer.load`),
+bytes read by the checked loader, :meth:`learning.training.train.SB3PPOTrainer.load`),
 trains, freezes and evaluates the new policy and returns a
 :class:`TrainOutcome`: the trainer's and the policy's files as bytes, and
 the evaluation. It touches no run folder, so the same function runs in the
 ICRL process (Algorithm 1) or in a Ray worker on another machine
-(:mod:`learning.distributed`). A worker returns plain data only
+(:mod:`learning.distributed.ray_pool`). A worker returns plain data only
 (:func:`run_job_plain`: bytes, numbers, strings, lists), which the driver
 checks and decodes with the same loaders (:meth:`TrainOutcome.from_plain`)
 before it writes the files into the run folder. Given equal jobs it returns equal outcomes, wherever it
@@ -30,15 +30,15 @@ from typing import Any
 import numpy as np
 
 from hlm.errors import ParameterError
-from learning.adapter import EnvAdapter
-from learning.config import ICRLConfig
-from learning.estimate import TabularPolicy
-from learning.evaluation import Evaluation, evaluate
-from learning.rollouts import Policy
-from learning.run_folder import load_policy_table
-from learning.tasks import SubsystemTask
-from learning.train import PolicySnapshot, SB3PPOTrainer, check_file
-from learning.worlds import World
+from learning.adapters.worlds import World
+from learning.core.adapter import EnvAdapter
+from learning.core.config import ICRLConfig
+from learning.core.tasks import SubsystemTask
+from learning.estimation.estimate import TabularPolicy
+from learning.estimation.evaluation import Evaluation, evaluate
+from learning.estimation.rollouts import Policy
+from learning.runs.run_folder import load_policy_table
+from learning.training.train import PolicySnapshot, SB3PPOTrainer, check_file
 
 FAULT_ONCE = "HLM_TEST_FAULT_ONCE"
 """Tests only: a file path; the first job that finds no file there creates it and kills its process."""
@@ -47,7 +47,7 @@ FAULT_ONCE = "HLM_TEST_FAULT_ONCE"
 def make_trainer(world: EnvAdapter, config: ICRLConfig, task: SubsystemTask, seed: int,
                  zip_path: str | Path | bytes | None, label: str | None = None) -> SB3PPOTrainer:
     """A subsystem's trainer: loaded from its file (a path or the bytes; the checked loader,
-    :meth:`learning.train.SB3PPOTrainer.load`, ``label`` naming it in errors), or a fresh network
+    :meth:`learning.training.train.SB3PPOTrainer.load`, ``label`` naming it in errors), or a fresh network
     seeded with ``seed``.
 
     Raises:
@@ -161,8 +161,8 @@ class TrainOutcome:
     @classmethod
     def from_plain(cls, data: Any, job: TrainJob) -> TrainOutcome:
         """The outcome of ``job`` from :meth:`to_plain`'s data, checked: its types, its name, and its
-        files read by the checked loaders (:func:`learning.train.check_file`,
-        :func:`learning.run_folder.load_policy_table`) before the driver writes them anywhere.
+        files read by the checked loaders (:func:`learning.training.train.check_file`,
+        :func:`learning.runs.run_folder.load_policy_table`) before the driver writes them anywhere.
 
         Raises:
             ParameterError: Data :meth:`to_plain` did not make for this job (the message names the

@@ -1,22 +1,22 @@
 """Train a subsystem's policy: a trainer protocol and its Stable-Baselines3 PPO implementation.
 
 :class:`SB3PPOTrainer` trains one subsystem (Neary et al., ICAPS 2022,
-Sec. 6) with PPO on :class:`learning.subtask.SubtaskEnv`, ``n_envs`` copies in a
+Sec. 6) with PPO on :class:`learning.estimation.subtask.SubtaskEnv`, ``n_envs`` copies in a
 ``DummyVecEnv``: over the environments of an ``env_factory`` (with the policy's
-``observe``), or over an :class:`~learning.adapter.EnvAdapter`
+``observe``), or over an :class:`~learning.core.adapter.EnvAdapter`
 (:meth:`SB3PPOTrainer.for_adapter`; continuous actions get SB3's Gaussian
 policy). Nothing defaults to a particular environment.
-:class:`learning.config.PPOConfig` holds the paper's hyperparameters as its
+:class:`learning.core.config.PPOConfig` holds the paper's hyperparameters as its
 defaults. Training is resumable in chunks (``train(50_000)`` twice is one
 run of 100,000 steps), single-threaded (``torch.set_num_threads(1)``: on a
 2-core machine two threads made PPO several times slower) and reproducible:
 the same configuration and seed give the same parameters after the same
 chunks.
 
-The trained policy is a :class:`learning.estimate.StatePolicy`
+The trained policy is a :class:`learning.estimation.estimate.StatePolicy`
 (:class:`SB3Policy`): a function of the environment state, so
-:func:`learning.estimate.rollout_counts` and
-:func:`learning.estimate.exact_values` evaluate it directly.
+:func:`learning.estimation.estimate.rollout_counts` and
+:func:`learning.estimation.estimate.exact_values` evaluate it directly.
 
 Trainer files. A trainer (or a frozen policy) is saved as a zip of this
 project's own format (:data:`FILE_FORMAT`, version :data:`FILE_VERSION`),
@@ -31,7 +31,7 @@ per entry of Adam's state of parameter I. Loading builds the network from
 the recorded settings and the environment given, then loads the arrays,
 read with ``allow_pickle=False``, into it (``load_state_dict``). Everything
 read is checked: the zip's member count and total size
-(:func:`learning.run_folder.read_zip`), the JSON's keys, types and ranges,
+(:func:`learning.runs.run_folder.read_zip`), the JSON's keys, types and ranges,
 the spaces against the environment's, each array's name, shape and dtype
 against the network built, and values finite. Anything else, a
 Stable-Baselines3 zip included, is a :class:`TrainerFileError` naming the
@@ -62,12 +62,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor, Ve
 
 from hlm.errors import ParameterError
 from hlm.model import State
-from learning.adapter import EnvAdapter
-from learning.config import PPOConfig as PPOConfig  # also importable from here, beside its trainer
-from learning.estimate import EnvFactory, StatePolicy, sample_discrete
-from learning.run_folder import read_npy, read_zip
-from learning.subtask import SubtaskEnv
-from learning.tasks import SubsystemTask
+from learning.core.adapter import EnvAdapter
+from learning.core.config import PPOConfig as PPOConfig  # also importable from here, beside its trainer
+from learning.core.tasks import SubsystemTask
+from learning.estimation.estimate import EnvFactory, StatePolicy, sample_discrete
+from learning.estimation.subtask import SubtaskEnv
+from learning.runs.run_folder import read_npy, read_zip
 
 Observer = Callable[[Any], np.ndarray]
 """Maps a batch of environment states to the batch of the policy's observations."""
@@ -97,7 +97,7 @@ class TrainerFileError(ParameterError):
 class SB3Policy:
     """A Stable-Baselines3 actor-critic policy as a function of the state.
 
-    With a discrete action space it is a :class:`~learning.estimate.StatePolicy` (action
+    With a discrete action space it is a :class:`~learning.estimation.estimate.StatePolicy` (action
     probabilities, modes); with a box action space (a Gaussian policy) its deterministic
     version is the mean and its stochastic one the Gaussian, both clipped to the box as
     Stable-Baselines3's ``predict`` does.
@@ -120,8 +120,8 @@ class SB3Policy:
         return self._n_actions
 
     def sample_actions(self, states: Sequence[State], rng: np.random.Generator) -> np.ndarray:
-        """Actions drawn from the stochastic policy with ``rng`` (:func:`~learning.estimate.sample_discrete`,
-        or mean + std x normal)."""
+        """Actions drawn from the stochastic policy with ``rng``
+        (:func:`~learning.estimation.estimate.sample_discrete`, or mean + std x normal)."""
         if self.discrete:
             return sample_discrete(self.action_probs(states), rng)
         dist = self._distribution(states).distribution
@@ -228,7 +228,7 @@ class BestSnapshot:
 
 
 class SB3PPOTrainer:
-    """Stable-Baselines3 PPO on one subsystem's :class:`~learning.subtask.SubtaskEnv`.
+    """Stable-Baselines3 PPO on one subsystem's :class:`~learning.estimation.subtask.SubtaskEnv`.
 
     Args:
         subsystem: Entry states, exit states and horizon (e.g.
@@ -236,11 +236,11 @@ class SB3PPOTrainer:
             last ``config.train_horizon`` steps (None: the horizon).
         config: PPO settings; default the paper's.
         env_factory: Returns a new base environment per vectorised copy (its
-            unwrapped environment a :class:`~learning.subtask.StatefulEnv`).
+            unwrapped environment a :class:`~learning.estimation.subtask.StatefulEnv`).
         observe: The observation of each state, for :attr:`policy`; it must be
             the environment's (checked at an entry state).
         adapter: Instead of ``env_factory`` and ``observe``: an
-            :class:`~learning.adapter.EnvAdapter`, whose conditions the
+            :class:`~learning.core.adapter.EnvAdapter`, whose conditions the
             subsystem's task names (:meth:`for_adapter`).
 
     Raises:
@@ -266,7 +266,7 @@ class SB3PPOTrainer:
                     ) -> SB3PPOTrainer:
         """A trainer of ``task`` on an adapter's environment.
 
-        Episodes are :meth:`learning.subtask.SubtaskEnv.for_adapter`'s.
+        Episodes are :meth:`learning.estimation.subtask.SubtaskEnv.for_adapter`'s.
         """
         return cls(task, config, adapter=adapter)
 

@@ -1,6 +1,6 @@
 """What ICRL needs from an environment: the :class:`EnvAdapter` protocol.
 
-ICRL (:mod:`learning.icrl`) never looks inside an environment. It needs only:
+ICRL (:mod:`learning.icrl.loop`) never looks inside an environment. It needs only:
 
 - a Gymnasium environment to train a subsystem's policy on (:meth:`EnvAdapter.make_env`);
 - to start an episode of it in a given state (:meth:`EnvAdapter.reset_to`) and read the state
@@ -20,8 +20,8 @@ training) and :class:`ShapedReward` (a subsystem reward other than 1 at the exit
 
 :class:`GymAdapter` builds an adapter from a few functions of a Gymnasium environment the project
 does not ship (README, "Your own environment"); the built-in gridworlds
-(:class:`learning.worlds.World`) and the continuous labyrinth
-(:class:`learning.worlds.ContinuousWorld`) implement the protocol themselves. Membership and
+(:class:`learning.adapters.worlds.World`) and the continuous labyrinth
+(:class:`learning.adapters.worlds.ContinuousWorld`) implement the protocol themselves. Membership and
 sampling of a model's conditions, listed or regions, are :func:`condition_contains` and
 :func:`sample_condition`; every adapter may use them.
 
