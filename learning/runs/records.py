@@ -240,7 +240,8 @@ class CertificateRecord:
 
 @dataclass(frozen=True)
 class EndToEndRecord:
-    """The composed system's own certificate at one iteration (:func:`learning.icrl.looks.end_to_end_certificate`).
+    """The composed system's own certificate at one iteration
+    (:func:`learning.icrl.looks.end_to_end_certificate`).
 
     Attributes:
         value: The lower bound on the composed system's success from the initial state.

@@ -7,7 +7,7 @@ Layout::
     state.json                the checkpoint (:class:`Checkpoint`), replaced atomically
     log.jsonl                 one record per line (:mod:`learning.runs.records`)
     subsystems.yaml           the subsystem library of the policies in use (:mod:`learning.icrl.library`)
-    trainers/NAME.IIII.zip    each subsystem's trainer after iteration IIII (:mod:`learning.training.train`'s format)
+    trainers/NAME.IIII.zip    each subsystem's trainer after iteration IIII (:mod:`learning.training.train`)
     policies/NAME.IIII.npz    the table of each subsystem's policy in use (or ``.zip``: a network)
 
 Every iteration is committed in one order (:meth:`RunFolder.commit`): its
