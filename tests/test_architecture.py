@@ -1,4 +1,5 @@
-"""The layers: hlm <- verification <- learning <- hlm_cli, no upward import and no import cycle.
+"""The layers: hlm <- verification <- learning <- hlm_cli, no upward import and no import cycle;
+inside ``learning``, its subpackages import only along :data:`LEARNING_IMPORTS`, a DAG.
 
 Every import statement of every module is read from its syntax tree, those inside functions, classes
 and ``if TYPE_CHECKING:`` blocks included, so an import hidden in a function cannot hide a cycle.
@@ -16,6 +17,24 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 LAYERS = {"hlm": 0, "verification": 1, "learning": 2, "hlm_cli": 3}
 """Each package may import only from packages of a lower (or its own) layer."""
+
+
+LEARNING_IMPORTS: dict[str, set[str]] = {
+    "core": set(),
+    "runs": {"core"},
+    "envs": {"core"},
+    "adapters": {"core", "runs", "envs"},
+    "estimation": {"core", "envs", "adapters"},
+    "training": {"core", "runs", "adapters", "estimation"},
+    "distributed": {"core", "runs", "adapters", "estimation", "training"},
+    "icrl": {"core", "runs", "envs", "adapters", "estimation", "training", "distributed"},
+    "plots": {"core", "runs", "envs", "adapters", "estimation", "training", "icrl"},
+}
+"""The subpackages of ``learning`` and the other subpackages each may import (a DAG, listed bottom
+up: each imports only some of those before it)."""
+
+MAX_SUBPACKAGE_LINES = 2_500
+"""No subpackage of ``learning`` is longer than this, its modules' lines together."""
 
 
 def _modules() -> dict[str, Path]:
@@ -151,5 +170,79 @@ def test_lower_layers_import_without_the_learning_extra(package: str) -> None:
             and m not in ("verification.storm", "verification.interval", "verification.external_solvers")]
     code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
             + "bad = [m for m in ('torch', 'gymnasium', 'stable_baselines3') if m in sys.modules]\n"
+            + "assert not bad, bad\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def _subpackage(module: str) -> str | None:
+    """The subpackage of ``learning`` that ``module`` lies in (None: outside ``learning``'s)."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "learning" and len(parts) > 1 else None
+
+
+def test_learning_has_no_module_outside_a_subpackage() -> None:
+    loose = sorted(p.name for p in (ROOT / "learning").glob("*.py") if p.name != "__init__.py")
+    assert loose == []
+
+
+def test_learning_subpackages_are_the_listed_ones() -> None:
+    found = {p.parent.name for p in (ROOT / "learning").glob("*/__init__.py")}
+    assert found == set(LEARNING_IMPORTS)
+
+
+def test_every_learning_subpackage_says_what_it_holds_and_may_import() -> None:
+    for name in LEARNING_IMPORTS:
+        doc = ast.get_docstring(ast.parse((ROOT / "learning" / name / "__init__.py").read_text("utf-8")))
+        assert doc and "May import" in doc, f"learning/{name}/__init__.py: no docstring with 'May import'"
+
+
+def test_the_allowed_imports_between_subpackages_form_a_dag_listed_bottom_up() -> None:
+    order = list(LEARNING_IMPORTS)
+    for name, allowed in LEARNING_IMPORTS.items():
+        assert allowed <= set(order[: order.index(name)]), f"{name} may import a later subpackage"
+
+
+def _subpackage_edges() -> set[tuple[str, str]]:
+    edges = set()
+    for m, targets in GRAPH.items():
+        source = _subpackage(m)
+        for t in targets:
+            target = _subpackage(t)
+            if source is not None and target is not None and target != source:
+                edges.add((source, target))
+    return edges
+
+
+def test_learning_subpackages_import_only_what_they_may() -> None:
+    offending = sorted(f"{m} imports {t}" for m, ts in GRAPH.items() for t in ts
+                       if (s := _subpackage(m)) is not None and (d := _subpackage(t)) is not None
+                       and d != s and d not in LEARNING_IMPORTS[s])
+    assert offending == []
+
+
+def test_the_subpackage_check_finds_a_forbidden_import() -> None:
+    """The check itself: an import from envs up to icrl is not among the allowed ones."""
+    assert ("envs", "icrl") not in {(a, b) for a, bs in LEARNING_IMPORTS.items() for b in bs}
+    assert ("icrl", "envs") in _subpackage_edges()
+
+
+def test_no_learning_subpackage_passes_the_line_limit() -> None:
+    def length(path: Path) -> int:
+        return len(path.read_text("utf-8").splitlines())
+
+    lines = {name: sum(map(length, (ROOT / "learning" / name).rglob("*.py"))) for name in LEARNING_IMPORTS}
+    over = {name: n for name, n in lines.items() if n > MAX_SUBPACKAGE_LINES}
+    assert over == {}
+
+
+def test_import_learning_and_its_light_subpackages_pull_in_no_heavy_back_end() -> None:
+    """``import learning`` imports no subpackage; the settings, a run's records and folder, and the
+    live display import neither torch, Stable-Baselines3, Ray, MuJoCo nor matplotlib."""
+    mods = ["learning", "learning.core.config", "learning.core.tasks", "learning.core.adapter",
+            "learning.core.planning", "learning.runs.records", "learning.runs.progress",
+            "learning.runs.run_folder", "learning.icrl.report", "learning.plots.figures"]
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
+            + "heavy = ('torch', 'stable_baselines3', 'ray', 'mujoco', 'matplotlib', 'gymnasium')\n"
+            + "bad = [m for m in heavy if m in sys.modules]\n"
             + "assert not bad, bad\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
