@@ -13,12 +13,12 @@ The first form starts a run in ``runs/NAME`` (or, with ``--resume``,
 continues a killed one from its last checkpoint with its saved settings)
 and shows its progress live: the subsystem in training and its steps, then
 per iteration the estimates, the predicted and the measured task success.
-The second writes PNGs beside the run's log (:mod:`learning.plots`). The
+The second writes PNGs beside the run's log (:mod:`learning.plots.figures`). The
 third copies the run's subsystem library (``subsystems.yaml``, kept at
-every checkpoint; :mod:`learning.library`) with its files, for other tasks'
+every checkpoint; :mod:`learning.icrl.library`) with its files, for other tasks'
 model files (``library:``, ``{from: LIB}``); ``--reuse RUN|LIB`` starts a
 new task's run from such a library. ``--env FILE.py:NAME``, ``module.path:NAME``
-and ``gym:ID`` train one's own environment (:mod:`learning.user_env`); the run
+and ``gym:ID`` train one's own environment (:mod:`learning.adapters.user_env`); the run
 folder records the spec, and a resume, plot or export imports recorded code only
 when the same ``--env`` is passed again.
 

@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 
 from hlm.io import load_model
-from learning.adapter import EnvAdapter
+from learning.adapters.worlds import get_world
+from learning.core.adapter import EnvAdapter
+from learning.core.tasks import subsystem_tasks
 from learning.envs import ROOMS_ID
 from learning.envs.rooms import (
     BLOCKED_DOORS,
@@ -35,8 +37,6 @@ from learning.envs.rooms import (
     segment_clear_sampled,
     step_states,
 )
-from learning.tasks import subsystem_tasks
-from learning.worlds import get_world
 
 ROOT = Path(__file__).resolve().parent.parent
 OPEN = RoomsMap.open()

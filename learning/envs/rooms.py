@@ -29,7 +29,7 @@ between a room and a door, it crosses their shared face inside the door's span
 (:func:`segment_clear`; :func:`segment_clear_sampled` checks the same by points along the segment).
 
 The state is (y, x, crashed), crashed 0.0 or 1.0. :class:`RoomsEnv` is the Gymnasium environment
-(``hlm/Rooms-v0``); :class:`RoomsWorld` is the :class:`~learning.adapter.EnvAdapter` of
+(``hlm/Rooms-v0``); :class:`RoomsWorld` is the :class:`~learning.core.adapter.EnvAdapter` of
 ``hlm-train --env rooms`` and ``--env rooms:blocked``, with a batched simulator and a progress
 reward (the way's length to the exit region's centre around walls, as the continuous labyrinth's).
 """
@@ -48,7 +48,7 @@ from gymnasium import spaces
 
 from hlm.errors import ParameterError, RegionError
 from hlm.model import Condition, State
-from learning.adapter import StateBatch, condition_contains, sample_condition
+from learning.core.adapter import StateBatch, condition_contains, sample_condition
 
 GRID = 4
 """Rooms per row and per column."""
@@ -333,7 +333,7 @@ def _centre(condition: Condition) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class RoomsWorld:
-    """DiRL's 16 rooms as an :class:`~learning.adapter.EnvAdapter` (``--env rooms``, ``rooms:blocked``).
+    """DiRL's 16 rooms as an :class:`~learning.core.adapter.EnvAdapter` (``--env rooms``, ``rooms:blocked``).
 
     States are (y, x, crashed); crashed states are the failures. Conditions are regions (or listed
     states) over the three coordinates; a region that leaves ``crashed`` free also holds crashed
@@ -475,7 +475,7 @@ def _rooms_map(blocked: bool) -> RoomsMap:
 
 
 class RoomsBatch:
-    """``n`` copies of the rooms stepped together (a :class:`~learning.adapter.BatchSimulator`)."""
+    """``n`` copies of the rooms stepped together (a :class:`~learning.core.adapter.BatchSimulator`)."""
 
     def __init__(self, rooms: RoomsMap, n: int) -> None:
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
