@@ -328,9 +328,9 @@ def test_config_round_trips_and_rejects_bad_values() -> None:
     with pytest.raises(ParameterError, match=re.escape("unknown ICRL settings: colour")):
         ICRLConfig.from_dict({"colour": 1})
     with pytest.raises(ParameterError, match=re.escape(
-            "unknown environment 'labyrinht' (expected one of labyrinth, small, point-maze, a map file, or "
-            "point-maze:MAP; or one's own: FILE.py:NAME, module.path:NAME or gym:ID); "
-            "did you mean 'labyrinth'?")):
+            "unknown environment 'labyrinht' (expected one of labyrinth, small, rooms, rooms:blocked, "
+            "point-maze, a map file, or point-maze:MAP; or one's own: FILE.py:NAME, module.path:NAME or "
+            "gym:ID); did you mean 'labyrinth'?")):
         get_world("labyrinht")
 
 
