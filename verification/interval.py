@@ -87,6 +87,7 @@ rejected with the offending transitions named.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Literal
@@ -459,12 +460,7 @@ def interval_hlm(hlm: HighLevelModel, lower: ParamValues, upper: ParamValues
     Raises:
         ParameterError: A bound is outside [0, 1], or some l_c > u_c.
     """
-    lo, up = hlm.params(lower), hlm.params(upper)
-    bad = np.flatnonzero(lo > up)
-    if bad.size:
-        i = int(bad[0])
-        raise ParameterError(f"lower bound of '{hlm.subsystems[i]}' ({lo[i]}) exceeds its upper "
-                             f"bound ({up[i]})")
+    lo, up = ordered_bounds(hlm.subsystems, hlm.params(lower), hlm.params(upper))
     cs, cc = hlm.choice_state, hlm.choice_subsystem
     succ = np.asarray(hlm.succ, dtype=np.int64)[cc]
     rows = np.arange(cs.size)
@@ -473,15 +469,34 @@ def interval_hlm(hlm: HighLevelModel, lower: ParamValues, upper: ParamValues
     c = np.concatenate([succ, np.full(int((~to_fail).sum()), hlm.fail)])
     l_val = np.concatenate([np.where(to_fail, 1.0, lo[cc]), 1.0 - up[cc][~to_fail]])
     u_val = np.concatenate([np.where(to_fail, 1.0, up[cc]), 1.0 - lo[cc][~to_fail]])
-    keep = u_val > 0
-    shape = (cs.size, hlm.n_states)
-    # One pattern for both matrices (lower bounds may be 0 where upper ones are not).
-    umat = sp.csr_matrix((u_val[keep], (r[keep], c[keep])), shape=shape)
-    umat.sort_indices()
-    order = np.lexsort((c[keep], r[keep]))
-    lmat = sp.csr_matrix((l_val[keep][order], umat.indices.copy(), umat.indptr.copy()), shape=shape)
     row_group = np.searchsorted(cs, np.arange(hlm.n_states + 1)).astype(np.int64)
-    return IntervalMDP(lower=lmat, upper=umat, row_group=row_group), cc
+    return interval_mdp_of(r, c, l_val, u_val, (cs.size, hlm.n_states), row_group), cc
+
+
+def ordered_bounds(names: Sequence[str], lo: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``lo`` and ``up`` (per subsystem, in ``names``' order), checked to satisfy lo <= up.
+
+    Raises:
+        ParameterError: Some l_c > u_c (the first is named).
+    """
+    bad = np.flatnonzero(lo > up)
+    if bad.size:
+        i = int(bad[0])
+        raise ParameterError(f"lower bound of '{names[i]}' ({lo[i]}) exceeds its upper bound ({up[i]})")
+    return lo, up
+
+
+def interval_mdp_of(rows: np.ndarray, cols: np.ndarray, l_val: np.ndarray, u_val: np.ndarray,
+                    shape: tuple[int, int], row_group: np.ndarray) -> IntervalMDP:
+    """The interval MDP with bounds [l_val, u_val] at (rows, cols) (entries whose upper bound is 0
+    dropped), one sparsity pattern for both matrices (lower bounds may be 0 where upper ones are
+    not)."""
+    keep = u_val > 0
+    umat = sp.csr_matrix((u_val[keep], (rows[keep], cols[keep])), shape=shape)
+    umat.sort_indices()
+    order = np.lexsort((cols[keep], rows[keep]))
+    lmat = sp.csr_matrix((l_val[keep][order], umat.indices.copy(), umat.indptr.copy()), shape=shape)
+    return IntervalMDP(lower=lmat, upper=umat, row_group=row_group)
 
 
 @dataclass(frozen=True)

@@ -22,11 +22,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from hlm.build import ParamValues
 from hlm.errors import BackendError, ParameterError
-from verification.interval import IntervalMDP, Resolution, max_reach_interval_mdp
+from verification.interval import (
+    IntervalMDP,
+    Resolution,
+    interval_mdp_of,
+    max_reach_interval_mdp,
+    ordered_bounds,
+)
 from verification.product import Product, TaskResult, check_task
 
 
@@ -37,12 +42,7 @@ def interval_product(product: Product, lower: ParamValues, upper: ParamValues) -
         ParameterError: A bound is outside [0, 1], or some l_c > u_c.
     """
     hlm = product.hlm
-    lo, up = hlm.params(lower), hlm.params(upper)
-    bad = np.flatnonzero(lo > up)
-    if bad.size:
-        i = int(bad[0])
-        raise ParameterError(f"lower bound of '{hlm.subsystems[i]}' ({lo[i]}) exceeds its upper "
-                             f"bound ({up[i]})")
+    lo, up = ordered_bounds(hlm.subsystems, hlm.params(lower), hlm.params(upper))
     sub = product.row_subsystem
     rows = np.arange(sub.size)
     runs = sub >= 0
@@ -51,14 +51,8 @@ def interval_product(product: Product, lower: ParamValues, upper: ParamValues) -
     col = np.concatenate([product.row_succ, product.row_fail[runs]])
     l_val = np.concatenate([np.where(runs, lo[c], 1.0), 1.0 - up[c][runs]])
     u_val = np.concatenate([np.where(runs, up[c], 1.0), 1.0 - lo[c][runs]])
-    keep = u_val > 0
-    shape = (sub.size, product.n_states)
-    umat = sp.csr_matrix((u_val[keep], (r[keep], col[keep])), shape=shape)
-    umat.sort_indices()
-    order = np.lexsort((col[keep], r[keep]))
-    lmat = sp.csr_matrix((l_val[keep][order], umat.indices.copy(), umat.indptr.copy()), shape=shape)
-    return IntervalMDP(lower=lmat, upper=umat, row_group=product.row_group.astype(np.int64))
-
+    return interval_mdp_of(r, col, l_val, u_val, (sub.size, product.n_states),
+                           product.row_group.astype(np.int64))
 
 @dataclass(frozen=True)
 class IntervalTaskResult:

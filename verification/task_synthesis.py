@@ -231,16 +231,9 @@ def synthesize_task(product: Product, threshold: float, lower: np.ndarray, upper
 
     def incumbent_from(p: np.ndarray) -> tuple[float, np.ndarray] | None:
         counts = _route_counts(check_task(product, np.clip(p, lower, upper)))
-        if counts is None:
-            return None
-        used = np.flatnonzero(counts)
         # the threshold as given (a number as written stays exact): priced as the check decides it
-        sol = weighted_specification(lower[used], upper[used], counts[used], threshold)
-        if sol is None:
-            return None
-        spec = lower.copy()
-        spec[used] = sol
-        return float(np.sum(spec - lower)), spec
+        spec = None if counts is None else _priced(lower, upper, counts, threshold)
+        return None if spec is None else (float(np.sum(spec - lower)), spec)
 
     out = branch_and_bound(form, p_cols, incumbent_from, upper.astype(float), rel_gap=rel_gap,
                            time_limit=time_limit, node_limit=node_limit, t0=t0)
