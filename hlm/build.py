@@ -51,7 +51,7 @@ from fractions import Fraction
 from itertools import chain, pairwise
 from operator import attrgetter, itemgetter
 from types import MappingProxyType
-from typing import Literal, cast, overload
+from typing import Literal, TypeVar, cast, overload
 
 import numpy as np
 
@@ -114,7 +114,54 @@ class HLMState:
         return kept
 
 
-class _ClassStates(Sequence[HLMState]):
+_T = TypeVar("_T")
+
+
+class LazyStates(Sequence[_T]):
+    """States made when first read, then kept: the base of :class:`_ClassStates` and of
+    :class:`hlm.labelled._LabelledStates`. A subclass fills ``_made`` (None where not made yet)
+    and makes state j in :meth:`_make`. Equal to any sequence of equal states (a tuple
+    included), in order."""
+
+    __slots__ = ("_made",)
+    _made: list[_T | None]
+
+    def _make(self, j: int) -> _T:
+        raise NotImplementedError  # pragma: no cover - every subclass makes its own
+
+    def __len__(self) -> int:
+        return len(self._made)
+
+    @overload
+    def __getitem__(self, i: int) -> _T: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> tuple[_T, ...]: ...
+
+    def __getitem__(self, i: int | slice) -> _T | tuple[_T, ...]:
+        if isinstance(i, slice):
+            return tuple(self[j] for j in range(*i.indices(len(self._made))))
+        state = self._made[i]  # IndexError as a tuple's
+        if state is None:
+            return self._make(operator.index(i) % len(self._made))
+        return state
+
+    def __iter__(self) -> Iterator[_T]:
+        for j, state in enumerate(self._made):
+            yield state if state is not None else self._make(j)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Sequence) or isinstance(other, str):
+            return NotImplemented
+        return len(self) == len(other) and all(a == b for a, b in zip(self, other, strict=True))
+
+    __hash__ = None  # type: ignore[assignment]  # equal to tuples, which hash differently
+
+    def __repr__(self) -> str:
+        return repr(tuple(self))
+
+
+class _ClassStates(LazyStates[HLMState]):
     """The HLM states of :func:`build_hlm`, each made when it is first read, then kept.
 
     The classes are found with arrays; an :class:`HLMState` per class is a Python
@@ -124,7 +171,7 @@ class _ClassStates(Sequence[HLMState]):
     of equal states (a tuple included), in order.
     """
 
-    __slots__ = ("_choice_bounds", "_choices", "_complete", "_held", "_made", "_member_bounds",
+    __slots__ = ("_choice_bounds", "_choices", "_complete", "_held", "_member_bounds",
                  "_members", "_names", "_objects", "_shared")
 
     def __init__(self, names: tuple[str, ...], choices: np.ndarray, choice_bounds: np.ndarray,
@@ -160,23 +207,6 @@ class _ClassStates(Sequence[HLMState]):
         return self._new(j, self._choices[cb[j]:cb[j + 1]].tolist(), int(self._shared[j]),
                          self._members[mb[j]:mb[j + 1]].tolist())
 
-    def __len__(self) -> int:
-        return len(self._made)
-
-    @overload
-    def __getitem__(self, i: int) -> HLMState: ...
-
-    @overload
-    def __getitem__(self, i: slice) -> tuple[HLMState, ...]: ...
-
-    def __getitem__(self, i: int | slice) -> HLMState | tuple[HLMState, ...]:
-        if isinstance(i, slice):
-            return tuple(self[j] for j in range(*i.indices(len(self._made))))
-        state = self._made[i]  # IndexError as a tuple's
-        if state is None:
-            return self._make(operator.index(i) % len(self._made))
-        return state
-
     def __iter__(self) -> Iterator[HLMState]:
         if not self._complete:
             self._make_all()
@@ -192,15 +222,6 @@ class _ClassStates(Sequence[HLMState]):
                     self._new(j, choices[cb[j]:cb[j + 1]], k, members[mb[j]:mb[j + 1]])
         self._complete = True
 
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Sequence) or isinstance(other, str):
-            return NotImplemented
-        return len(self) == len(other) and all(a == b for a, b in zip(self, other, strict=True))
-
-    __hash__ = None  # type: ignore[assignment]  # equal to tuples, which hash differently
-
-    def __repr__(self) -> str:
-        return repr(tuple(self))
 
 
 @dataclass(frozen=True)

@@ -32,17 +32,17 @@ sort of the pairs.
 
 from __future__ import annotations
 
-import operator
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import InitVar, dataclass, field
 from fractions import Fraction
 from itertools import chain
 from operator import attrgetter
-from typing import Literal, overload
+from typing import Literal
 
 import numpy as np
 
 from hlm.build import (
+    LazyStates,
     ParamValues,
     _blocks,
     _condition_members,
@@ -94,12 +94,12 @@ class LabelledState:
         return head + (" [" + ", ".join(sorted(self.labels)) + "]" if self.labels else "")
 
 
-class _LabelledStates(Sequence[LabelledState]):
+class _LabelledStates(LazyStates[LabelledState]):
     """The states of :func:`build_labelled_hlm`, each made when it is first read, then kept
     (as :class:`hlm.build._ClassStates`: checking a large model reads few of them, or none).
     Equal to any sequence of equal states (a tuple included), in order."""
 
-    __slots__ = ("_atoms", "_choice_bounds", "_choices", "_labels", "_made", "_masks", "_n_inner", "_names",
+    __slots__ = ("_atoms", "_choice_bounds", "_choices", "_labels", "_masks", "_n_inner", "_names",
                  "_set_bounds", "_set_names", "_sets")
 
     def __init__(self, names: tuple[str, ...], n_inner: int, choices: np.ndarray, choice_bounds: np.ndarray,
@@ -129,37 +129,6 @@ class _LabelledStates(Sequence[LabelledState]):
         state = LabelledState(j, "inner" if inner else "end", available, labels, sets, self._names)
         self._made[j] = state
         return state
-
-    def __len__(self) -> int:
-        return len(self._made)
-
-    @overload
-    def __getitem__(self, i: int) -> LabelledState: ...
-
-    @overload
-    def __getitem__(self, i: slice) -> tuple[LabelledState, ...]: ...
-
-    def __getitem__(self, i: int | slice) -> LabelledState | tuple[LabelledState, ...]:
-        if isinstance(i, slice):
-            return tuple(self[j] for j in range(*i.indices(len(self._made))))
-        state = self._made[i]  # IndexError as a tuple's
-        if state is None:
-            return self._make(operator.index(i) % len(self._made))
-        return state
-
-    def __iter__(self) -> Iterator[LabelledState]:
-        for j, state in enumerate(self._made):
-            yield state if state is not None else self._make(j)
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Sequence) or isinstance(other, str):
-            return NotImplemented
-        return len(self) == len(other) and all(a == b for a, b in zip(self, other, strict=True))
-
-    __hash__ = None  # type: ignore[assignment]  # equal to tuples, which hash differently
-
-    def __repr__(self) -> str:
-        return repr(tuple(self))
 
 
 _Derived = tuple[np.ndarray, np.ndarray, np.ndarray, tuple[frozenset[str], ...], np.ndarray,
