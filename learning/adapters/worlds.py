@@ -22,7 +22,7 @@ import numpy as np
 
 from hlm.errors import ParameterError, RegionError, did_you_mean
 from hlm.model import Condition, Model, State
-from learning.core.adapter import EnvAdapter, StateBatch, condition_contains, sample_condition
+from learning.core.adapter import EnvAdapter, StateBatch, condition_contains, sample_condition, sample_where
 from learning.core.tasks import SubsystemTask
 from learning.envs.gridworld import SLIP_PROB, SMALL_LAYOUT, GridLayout, TransitionTable
 from verification.whitebox import ExplicitMDP
@@ -259,18 +259,9 @@ class ContinuousWorld:
         geometry = self._geometry
         low = np.array([0.0, 0.0, -SPEED_BOUND, -SPEED_BOUND])
         high = np.array([float(geometry.width), float(geometry.height), SPEED_BOUND, SPEED_BOUND])
-        out = np.zeros((0, 4))
-        for _ in range(1000):
-            if out.shape[0] >= n:
-                break
-            draw = np.asarray(sample_condition(condition, max(n - out.shape[0], 1) * 2, rng, low, high),
-                              dtype=np.float64).reshape(-1, 4)
-            ok = geometry.on_floor(draw) & ~geometry.in_lava(draw) & np.isfinite(draw).all(axis=1)
-            out = np.concatenate([out, draw[ok]])
-        if out.shape[0] < n:
-            raise ParameterError(f"condition '{condition.name}' has (almost) no floor outside lava in "
-                                 f"'{self.name}' to start from")
-        return out[:n]
+        return sample_where(condition, n, rng, low, high,
+                            lambda draw: geometry.on_floor(draw) & ~geometry.in_lava(draw),
+                            f"no floor outside lava in '{self.name}' to start from")
 
     def observe(self, states: StateBatch) -> np.ndarray:
         """((x - W/2) / (W/2), (y - H/2) / (H/2), vx, vy) as float32 rows."""

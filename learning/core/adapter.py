@@ -155,6 +155,30 @@ def sample_condition(condition: Condition, n: int, rng: np.random.Generator,
     return [condition.states[i] for i in picks.tolist()]
 
 
+def sample_where(condition: Condition, n: int, rng: np.random.Generator, low: np.ndarray, high: np.ndarray,
+                 keep: Callable[[np.ndarray], np.ndarray], refused: str) -> np.ndarray:
+    """``n`` states of ``condition`` (drawn by :func:`sample_condition` within ``low`` and ``high``)
+    that ``keep`` accepts and are finite: rejection sampling in rounds of twice the shortfall,
+    at most 1,000 rounds.
+
+    Raises:
+        ParameterError: Fewer than ``n`` were accepted; ``refused`` ends the message (e.g. "no
+            floor outside lava in 'maze' to start from").
+    """
+    dim = low.size
+    out = np.zeros((0, dim))
+    for _ in range(1000):
+        if out.shape[0] >= n:
+            break
+        draw = np.asarray(sample_condition(condition, max(n - out.shape[0], 1) * 2, rng, low, high),
+                          dtype=np.float64).reshape(-1, dim)
+        ok = np.isfinite(draw).all(axis=1) & keep(draw)
+        out = np.concatenate([out, draw[ok]])
+    if out.shape[0] < n:
+        raise ParameterError(f"condition '{condition.name}' has (almost) {refused}")
+    return out[:n]
+
+
 def _hashable(state: Any) -> Any:
     if isinstance(state, list | np.ndarray):
         return tuple(np.asarray(state).tolist())

@@ -48,7 +48,7 @@ from gymnasium import spaces
 
 from hlm.errors import ParameterError, RegionError
 from hlm.model import Condition, State
-from learning.core.adapter import StateBatch, condition_contains, sample_condition
+from learning.core.adapter import StateBatch, condition_contains, sample_where
 
 GRID = 4
 """Rooms per row and per column."""
@@ -395,18 +395,9 @@ class RoomsWorld:
     def sample_states(self, condition: Condition, n: int, rng: np.random.Generator) -> StateBatch:
         """``n`` live states uniform in the condition's region, in the free space."""
         low, high = np.zeros(3), np.array([SIZE, SIZE, 0.0])
-        out = np.zeros((0, 3))
-        for _ in range(1000):
-            if out.shape[0] >= n:
-                break
-            draw = np.asarray(sample_condition(condition, max(n - out.shape[0], 1) * 2, rng, low, high),
-                              dtype=np.float64).reshape(-1, 3)
-            ok = np.isfinite(draw).all(axis=1) & (draw[:, 2] == 0.0) & self.rooms.free(draw[:, :2])
-            out = np.concatenate([out, draw[ok]])
-        if out.shape[0] < n:
-            raise ParameterError(f"condition '{condition.name}' has (almost) no live free states in "
-                                 f"'{self.name}' to start from")
-        return out[:n]
+        return sample_where(condition, n, rng, low, high,
+                            lambda draw: (draw[:, 2] == 0.0) & self.rooms.free(draw[:, :2]),
+                            f"no live free states in '{self.name}' to start from")
 
     def observe(self, states: StateBatch) -> np.ndarray:
         """((y - 20) / 20, (x - 20) / 20) as float32 rows."""
